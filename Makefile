@@ -1,0 +1,43 @@
+# Two commands set everything up on a fresh clone: `make demo` (the main job) and `make test`.
+# Each creates .venv on first use.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+# Torch is installed first, pinned, so that pip never resolves an unpinned torch on its own.
+# On this project's CPU machines pip takes the CPU wheel of this release from local disk;
+# elsewhere pip takes the same release from PyPI (CUDA build on Linux). Override freely:
+#   make setup TORCH_SPEC="torch==2.5.1 --index-url https://download.pytorch.org/whl/cu121"
+TORCH_SPEC ?= torch==2.13.0
+
+.PHONY: setup test test-all lint format demo bench clean
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet $(TORCH_SPEC)
+	$(PY) -m pip install --quiet -e ".[dev]"
+	touch $@
+
+setup: $(VENV)/.installed
+
+test: setup
+	$(PY) -m pytest
+
+test-all: setup
+	$(PY) -m pytest -m ""
+
+lint: setup
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: setup
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
+
+demo: setup
+	$(PY) -m lwh.priors evaluate --prior naive --episodes 200 --seed 0 --sigma-h 0.4
+
+bench: setup
+	$(PY) benchmarks/env_throughput.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

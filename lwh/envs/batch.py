@@ -1,0 +1,168 @@
+"""State holder for N navigation envs: the thin stateful layer over :mod:`lwh.envs.core`.
+
+Both gymnasium shells (:class:`~lwh.envs.vector_env.UavNavVectorEnv` and
+:class:`~lwh.envs.single_env.UavNavEnv`) keep one :class:`NavBatch`; it steps all envs at
+once and never resets by itself (autoreset is the vector shell's job).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from lwh.envs import core
+from lwh.envs.params import NavParams
+from lwh.envs.rewards import StepOutcome, get_reward_fn
+from lwh.envs.scenario import Scenario, sample_task, validate_scenario
+
+
+class StepResult(NamedTuple):
+    """One step of N envs."""
+
+    obs: np.ndarray  # (N, obs_dim) float32
+    reward: np.ndarray  # (N,) float64
+    terminated: np.ndarray  # (N,) bool: success, crash or lost
+    truncated: np.ndarray  # (N,) bool: the step limit, and no termination
+    info: dict[str, np.ndarray]
+
+
+class NavBatch:
+    """Arrays of shape (N, ...) for N envs, plus one random generator per env.
+
+    Args:
+        params: simulator parameters.
+        reward: reward scheme name (see :mod:`lwh.envs.rewards`).
+        num_envs: N.
+        track_trails: keep each env's positions since its reset (for rendering).
+    """
+
+    def __init__(self, params: NavParams, reward: str, num_envs: int, track_trails: bool = False):
+        if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        self.params = params
+        self.reward_name = reward
+        self.reward_fn = get_reward_fn(reward, params.scope_m)
+        self.num_envs = int(num_envs)
+        n, size = self.num_envs, params.grid_size
+        self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
+        self.heights = np.zeros((n, size, size), dtype=np.float32)
+        self.obstacle = np.zeros((n, size, size), dtype=bool)
+        self.start = np.zeros((n, 2))
+        self.goal = np.zeros((n, 2))
+        self.position = np.zeros((n, 2))
+        self.heading = np.zeros(n)
+        self.speed = np.zeros(n)
+        self.start_heading = np.zeros(n)
+        self.start_speed = np.zeros(n)
+        self.goal_distance = np.zeros(n)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.readings_m = np.full((n, params.ray_angles.size), params.scope_m)
+        self.ready = np.zeros(n, dtype=bool)
+        self.track_trails = track_trails
+        self.trails: list[list[tuple[float, float, float]]] = [[] for _ in range(n)]
+
+    # ----------------------------------------------------------------- seeding / reset
+    def seed(self, seeds: Sequence[int | None]) -> None:
+        """Give env i a fresh generator seeded with ``seeds[i]`` (None: from OS entropy)."""
+        for i, s in enumerate(seeds):
+            self.rngs[i] = np.random.default_rng(s)
+
+    def reset_envs(self, indices: np.ndarray, scenarios: Sequence[Scenario] | None = None) -> None:
+        """Start a new task in each env of ``indices``: the given scenarios, or random ones."""
+        indices = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if scenarios is not None:
+            if len(scenarios) != indices.size:
+                raise ValueError(
+                    f"got {len(scenarios)} scenarios for {indices.size} envs; give one per env"
+                )
+            for sc in scenarios:
+                if not isinstance(sc, Scenario):
+                    raise ValueError(f"scenarios must be lwh.envs.Scenario, got {type(sc).__name__}")
+                validate_scenario(sc, self.params)
+        for k, i in enumerate(indices):
+            sc = scenarios[k] if scenarios is not None else sample_task(self.rngs[i], self.params)
+            self._load(int(i), sc)
+        self._refresh_readings(indices)
+
+    def _load(self, i: int, sc: Scenario) -> None:
+        heights = np.asarray(sc.heights, dtype=np.float64)
+        self.heights[i] = heights
+        self.obstacle[i] = heights > self.params.altitude_m
+        self.start[i] = sc.start
+        self.goal[i] = sc.goal
+        self.position[i] = sc.start
+        self.heading[i] = np.mod(sc.heading, core.TWO_PI)
+        self.speed[i] = sc.speed
+        self.start_heading[i] = self.heading[i]
+        self.start_speed[i] = sc.speed
+        self.goal_distance[i] = np.hypot(*(self.goal[i] - self.position[i]))
+        self.steps[i] = 0
+        self.ready[i] = True
+        if self.track_trails:
+            self.trails[i] = [(float(sc.start[0]), float(sc.start[1]), float(sc.speed))]
+
+    def _refresh_readings(self, indices: np.ndarray) -> None:
+        pos, head = self.position[indices], self.heading[indices]
+        block = core.nearby_block(pos, self.obstacle[indices], self.params)
+        self.readings_m[indices] = core.range_readings(pos, head, block, self.params)
+
+    def scenario(self, i: int) -> Scenario:
+        """The task env ``i`` is running, as it was at its reset."""
+        return Scenario(
+            heights=self.heights[i].astype(np.float64),
+            start=(float(self.start[i, 0]), float(self.start[i, 1])),
+            goal=(float(self.goal[i, 0]), float(self.goal[i, 1])),
+            heading=float(self.start_heading[i]),
+            speed=float(self.start_speed[i]),
+        )
+
+    # ------------------------------------------------------------------------ step
+    def observation(self, indices: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """Current observations of ``indices``, (n, obs_dim) float32."""
+        return core.observe(
+            self.readings_m[indices],
+            self.position[indices],
+            self.goal[indices],
+            self.heading[indices],
+            self.speed[indices],
+            self.params,
+        )
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        """Advance every env by one step (the caller checks ``actions``)."""
+        p = self.params
+        act = np.clip(actions, -1.0, 1.0)
+        block = core.nearby_block(self.position, self.obstacle, p)
+        mv = core.move(self.position, self.heading, self.speed, act, block, p)
+        new_block = core.nearby_block(mv.position, self.obstacle, p)
+        readings_m = core.range_readings(mv.position, mv.heading, new_block, p)
+        _, dist = core.goal_offset(mv.position, self.goal)
+
+        # Success wins over a crash on the same step (released code).
+        success = dist <= p.goal_radius_m
+        crash = mv.crashed & ~success
+        lost = (dist >= p.lost_distance_m) & ~success & ~crash
+        terminated = success | crash | lost
+        self.steps += 1
+        truncated = (self.steps >= p.max_steps) & ~terminated
+
+        outcome = StepOutcome(success, crash, self.goal_distance - dist, readings_m / p.scope_m, act)
+        reward = self.reward_fn(outcome)
+
+        self.position, self.heading, self.speed = mv.position, mv.heading, mv.speed
+        self.goal_distance, self.readings_m = dist, readings_m
+        if self.track_trails:
+            for i in range(self.num_envs):
+                self.trails[i].append((float(mv.position[i, 0]), float(mv.position[i, 1]), float(mv.speed[i])))
+        info: dict[str, Any] = {
+            "position": mv.position.copy(),
+            "heading": mv.heading.copy(),
+            "speed": mv.speed.copy(),
+            "success": success,
+            "crash": crash,
+            "lost": lost,
+            "time_limit": truncated,
+        }
+        return StepResult(self.observation(), reward, terminated, truncated, info)

@@ -1,0 +1,194 @@
+"""The batched, pure numpy core of the navigation simulator (SPEC section 1).
+
+Every function takes arrays whose first axis is the env axis ``N`` and frozen
+:class:`~lwh.envs.params.NavParams`; none loops over envs in Python. The gymnasium shells in
+:mod:`lwh.envs.vector_env` and :mod:`lwh.envs.single_env` hold the state and call these.
+
+Frame: x east, y north; headings and bearings clockwise from north, so a heading ``phi``
+points along ``(sin phi, cos phi)``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from lwh.envs.params import NavParams
+
+TWO_PI = 2.0 * np.pi
+
+
+class Block(NamedTuple):
+    """The cells whose buildings can matter around each env's position.
+
+    Attributes:
+        center: cell centres in metres, shape (N, K, 2).
+        obstacle: whether that cell holds an obstacle, shape (N, K) bool.
+    """
+
+    center: np.ndarray
+    obstacle: np.ndarray
+
+
+class Move(NamedTuple):
+    """Result of one dynamics step, all shape (N,) or (N, 2)."""
+
+    position: np.ndarray
+    heading: np.ndarray
+    speed: np.ndarray
+    crashed: np.ndarray
+
+
+def nearby_block(position: np.ndarray, obstacle_grid: np.ndarray, params: NavParams) -> Block:
+    """Gather the (2m x 2m) block of cells around ``position`` (see ``NavParams.block_half``).
+
+    Args:
+        position: (N, 2) metres.
+        obstacle_grid: (N, G, G) bool, index ``[i + pad, j + pad]`` for cell i east, j north.
+    """
+    n_envs = position.shape[0]
+    half = params.block_half
+    period = params.period_m
+    size = params.grid_size
+    # Index of the cell centre at or south-west of the point, then the block around it.
+    base = np.floor(position / period - 0.5).astype(np.int64)  # (N, 2)
+    offsets = np.arange(-half + 1, half + 1, dtype=np.int64)  # (2m,)
+    ci = base[:, 0:1] + offsets  # (N, 2m) cell index east
+    cj = base[:, 1:2] + offsets  # (N, 2m) cell index north
+    gi = ci[:, :, None] + params.pad_cells  # (N, 2m, 1)
+    gj = cj[:, None, :] + params.pad_cells  # (N, 1, 2m)
+    inside = (gi >= 0) & (gi < size) & (gj >= 0) & (gj < size)  # (N, 2m, 2m)
+    flat = np.clip(gi, 0, size - 1) * size + np.clip(gj, 0, size - 1)
+    rows = np.arange(n_envs)[:, None, None] * (size * size)
+    obstacle = obstacle_grid.reshape(-1)[(rows + flat)] & inside
+    width = 2 * half
+    cx = np.broadcast_to(((ci + 0.5) * period)[:, :, None], (n_envs, width, width))
+    cy = np.broadcast_to(((cj + 0.5) * period)[:, None, :], (n_envs, width, width))
+    center = np.stack((cx, cy), axis=-1).reshape(n_envs, width * width, 2)
+    return Block(center=center, obstacle=obstacle.reshape(n_envs, width * width))
+
+
+def _first_hit(
+    bx: np.ndarray, c2: np.ndarray, limit: float | np.ndarray
+) -> np.ndarray:
+    """Smallest t in [0, limit] where a ray meets a circle, +inf if none.
+
+    With the ray origin p, unit direction u, circle centre c and radius r:
+    ``bx = (c - p) . u`` and ``c2 = |c - p|^2 - r^2``; the ray meets the circle at
+    ``t = bx - sqrt(bx^2 - c2)``. An origin already inside (c2 <= 0) hits at t = 0.
+    """
+    disc = bx * bx - c2
+    t = bx - np.sqrt(np.maximum(disc, 0.0))
+    hit = (disc >= 0.0) & (t >= 0.0) & (t <= limit)
+    t = np.where(c2 <= 0.0, 0.0, t)
+    hit |= c2 <= 0.0
+    return np.where(hit, t, np.inf)
+
+
+def range_readings(
+    position: np.ndarray, heading: np.ndarray, block: Block, params: NavParams
+) -> np.ndarray:
+    """Distance (metres) to the first obstacle surface along each range finder.
+
+    Exact ray-circle intersection against obstacle cylinders of ``radius_m``; a ray that
+    meets nothing within ``scope_m`` reads ``scope_m``.
+
+    Returns:
+        (N, R) distances in [0, scope_m], rays in observation order.
+    """
+    angles = heading[:, None] + params.ray_angles  # (N, R)
+    ux, uy = np.sin(angles), np.cos(angles)
+    wx = block.center[:, :, 0] - position[:, 0:1]  # (N, K)
+    wy = block.center[:, :, 1] - position[:, 1:2]
+    c2 = wx * wx + wy * wy - params.radius_m**2
+    c2 = np.where(block.obstacle, c2, np.inf)  # non-obstacles never hit
+    bx = ux[:, :, None] * wx[:, None, :] + uy[:, :, None] * wy[:, None, :]  # (N, R, K)
+    t = _first_hit(bx, c2[:, None, :], params.scope_m)
+    return np.minimum(t.min(axis=2), params.scope_m)
+
+
+def apply_action(
+    heading: np.ndarray, speed: np.ndarray, action: np.ndarray, params: NavParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """New heading and speed from a clipped action (steer, throttle), SPEC section 1.
+
+    The throttle update is the released code's soft-saturating form of eq. 7's ``v + rho``:
+    it keeps the speed inside [0, max_speed] without clipping.
+    """
+    steer, throttle = action[:, 0], action[:, 1]
+    new_heading = np.mod(heading + 0.25 * np.pi * steer, TWO_PI)
+    gain = np.where(
+        throttle >= 0.0,
+        -np.tanh(0.5 * (speed - params.max_speed_mps)),
+        np.tanh(0.5 * speed),
+    )
+    new_speed = speed + 2.0 * throttle * gain
+    return new_heading, new_speed
+
+
+def move(
+    position: np.ndarray,
+    heading: np.ndarray,
+    speed: np.ndarray,
+    action: np.ndarray,
+    block: Block,
+    params: NavParams,
+) -> Move:
+    """One 1-second step: turn, change speed, fly straight, stop at the first collision.
+
+    ``block`` is gathered at the start ``position``. The UAV crashes when its straight
+    segment comes within ``radius_m + clearance_m`` of an obstacle's axis; it then stops at
+    that point.
+    """
+    new_heading, new_speed = apply_action(heading, speed, action, params)
+    ux, uy = np.sin(new_heading), np.cos(new_heading)
+    wx = block.center[:, :, 0] - position[:, 0:1]
+    wy = block.center[:, :, 1] - position[:, 1:2]
+    keep_out = params.radius_m + params.clearance_m
+    c2 = np.where(block.obstacle, wx * wx + wy * wy - keep_out**2, np.inf)
+    bx = ux[:, None] * wx + uy[:, None] * wy
+    t_hit = _first_hit(bx, c2, new_speed[:, None]).min(axis=1)
+    crashed = np.isfinite(t_hit)
+    travel = np.where(crashed, t_hit, new_speed)
+    new_position = position + travel[:, None] * np.stack((ux, uy), axis=1)
+    return Move(new_position, new_heading, new_speed, crashed)
+
+
+def goal_offset(position: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Vector to the goal (N, 2) and its length (N,)."""
+    offset = goal - position
+    return offset, np.hypot(offset[:, 0], offset[:, 1])
+
+
+def observe(
+    readings_m: np.ndarray,
+    position: np.ndarray,
+    goal: np.ndarray,
+    heading: np.ndarray,
+    speed: np.ndarray,
+    params: NavParams,
+) -> np.ndarray:
+    """The observation vector, layout of the released code (SPEC section 1 table).
+
+    Returns:
+        (N, obs_dim) float32: basic rays, goal distance, sin/cos goal bearing, sin/cos
+        heading, speed, extra rays.
+    """
+    n_basic = params.num_basic_rays
+    offset, dist = goal_offset(position, goal)
+    safe = np.where(dist > 0.0, dist, 1.0)
+    # Bearing clockwise from north: sin = east offset / d, cos = north offset / d.
+    sin_goal = np.where(dist > 0.0, offset[:, 0] / safe, 0.0)
+    cos_goal = np.where(dist > 0.0, offset[:, 1] / safe, 1.0)
+    obs = np.empty((position.shape[0], params.obs_dim), dtype=np.float32)
+    scaled = readings_m / params.scope_m
+    obs[:, :n_basic] = scaled[:, :n_basic]
+    obs[:, n_basic] = 2.0 * (dist / params.distance_scale_m - 0.5)
+    obs[:, n_basic + 1] = sin_goal
+    obs[:, n_basic + 2] = cos_goal
+    obs[:, n_basic + 3] = np.sin(heading)
+    obs[:, n_basic + 4] = np.cos(heading)
+    obs[:, n_basic + 5] = 2.0 * (speed / params.max_speed_mps - 0.5)
+    obs[:, n_basic + 6 :] = scaled[:, n_basic:]
+    return obs

@@ -1,0 +1,72 @@
+"""Reward schemes (SPEC section 2), batched over envs.
+
+Each scheme is a pure function of one step's outcome. ``sparse`` is eq. 8, the paper's
+experiments; ``dense`` is Appendix E (eq. 36-38, Fig. 8); ``gymuav_sparse`` is the released
+gym-uav code's "sparse" coefficients.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+
+class StepOutcome(NamedTuple):
+    """What a reward may depend on, for one step of N envs."""
+
+    success: np.ndarray  # (N,) bool
+    crash: np.ndarray  # (N,) bool
+    progress_m: np.ndarray  # (N,) metres moved toward the goal this step
+    readings: np.ndarray  # (N, R) normalised range readings after the move, in [0, 1]
+    action: np.ndarray  # (N, 2) clipped action
+
+
+def sparse_reward(out: StepOutcome) -> np.ndarray:
+    """Eq. 8: 1 on the success step, 0 otherwise; a crash only ends the episode."""
+    return out.success.astype(np.float64)
+
+
+#: Appendix E weights (beta_d, beta_o, beta_s, beta_c).
+DENSE_WEIGHTS = (1.0, 10.0, 5.0, 1.0)
+#: Safety distance d_s of eq. 37, normalised by the 100 m scope of every preset.
+DENSE_SAFE_DISTANCE_M = 10.0
+
+
+def dense_reward(out: StepOutcome, scope_m: float = 100.0) -> np.ndarray:
+    """Appendix E: ``b_d*r_d + b_o*r_o + b_s*r_sp + b_c*r_c``.
+
+    ``r_d`` is the progress toward the goal in metres (eq. 36); ``r_o = min(min_i d_i - d_s, 0)``
+    over the 16 normalised readings (the paper prints ``max``, which would reward distance;
+    see docs/deviations.md); ``r_sp`` is eq. 8; ``r_c = -1`` a step.
+    """
+    b_d, b_o, b_s, b_c = DENSE_WEIGHTS
+    d_s = DENSE_SAFE_DISTANCE_M / scope_m
+    r_o = np.minimum(out.readings.min(axis=1) - d_s, 0.0)
+    return b_d * out.progress_m + b_o * r_o + b_s * sparse_reward(out) - b_c
+
+
+def gymuav_sparse_reward(out: StepOutcome) -> np.ndarray:
+    """Released gym-uav "sparse": +50 success, -50 crash, -0.03 a step, -0.001*|a|."""
+    norm = np.hypot(out.action[:, 0], out.action[:, 1])
+    return 50.0 * out.success - 50.0 * out.crash - 0.03 - 0.001 * norm
+
+
+REWARD_SCHEMES: dict[str, Callable[..., np.ndarray]] = {
+    "sparse": sparse_reward,
+    "dense": dense_reward,
+    "gymuav_sparse": gymuav_sparse_reward,
+}
+
+
+def get_reward_fn(name: str, scope_m: float) -> Callable[[StepOutcome], np.ndarray]:
+    """The reward function called ``name``.
+
+    Raises:
+        ValueError: for an unknown scheme, listing the valid ones.
+    """
+    if name not in REWARD_SCHEMES:
+        raise ValueError(f"unknown reward scheme {name!r}; valid schemes: {sorted(REWARD_SCHEMES)}")
+    if name == "dense":
+        return lambda out: dense_reward(out, scope_m)
+    return REWARD_SCHEMES[name]
