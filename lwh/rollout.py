@@ -1,0 +1,136 @@
+"""Run a fixed number of episodes of a batched policy and count their outcomes.
+
+Used by the prior evaluation command and by the learners' evaluation. The tasks depend only
+on ``seed`` and ``num_envs`` (env i draws its tasks from the stream seeded ``seed + i``;
+the simulator's dynamics are deterministic), so every policy evaluated with the same seed
+meets the same tasks.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from gymnasium.vector import AutoresetMode
+
+from lwh.envs.params import NavParams
+from lwh.envs.vector_env import UavNavVectorEnv
+
+#: policy(obs (N, D), episode_start (N,) bool) -> actions (N, 2)
+BatchPolicy = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass
+class EpisodeStats:
+    """Outcomes of a set of episodes, in the order they were assigned."""
+
+    success: np.ndarray  # (E,) bool
+    crash: np.ndarray
+    lost: np.ndarray
+    timeout: np.ndarray
+    returns: np.ndarray  # (E,) float
+    lengths: np.ndarray  # (E,) int
+    trajectories: list[np.ndarray] = field(default_factory=list)  # each (T+1, 3): x, y, speed
+
+    @property
+    def episodes(self) -> int:
+        """Number of episodes."""
+        return int(self.success.size)
+
+    def summary(self) -> dict[str, float | int | list[float]]:
+        """Rates, mean return and length, and a 95% Wilson interval of the success rate."""
+        n = self.episodes
+        return {
+            "episodes": n,
+            "success_rate": float(self.success.mean()),
+            "crash_rate": float(self.crash.mean()),
+            "lost_rate": float(self.lost.mean()),
+            "timeout_rate": float(self.timeout.mean()),
+            "success_ci95": list(wilson_interval(int(self.success.sum()), n)),
+            "mean_return": float(self.returns.mean()),
+            "mean_length": float(self.lengths.mean()),
+        }
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95% by default)."""
+    if n <= 0:
+        raise ValueError(f"need at least one trial, got n={n}")
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def run_episodes(
+    policy: BatchPolicy,
+    params: NavParams,
+    episodes: int,
+    seed: int,
+    reward: str = "sparse",
+    num_envs: int = 64,
+    record: int = 0,
+    progress: Callable[[int, int, int], None] | None = None,
+) -> EpisodeStats:
+    """Run exactly ``episodes`` episodes of ``policy``.
+
+    Episode k runs in env ``k % num_envs`` as that env's ``k // num_envs``-th task, so the
+    set of tasks does not depend on how long episodes last and no selection bias arises.
+
+    Args:
+        record: keep the (x, y, speed) trajectory of the first ``record`` episodes.
+        progress: called as ``progress(done, episodes, successes)`` after each step that
+            finished an episode.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    num_envs = max(1, min(num_envs, episodes))
+    env = UavNavVectorEnv(num_envs, preset=params, reward=reward, autoreset_mode=AutoresetMode.SAME_STEP)
+    obs, info = env.reset(seed=seed)
+    episode_id = np.arange(num_envs)  # the episode index each env is running
+    ret = np.zeros(num_envs)
+    length = np.zeros(num_envs, dtype=np.int64)
+    out = {k: np.zeros(episodes, dtype=bool) for k in ("success", "crash", "lost", "timeout")}
+    returns = np.zeros(episodes)
+    lengths = np.zeros(episodes, dtype=np.int64)
+    paths: dict[int, list[tuple[float, float, float]]] = {
+        int(k): [(*info["position"][j], info["speed"][j])] for j, k in enumerate(episode_id) if k < record
+    }
+    start = np.ones(num_envs, dtype=bool)
+    done_count = 0
+    while done_count < episodes:
+        actions = policy(obs, start)
+        obs, reward, terminated, truncated, info = env.step(actions)
+        active = episode_id < episodes
+        ret += reward
+        length += 1
+        for j in np.flatnonzero(active & (episode_id < record)):
+            paths[int(episode_id[j])].append((*info["position"][j], info["speed"][j]))
+        start = terminated | truncated
+        finished = np.flatnonzero(start & active)
+        if finished.size:
+            ids = episode_id[finished]
+            out["success"][ids] = info["success"][finished]
+            out["crash"][ids] = info["crash"][finished]
+            out["lost"][ids] = info["lost"][finished]
+            out["timeout"][ids] = truncated[finished]
+            returns[ids] = ret[finished]
+            lengths[ids] = length[finished]
+            done_count += finished.size
+            if progress is not None:
+                progress(done_count, episodes, int(out["success"].sum()))
+        restarted = np.flatnonzero(start)
+        ret[restarted] = 0.0
+        length[restarted] = 0
+        episode_id[restarted] += num_envs
+        for j in restarted:
+            k = int(episode_id[j])
+            if k < record and k < episodes:
+                paths[k] = [(*env.batch.position[j], env.batch.speed[j])]
+    trajectories = [np.asarray(paths[k]) for k in sorted(paths) if k < episodes]
+    return EpisodeStats(
+        out["success"], out["crash"], out["lost"], out["timeout"], returns, lengths, trajectories
+    )
