@@ -7,6 +7,7 @@ once and never resets by itself (autoreset is the vector shell's job).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
@@ -15,7 +16,7 @@ import numpy as np
 from lwh.envs import core
 from lwh.envs.params import NavParams
 from lwh.envs.rewards import StepOutcome, get_reward_fn
-from lwh.envs.scenario import Scenario, sample_task, validate_scenario
+from lwh.envs.scenario import Scenario, sample_endpoints, sample_heights, validate_scenario
 
 
 class StepResult(NamedTuple):
@@ -59,6 +60,9 @@ class NavBatch:
         self.goal_distance = np.zeros(n)
         self.steps = np.zeros(n, dtype=np.int64)
         self.readings_m = np.full((n, params.ray_angles.size), params.scope_m)
+        # The block of cells around each env's position, shared by the readings there and
+        # the next move from there.
+        self.block = core.nearby_block(self.position, self.obstacle, params)
         self.ready = np.zeros(n, dtype=bool)
         self.track_trails = track_trails
         self.trails: list[list[tuple[float, float, float]]] = [[] for _ in range(n)]
@@ -82,30 +86,49 @@ class NavBatch:
                     raise ValueError(f"scenarios must be lwh.envs.Scenario, got {type(sc).__name__}")
                 validate_scenario(sc, self.params)
         for k, i in enumerate(indices):
-            sc = scenarios[k] if scenarios is not None else sample_task(self.rngs[i], self.params)
-            self._load(int(i), sc)
+            if scenarios is not None:
+                sc = scenarios[k]
+                heights = np.asarray(sc.heights)
+                self.heights[i] = heights
+                self._load(int(i), heights, sc.start, sc.goal, sc.heading, sc.speed)
+            else:
+                # Same draws, in the same order, as sample_task, written in place.
+                rng = self.rngs[i]
+                sample_heights(rng, self.params, out=self.heights[i])
+                start, goal, (heading,) = sample_endpoints(rng, self.params)
+                self._load(int(i), self.heights[i], start, goal, heading, 0.0)
         self._refresh_readings(indices)
 
-    def _load(self, i: int, sc: Scenario) -> None:
-        heights = np.asarray(sc.heights, dtype=np.float64)
-        self.heights[i] = heights
-        self.obstacle[i] = heights > self.params.altitude_m
-        self.start[i] = sc.start
-        self.goal[i] = sc.goal
-        self.position[i] = sc.start
-        self.heading[i] = np.mod(sc.heading, core.TWO_PI)
-        self.speed[i] = sc.speed
-        self.start_heading[i] = self.heading[i]
-        self.start_speed[i] = sc.speed
-        self.goal_distance[i] = np.hypot(*(self.goal[i] - self.position[i]))
+    def _load(
+        self,
+        i: int,
+        heights: np.ndarray,
+        start: tuple[float, float],
+        goal: tuple[float, float],
+        heading: float,
+        speed: float,
+    ) -> None:
+        # Compare in the scenario's own precision (float32 grids from sampling are exact).
+        np.greater(heights, self.params.altitude_m, out=self.obstacle[i])
+        heading = math.fmod(heading, core.TWO_PI) % core.TWO_PI
+        self.start[i] = start
+        self.goal[i] = goal
+        self.position[i] = start
+        self.heading[i] = heading
+        self.speed[i] = speed
+        self.start_heading[i] = heading
+        self.start_speed[i] = speed
+        self.goal_distance[i] = math.hypot(goal[0] - start[0], goal[1] - start[1])
         self.steps[i] = 0
         self.ready[i] = True
         if self.track_trails:
-            self.trails[i] = [(float(sc.start[0]), float(sc.start[1]), float(sc.speed))]
+            self.trails[i] = [(float(start[0]), float(start[1]), float(speed))]
 
     def _refresh_readings(self, indices: np.ndarray) -> None:
         pos, head = self.position[indices], self.heading[indices]
         block = core.nearby_block(pos, self.obstacle[indices], self.params)
+        self.block.center[indices] = block.center
+        self.block.obstacle[indices] = block.obstacle
         self.readings_m[indices] = core.range_readings(pos, head, block, self.params)
 
     def scenario(self, i: int) -> Scenario:
@@ -134,10 +157,9 @@ class NavBatch:
         """Advance every env by one step (the caller checks ``actions``)."""
         p = self.params
         act = np.clip(actions, -1.0, 1.0)
-        block = core.nearby_block(self.position, self.obstacle, p)
-        mv = core.move(self.position, self.heading, self.speed, act, block, p)
-        new_block = core.nearby_block(mv.position, self.obstacle, p)
-        readings_m = core.range_readings(mv.position, mv.heading, new_block, p)
+        mv = core.move(self.position, self.heading, self.speed, act, self.block, p)
+        self.block = core.nearby_block(mv.position, self.obstacle, p)
+        readings_m = core.range_readings(mv.position, mv.heading, self.block, p)
         _, dist = core.goal_offset(mv.position, self.goal)
 
         # Success wins over a crash on the same step (released code).

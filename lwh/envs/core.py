@@ -69,20 +69,19 @@ def nearby_block(position: np.ndarray, obstacle_grid: np.ndarray, params: NavPar
     return Block(center=center, obstacle=obstacle.reshape(n_envs, width * width))
 
 
-def _first_hit(
-    bx: np.ndarray, c2: np.ndarray, limit: float | np.ndarray
-) -> np.ndarray:
+def _first_hit(bx: np.ndarray, c2: np.ndarray, limit: float | np.ndarray) -> np.ndarray:
     """Smallest t in [0, limit] where a ray meets a circle, +inf if none.
 
     With the ray origin p, unit direction u, circle centre c and radius r:
     ``bx = (c - p) . u`` and ``c2 = |c - p|^2 - r^2``; the ray meets the circle at
-    ``t = bx - sqrt(bx^2 - c2)``. An origin already inside (c2 <= 0) hits at t = 0.
+    ``t = bx - sqrt(bx^2 - c2) = c2 / (bx + sqrt(bx^2 - c2))`` (the second form keeps
+    precision when t is small). An origin already inside (c2 <= 0) hits at t = 0.
     """
     disc = bx * bx - c2
-    t = bx - np.sqrt(np.maximum(disc, 0.0))
-    hit = (disc >= 0.0) & (t >= 0.0) & (t <= limit)
-    t = np.where(c2 <= 0.0, 0.0, t)
-    hit |= c2 <= 0.0
+    root = np.sqrt(np.maximum(disc, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(c2 <= 0.0, 0.0, c2 / (bx + root))
+    hit = (c2 <= 0.0) | ((disc >= 0.0) & (bx > 0.0) & (t <= limit))
     return np.where(hit, t, np.inf)
 
 
@@ -92,20 +91,45 @@ def range_readings(
     """Distance (metres) to the first obstacle surface along each range finder.
 
     Exact ray-circle intersection against obstacle cylinders of ``radius_m``; a ray that
-    meets nothing within ``scope_m`` reads ``scope_m``.
+    meets nothing within ``scope_m`` reads ``scope_m``. Only (env, obstacle) pairs within
+    reach (centre closer than ``scope + radius``) are computed.
 
     Returns:
         (N, R) distances in [0, scope_m], rays in observation order.
     """
-    angles = heading[:, None] + params.ray_angles  # (N, R)
-    ux, uy = np.sin(angles), np.cos(angles)
+    n_envs = position.shape[0]
+    angles = params.ray_angles
+    readings = np.full((n_envs, angles.size), params.scope_m)
     wx = block.center[:, :, 0] - position[:, 0:1]  # (N, K)
     wy = block.center[:, :, 1] - position[:, 1:2]
-    c2 = wx * wx + wy * wy - params.radius_m**2
-    c2 = np.where(block.obstacle, c2, np.inf)  # non-obstacles never hit
-    bx = ux[:, :, None] * wx[:, None, :] + uy[:, :, None] * wy[:, None, :]  # (N, R, K)
-    t = _first_hit(bx, c2[:, None, :], params.scope_m)
-    return np.minimum(t.min(axis=2), params.scope_m)
+    dist2 = wx * wx + wy * wy
+    reach = params.scope_m + params.radius_m
+    env_idx, cell_idx = np.nonzero(block.obstacle & (dist2 < reach * reach))  # sorted by env
+    if env_idx.size == 0:
+        return readings
+    wx, wy = wx[env_idx, cell_idx], wy[env_idx, cell_idx]
+    sin_h, cos_h = np.sin(heading[env_idx]), np.cos(heading[env_idx])
+    # (c - p) . u for u at heading + a: cos(a) * along + sin(a) * across.
+    along = wx * sin_h + wy * cos_h
+    across = wx * cos_h - wy * sin_h
+    bx = along[:, None] * np.cos(angles)  # (M, R)
+    bx += across[:, None] * np.sin(angles)
+    c2 = (dist2[env_idx, cell_idx] - params.radius_m**2)[:, None]  # > 0: never inside
+    # First hit t = c2 / (bx + sqrt(bx^2 - c2)) where the ray meets the circle ahead.
+    disc = bx * bx
+    disc -= c2
+    hit = disc >= 0.0
+    hit &= bx > 0.0
+    np.maximum(disc, 0.0, out=disc)
+    np.sqrt(disc, out=disc)
+    disc += bx
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.divide(c2, disc, out=disc)
+    t = np.where(hit, np.minimum(t, params.scope_m), params.scope_m)
+    # Pairs are grouped by env: reduce each group to its nearest hit.
+    first = np.flatnonzero(np.r_[True, env_idx[1:] != env_idx[:-1]])
+    readings[env_idx[first]] = np.minimum.reduceat(t, first, axis=0)
+    return readings
 
 
 def apply_action(

@@ -88,23 +88,40 @@ def validate_scenario(sc: Scenario, params: NavParams) -> None:
         )
 
 
-def _sample_point(rng: np.random.Generator, params: NavParams) -> np.ndarray:
+def _sample_point(rng: np.random.Generator, params: NavParams) -> tuple[float, float]:
     """A uniform point of a random task cell, farther than radius + clearance from its centre."""
     keep_out = params.radius_m + params.clearance_m
-    cell = rng.integers(0, params.num_cells, size=2)
+    period = params.period_m
+    ci, cj = (int(c) for c in rng.integers(0, params.num_cells, size=2))
     while True:
-        frac = rng.random(2)
-        if np.hypot(*(frac - 0.5)) * params.period_m > keep_out:
-            return (cell + frac) * params.period_m
+        fx, fy = rng.random(), rng.random()
+        if math.hypot(fx - 0.5, fy - 0.5) * period > keep_out:
+            return (ci + fx) * period, (cj + fy) * period
 
 
-def sample_heights(rng: np.random.Generator, params: NavParams) -> np.ndarray:
-    """Random building heights for the whole grid, shape (G, G) float32."""
+def sample_heights(
+    rng: np.random.Generator, params: NavParams, out: np.ndarray | None = None
+) -> np.ndarray:
+    """Random building heights for the whole grid, shape (G, G) float32 (exact values)."""
     size = params.grid_size
     levels = rng.integers(
         params.height_level_min, params.height_level_max + 1, size=(size, size), dtype=np.int16
     )
-    return (params.height_base_m + params.height_step_m * levels).astype(np.float32)
+    if out is None:
+        out = np.empty((size, size), dtype=np.float32)
+    np.multiply(levels, np.float32(params.height_step_m), out=out, casting="unsafe")
+    out += np.float32(params.height_base_m)
+    return out
+
+
+def sample_endpoints(rng: np.random.Generator, params: NavParams) -> tuple[tuple[float, float], ...]:
+    """A start, a goal at least ``min_start_goal_m`` away, and the initial heading."""
+    start = _sample_point(rng, params)
+    while True:
+        goal = _sample_point(rng, params)
+        if math.hypot(goal[0] - start[0], goal[1] - start[1]) >= params.min_start_goal_m:
+            break
+    return start, goal, (float(rng.uniform(0.0, 2.0 * np.pi)),)
 
 
 def sample_task(rng: np.random.Generator, params: NavParams) -> Scenario:
@@ -113,10 +130,5 @@ def sample_task(rng: np.random.Generator, params: NavParams) -> Scenario:
     The initial heading is uniform on [0, 2 pi) and the speed 0 (see docs/deviations.md).
     """
     heights = sample_heights(rng, params)
-    start = _sample_point(rng, params)
-    while True:
-        goal = _sample_point(rng, params)
-        if np.hypot(*(goal - start)) >= params.min_start_goal_m:
-            break
-    heading = float(rng.uniform(0.0, 2.0 * np.pi))
-    return Scenario(heights, (float(start[0]), float(start[1])), (float(goal[0]), float(goal[1])), heading)
+    start, goal, (heading,) = sample_endpoints(rng, params)
+    return Scenario(heights, start, goal, heading)
