@@ -16,7 +16,8 @@ import numpy as np
 from lwh.envs import core
 from lwh.envs.params import NavParams
 from lwh.envs.rewards import StepOutcome, get_reward_fn
-from lwh.envs.scenario import Scenario, sample_endpoints, sample_heights, validate_scenario
+from lwh.envs.scenario import Scenario, sample_endpoints, validate_scenario
+from lwh.envs.terrain import Terrain, draw_key
 
 
 class StepResult(NamedTuple):
@@ -48,8 +49,7 @@ class NavBatch:
         self.num_envs = int(num_envs)
         n, size = self.num_envs, params.grid_size
         self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
-        self.heights = np.zeros((n, size, size), dtype=np.float32)
-        self.obstacle = np.zeros((n, size, size), dtype=bool)
+        self.terrain = Terrain(n, params)
         self.start = np.zeros((n, 2))
         self.goal = np.zeros((n, 2))
         self.position = np.zeros((n, 2))
@@ -62,7 +62,7 @@ class NavBatch:
         self.readings_m = np.full((n, params.ray_angles.size), params.scope_m)
         # The block of cells around each env's position, shared by the readings there and
         # the next move from there.
-        self.block = core.nearby_block(self.position, self.obstacle, params)
+        self.block = core.nearby_block(self.position, self.terrain, params)
         self.ready = np.zeros(n, dtype=bool)
         self.track_trails = track_trails
         self.trails: list[list[tuple[float, float, float]]] = [[] for _ in range(n)]
@@ -88,28 +88,24 @@ class NavBatch:
         for k, i in enumerate(indices):
             if scenarios is not None:
                 sc = scenarios[k]
-                heights = np.asarray(sc.heights)
-                self.heights[i] = heights
-                self._load(int(i), heights, sc.start, sc.goal, sc.heading, sc.speed)
+                self.terrain.set_explicit(int(i), np.asarray(sc.heights))
+                self._load(int(i), sc.start, sc.goal, sc.heading, sc.speed)
             else:
-                # Same draws, in the same order, as sample_task, written in place.
+                # The same draws, in the same order, as sample_task.
                 rng = self.rngs[i]
-                sample_heights(rng, self.params, out=self.heights[i])
+                self.terrain.set_procedural(int(i), draw_key(rng))
                 start, goal, (heading,) = sample_endpoints(rng, self.params)
-                self._load(int(i), self.heights[i], start, goal, heading, 0.0)
+                self._load(int(i), start, goal, heading, 0.0)
         self._refresh_readings(indices)
 
     def _load(
         self,
         i: int,
-        heights: np.ndarray,
         start: tuple[float, float],
         goal: tuple[float, float],
         heading: float,
         speed: float,
     ) -> None:
-        # Compare in the scenario's own precision (float32 grids from sampling are exact).
-        np.greater(heights, self.params.altitude_m, out=self.obstacle[i])
         heading = math.fmod(heading, core.TWO_PI) % core.TWO_PI
         self.start[i] = start
         self.goal[i] = goal
@@ -126,7 +122,7 @@ class NavBatch:
 
     def _refresh_readings(self, indices: np.ndarray) -> None:
         pos, head = self.position[indices], self.heading[indices]
-        block = core.nearby_block(pos, self.obstacle[indices], self.params)
+        block = core.nearby_block(pos, self.terrain, self.params, env=indices)
         self.block.center[indices] = block.center
         self.block.obstacle[indices] = block.obstacle
         self.readings_m[indices] = core.range_readings(pos, head, block, self.params)
@@ -134,7 +130,7 @@ class NavBatch:
     def scenario(self, i: int) -> Scenario:
         """The task env ``i`` is running, as it was at its reset."""
         return Scenario(
-            heights=self.heights[i].astype(np.float64),
+            heights=self.terrain.heights(i),
             start=(float(self.start[i, 0]), float(self.start[i, 1])),
             goal=(float(self.goal[i, 0]), float(self.goal[i, 1])),
             heading=float(self.start_heading[i]),
@@ -158,7 +154,7 @@ class NavBatch:
         p = self.params
         act = np.clip(actions, -1.0, 1.0)
         mv = core.move(self.position, self.heading, self.speed, act, self.block, p)
-        self.block = core.nearby_block(mv.position, self.obstacle, p)
+        self.block = core.nearby_block(mv.position, self.terrain, p)
         readings_m = core.range_readings(mv.position, mv.heading, self.block, p)
         _, dist = core.goal_offset(mv.position, self.goal)
 

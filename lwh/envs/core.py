@@ -15,6 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from lwh.envs.params import NavParams
+from lwh.envs.terrain import Terrain
 
 TWO_PI = 2.0 * np.pi
 
@@ -40,33 +41,39 @@ class Move(NamedTuple):
     crashed: np.ndarray
 
 
-def nearby_block(position: np.ndarray, obstacle_grid: np.ndarray, params: NavParams) -> Block:
+def nearby_block(
+    position: np.ndarray, terrain: Terrain, params: NavParams, env: np.ndarray | None = None
+) -> Block:
     """Gather the (2m x 2m) block of cells around ``position`` (see ``NavParams.block_half``).
 
     Args:
-        position: (N, 2) metres.
-        obstacle_grid: (N, G, G) bool, index ``[i + pad, j + pad]`` for cell i east, j north.
+        position: (n, 2) metres.
+        terrain: the building heights of the envs.
+        env: (n,) which env of ``terrain`` each row is; all of them, in order, by default.
     """
     n_envs = position.shape[0]
     half = params.block_half
     period = params.period_m
     size = params.grid_size
-    # Index of the cell centre at or south-west of the point, then the block around it.
-    base = np.floor(position / period - 0.5).astype(np.int64)  # (N, 2)
-    offsets = np.arange(-half + 1, half + 1, dtype=np.int64)  # (2m,)
-    ci = base[:, 0:1] + offsets  # (N, 2m) cell index east
-    cj = base[:, 1:2] + offsets  # (N, 2m) cell index north
-    gi = ci[:, :, None] + params.pad_cells  # (N, 2m, 1)
-    gj = cj[:, None, :] + params.pad_cells  # (N, 1, 2m)
-    inside = (gi >= 0) & (gi < size) & (gj >= 0) & (gj < size)  # (N, 2m, 2m)
-    flat = np.clip(gi, 0, size - 1) * size + np.clip(gj, 0, size - 1)
-    rows = np.arange(n_envs)[:, None, None] * (size * size)
-    obstacle = obstacle_grid.reshape(-1)[(rows + flat)] & inside
     width = 2 * half
-    cx = np.broadcast_to(((ci + 0.5) * period)[:, :, None], (n_envs, width, width))
-    cy = np.broadcast_to(((cj + 0.5) * period)[:, None, :], (n_envs, width, width))
-    center = np.stack((cx, cy), axis=-1).reshape(n_envs, width * width, 2)
-    return Block(center=center, obstacle=obstacle.reshape(n_envs, width * width))
+    # Index of the cell centre at or south-west of the point, then the block around it.
+    base = np.floor(position * (1.0 / period) - 0.5).astype(np.int64)  # (N, 2)
+    cells = base[:, :, None] + np.arange(1 - half, half + 1)  # (N, 2, 2m): east, north
+    grid = cells + params.pad_cells
+    inside_axis = (grid >= 0) & (grid < size)
+    np.minimum(np.maximum(grid, 0, out=grid), size - 1, out=grid)
+    gi, gj = grid[:, 0, :, None], grid[:, 1, None, :]  # (N, 2m, 1), (N, 1, 2m)
+    env = (np.arange(n_envs) if env is None else np.asarray(env))[:, None, None]
+    obstacle = terrain.obstacle(env, gi, gj)
+    obstacle &= inside_axis[:, 0, :, None] & inside_axis[:, 1, None, :]
+    axis = (cells + 0.5) * period  # (N, 2, 2m)
+    center = np.empty((n_envs, width, width, 2))
+    center[..., 0] = axis[:, 0, :, None]
+    center[..., 1] = axis[:, 1, None, :]
+    return Block(
+        center=center.reshape(n_envs, width * width, 2),
+        obstacle=obstacle.reshape(n_envs, width * width),
+    )
 
 
 def _first_hit(bx: np.ndarray, c2: np.ndarray, limit: float | np.ndarray) -> np.ndarray:
@@ -127,7 +134,10 @@ def range_readings(
         t = np.divide(c2, disc, out=disc)
     t = np.where(hit, np.minimum(t, params.scope_m), params.scope_m)
     # Pairs are grouped by env: reduce each group to its nearest hit.
-    first = np.flatnonzero(np.r_[True, env_idx[1:] != env_idx[:-1]])
+    boundary = np.empty(env_idx.size, dtype=bool)
+    boundary[0] = True
+    np.not_equal(env_idx[1:], env_idx[:-1], out=boundary[1:])
+    first = np.flatnonzero(boundary)
     readings[env_idx[first]] = np.minimum.reduceat(t, first, axis=0)
     return readings
 
@@ -175,7 +185,10 @@ def move(
     t_hit = _first_hit(bx, c2, new_speed[:, None]).min(axis=1)
     crashed = np.isfinite(t_hit)
     travel = np.where(crashed, t_hit, new_speed)
-    new_position = position + travel[:, None] * np.stack((ux, uy), axis=1)
+    new_position = np.empty_like(position)
+    np.multiply(travel, ux, out=new_position[:, 0])
+    np.multiply(travel, uy, out=new_position[:, 1])
+    new_position += position
     return Move(new_position, new_heading, new_speed, crashed)
 
 
@@ -201,18 +214,17 @@ def observe(
     """
     n_basic = params.num_basic_rays
     offset, dist = goal_offset(position, goal)
-    safe = np.where(dist > 0.0, dist, 1.0)
-    # Bearing clockwise from north: sin = east offset / d, cos = north offset / d.
-    sin_goal = np.where(dist > 0.0, offset[:, 0] / safe, 0.0)
-    cos_goal = np.where(dist > 0.0, offset[:, 1] / safe, 1.0)
     obs = np.empty((position.shape[0], params.obs_dim), dtype=np.float32)
-    scaled = readings_m / params.scope_m
-    obs[:, :n_basic] = scaled[:, :n_basic]
+    scale = 1.0 / params.scope_m
+    np.multiply(readings_m[:, :n_basic], scale, out=obs[:, :n_basic], casting="same_kind")
+    np.multiply(readings_m[:, n_basic:], scale, out=obs[:, n_basic + 6 :], casting="same_kind")
     obs[:, n_basic] = 2.0 * (dist / params.distance_scale_m - 0.5)
-    obs[:, n_basic + 1] = sin_goal
-    obs[:, n_basic + 2] = cos_goal
+    # Bearing clockwise from north: sin = east offset / d, cos = north offset / d.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        unit = offset / dist[:, None]
+    unit[dist == 0.0] = (0.0, 1.0)
+    obs[:, n_basic + 1 : n_basic + 3] = unit
     obs[:, n_basic + 3] = np.sin(heading)
     obs[:, n_basic + 4] = np.cos(heading)
-    obs[:, n_basic + 5] = 2.0 * (speed / params.max_speed_mps - 0.5)
-    obs[:, n_basic + 6 :] = scaled[:, n_basic:]
+    obs[:, n_basic + 5] = speed * (2.0 / params.max_speed_mps) - 1.0
     return obs

@@ -50,7 +50,7 @@ def render_frame(batch: NavBatch, i: int, size_px: int = FRAME_PX) -> np.ndarray
     dist2 = (x - (ci + 0.5) * p.period_m) ** 2 + (y - (cj + 0.5) * p.period_m) ** 2
     gi = np.clip(ci + p.pad_cells, 0, p.grid_size - 1)
     gj = np.clip(cj + p.pad_cells, 0, p.grid_size - 1)
-    heights = batch.heights[i][gi, gj]
+    heights = batch.terrain.heights(i)[gi, gj]
     frame = np.empty((size_px, size_px, 3), dtype=np.uint8)
     frame[:] = _BACKGROUND
     building = dist2 <= p.radius_m**2

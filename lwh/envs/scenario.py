@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lwh.envs.params import NavParams
+from lwh.envs.terrain import draw_key, procedural_heights
 
 
 @dataclass(frozen=True)
@@ -99,21 +100,6 @@ def _sample_point(rng: np.random.Generator, params: NavParams) -> tuple[float, f
             return (ci + fx) * period, (cj + fy) * period
 
 
-def sample_heights(
-    rng: np.random.Generator, params: NavParams, out: np.ndarray | None = None
-) -> np.ndarray:
-    """Random building heights for the whole grid, shape (G, G) float32 (exact values)."""
-    size = params.grid_size
-    levels = rng.integers(
-        params.height_level_min, params.height_level_max + 1, size=(size, size), dtype=np.int16
-    )
-    if out is None:
-        out = np.empty((size, size), dtype=np.float32)
-    np.multiply(levels, np.float32(params.height_step_m), out=out, casting="unsafe")
-    out += np.float32(params.height_base_m)
-    return out
-
-
 def sample_endpoints(rng: np.random.Generator, params: NavParams) -> tuple[tuple[float, float], ...]:
     """A start, a goal at least ``min_start_goal_m`` away, and the initial heading."""
     start = _sample_point(rng, params)
@@ -129,6 +115,6 @@ def sample_task(rng: np.random.Generator, params: NavParams) -> Scenario:
 
     The initial heading is uniform on [0, 2 pi) and the speed 0 (see docs/deviations.md).
     """
-    heights = sample_heights(rng, params)
+    heights = procedural_heights(draw_key(rng), params)
     start, goal, (heading,) = sample_endpoints(rng, params)
     return Scenario(heights, start, goal, heading)
