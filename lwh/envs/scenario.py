@@ -69,16 +69,17 @@ def validate_scenario(sc: Scenario, params: NavParams) -> None:
     keep_out = params.radius_m + params.clearance_m
     for name in ("start", "goal"):
         point = np.asarray(getattr(sc, name), dtype=np.float64)
+        shown = tuple(float(v) for v in point.reshape(-1))
         if point.shape != (2,) or not np.all(np.isfinite(point)):
             raise ValueError(f"scenario {name} must be two finite numbers, got {getattr(sc, name)!r}")
         if np.any(point < 0.0) or np.any(point > side):
             raise ValueError(
-                f"scenario {name} {tuple(point)} lies outside the task area [0, {side}] m per axis"
+                f"scenario {name} {shown} lies outside the task area [0, {side}] m per axis"
             )
         gap = _nearest_obstacle_gap(heights, point, params)
         if gap <= keep_out:
             raise ValueError(
-                f"scenario {name} {tuple(point)} lies inside an obstacle: {gap:.3f} m from its "
+                f"scenario {name} {shown} lies inside an obstacle: {gap:.3f} m from its "
                 f"axis, at most radius + clearance = {keep_out} m"
             )
     if not math.isfinite(sc.heading):

@@ -1,0 +1,34 @@
+"""Shared fixtures: small hand-made scenarios."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lwh.envs import Scenario, make_params
+
+
+def empty_heights(params) -> np.ndarray:
+    """A grid with no obstacles at all (every building at 0 m)."""
+    return np.zeros((params.grid_size, params.grid_size))
+
+
+def with_obstacle(params, cells: list[tuple[int, int]], height: float = 200.0) -> np.ndarray:
+    """An empty grid with obstacle buildings in the given task cells (i east, j north)."""
+    heights = empty_heights(params)
+    for i, j in cells:
+        heights[i + params.pad_cells, j + params.pad_cells] = height
+    return heights
+
+
+@pytest.fixture
+def paper():
+    return make_params("paper")
+
+
+@pytest.fixture
+def make_scenario():
+    def _make(heights, start, goal, heading=0.0, speed=0.0):
+        return Scenario(heights, tuple(start), tuple(goal), heading, speed)
+
+    return _make
