@@ -15,7 +15,7 @@ from lwh.envs.params import NavParams
 
 def obstacle_centres(heights: np.ndarray, x: float, y: float, p: NavParams) -> list[tuple[float, float]]:
     """Centres of obstacle cylinders in the 5 x 5 cells around (x, y)."""
-    ci, cj = int(math.floor(x / p.period_m)), int(math.floor(y / p.period_m))
+    ci, cj = math.floor(x / p.period_m), math.floor(y / p.period_m)
     out = []
     for i in range(ci - 2, ci + 3):
         for j in range(cj - 2, cj + 3):

@@ -31,7 +31,9 @@ def test_env_checker_passes(preset):
 def test_registered_ids():
     env = gym.make("lwh/UavNav-v0", preset="gymuav_v1", reward="dense")
     assert env.unwrapped.params.num_cells == 8 and env.unwrapped.batch.reward_name == "dense"
-    vec = gym.make_vec("lwh/UavNav-v0", num_envs=8, vectorization_mode="vector_entry_point", preset="paper_text")
+    vec = gym.make_vec(
+        "lwh/UavNav-v0", num_envs=8, vectorization_mode="vector_entry_point", preset="paper_text"
+    )
     assert isinstance(vec.unwrapped, UavNavVectorEnv) and vec.num_envs == 8
     obs, _ = vec.reset(seed=3)
     assert obs.shape == (8, 22)

@@ -159,7 +159,9 @@ def test_success_wins_over_crash(paper, make_scenario):
 
 
 def test_lost(paper, make_scenario):
-    sc = make_scenario(empty_heights(paper), (100.0, 100.0), (2600.0, 2600.0), heading=1.25 * math.pi, speed=50.0)
+    sc = make_scenario(
+        empty_heights(paper), (100.0, 100.0), (2600.0, 2600.0), heading=1.25 * math.pi, speed=50.0
+    )
     env, _ = reset_env(sc)
     start = np.hypot(2500.0, 2500.0)
     steps_needed = math.ceil((10_000 - start) / 50.0)

@@ -47,7 +47,7 @@ class NavBatch:
         self.reward_name = reward
         self.reward_fn = get_reward_fn(reward, params.scope_m)
         self.num_envs = int(num_envs)
-        n, size = self.num_envs, params.grid_size
+        n = self.num_envs
         self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
         self.terrain = Terrain(n, params)
         self.start = np.zeros((n, 2))
@@ -78,9 +78,7 @@ class NavBatch:
         indices = np.asarray(indices, dtype=np.int64).reshape(-1)
         if scenarios is not None:
             if len(scenarios) != indices.size:
-                raise ValueError(
-                    f"got {len(scenarios)} scenarios for {indices.size} envs; give one per env"
-                )
+                raise ValueError(f"got {len(scenarios)} scenarios for {indices.size} envs; give one per env")
             for sc in scenarios:
                 if not isinstance(sc, Scenario):
                     raise ValueError(f"scenarios must be lwh.envs.Scenario, got {type(sc).__name__}")
@@ -173,7 +171,9 @@ class NavBatch:
         self.goal_distance, self.readings_m = dist, readings_m
         if self.track_trails:
             for i in range(self.num_envs):
-                self.trails[i].append((float(mv.position[i, 0]), float(mv.position[i, 1]), float(mv.speed[i])))
+                self.trails[i].append(
+                    (float(mv.position[i, 0]), float(mv.position[i, 1]), float(mv.speed[i]))
+                )
         info: dict[str, Any] = {
             "position": mv.position.copy(),
             "heading": mv.heading.copy(),

@@ -92,9 +92,7 @@ def _first_hit(bx: np.ndarray, c2: np.ndarray, limit: float | np.ndarray) -> np.
     return np.where(hit, t, np.inf)
 
 
-def range_readings(
-    position: np.ndarray, heading: np.ndarray, block: Block, params: NavParams
-) -> np.ndarray:
+def range_readings(position: np.ndarray, heading: np.ndarray, block: Block, params: NavParams) -> np.ndarray:
     """Distance (metres) to the first obstacle surface along each range finder.
 
     Exact ray-circle intersection against obstacle cylinders of ``radius_m``; a ray that

@@ -117,7 +117,7 @@ class NavParams:
             self.scope_m + self.radius_m,
             self.max_speed_mps + self.radius_m + self.clearance_m,
         )
-        return int(math.floor(reach / self.period_m)) + 1
+        return math.floor(reach / self.period_m) + 1
 
 
 PRESETS: dict[str, NavParams] = {

@@ -7,7 +7,8 @@ gym-uav code's "sparse" coefficients.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 

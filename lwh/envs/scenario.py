@@ -41,10 +41,10 @@ def _nearest_obstacle_gap(heights: np.ndarray, point: np.ndarray, params: NavPar
         for dj in range(-1, 3):
             i, j = base[0] + di, base[1] + dj
             gi, gj = i + pad, j + pad
-            if 0 <= gi < heights.shape[0] and 0 <= gj < heights.shape[1]:
-                if heights[gi, gj] > params.altitude_m:
-                    centre = (np.array([i, j]) + 0.5) * period
-                    best = min(best, float(np.hypot(*(point - centre))))
+            inside = 0 <= gi < heights.shape[0] and 0 <= gj < heights.shape[1]
+            if inside and heights[gi, gj] > params.altitude_m:
+                centre = (np.array([i, j]) + 0.5) * period
+                best = min(best, float(np.hypot(*(point - centre))))
     return best
 
 
@@ -73,9 +73,7 @@ def validate_scenario(sc: Scenario, params: NavParams) -> None:
         if point.shape != (2,) or not np.all(np.isfinite(point)):
             raise ValueError(f"scenario {name} must be two finite numbers, got {getattr(sc, name)!r}")
         if np.any(point < 0.0) or np.any(point > side):
-            raise ValueError(
-                f"scenario {name} {shown} lies outside the task area [0, {side}] m per axis"
-            )
+            raise ValueError(f"scenario {name} {shown} lies outside the task area [0, {side}] m per axis")
         gap = _nearest_obstacle_gap(heights, point, params)
         if gap <= keep_out:
             raise ValueError(
@@ -85,9 +83,7 @@ def validate_scenario(sc: Scenario, params: NavParams) -> None:
     if not math.isfinite(sc.heading):
         raise ValueError(f"scenario heading must be finite, got {sc.heading!r}")
     if not (math.isfinite(sc.speed) and 0.0 <= sc.speed <= params.max_speed_mps):
-        raise ValueError(
-            f"scenario speed must lie in [0, {params.max_speed_mps}] m/s, got {sc.speed!r}"
-        )
+        raise ValueError(f"scenario speed must lie in [0, {params.max_speed_mps}] m/s, got {sc.speed!r}")
 
 
 def _sample_point(rng: np.random.Generator, params: NavParams) -> tuple[float, float]:

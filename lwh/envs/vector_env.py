@@ -134,7 +134,11 @@ class UavNavVectorEnv(VectorEnv):
         if unknown:
             raise ValueError(f"unknown reset option(s) {unknown}; valid: ['reset_mask', 'scenarios']")
         if seed is not None:
-            seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, (int, np.integer)) else list(seed)
+            seeds = (
+                [seed + i for i in range(self.num_envs)]
+                if isinstance(seed, (int, np.integer))
+                else list(seed)
+            )
             if len(seeds) != self.num_envs:
                 raise ValueError(f"got {len(seeds)} seeds for {self.num_envs} envs")
             self.batch.seed(seeds)

@@ -140,7 +140,7 @@ class NaivePrior(RulePrior):
         params: NavParams,
         sigma_h: float = 0.4,
         sigma_is_variance: bool = False,
-        legs: NaiveLegs = NaiveLegs(),  # noqa: B008 - frozen dataclass
+        legs: NaiveLegs = NaiveLegs(),
     ):
         super().__init__(params, sigma_h, sigma_is_variance)
         self.legs = legs
