@@ -48,6 +48,18 @@ def measure(num_envs: int, with_prior: bool, seconds: float, preset: str) -> tup
     return steps / elapsed, episodes / elapsed
 
 
+def cpu_model() -> str:
+    """The processor's model name (Linux), else what platform knows."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def main() -> None:
     """Print the throughput table."""
     parser = argparse.ArgumentParser(description=__doc__)
@@ -56,7 +68,7 @@ def main() -> None:
     parser.add_argument("--preset", default="paper")
     args = parser.parse_args()
     print(
-        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"machine: {cpu_model()}, {os.cpu_count()} cores, "
         f"numpy {np.__version__}, preset {args.preset}"
     )
     print("| num_envs | random actions (steps/s) | resets/s | SenAvo prior (steps/s) | resets/s |")

@@ -235,3 +235,15 @@ def test_dense_reward_terms(paper, make_scenario):
     end_d = np.hypot(*(CENTRE - (0.0, 66.0) - 200.0))
     assert not term
     assert r == pytest.approx((start_d - end_d) + 10.0 * (0.06 - 0.10) - 1.0, abs=1e-6)
+
+
+def test_dense_printed_rewards_distance(paper, make_scenario):
+    heights = with_obstacle(paper, [(5, 5)])
+    sc = make_scenario(heights, CENTRE - (0.0, 86.0), (200.0, 200.0), heading=0.0, speed=20.0)
+    rewards = {}
+    for scheme in ("dense", "dense_printed"):
+        env = UavNavEnv(reward=scheme)
+        env.reset(options={"scenario": sc})
+        rewards[scheme] = env.step(np.array([0.0, 0.0]))[1]
+    # Penalty form: 10 * (0.06 - 0.1); printed form: 10 * max(0.06 - 0.1, 0) = 0.
+    assert rewards["dense_printed"] - rewards["dense"] == pytest.approx(0.4, abs=1e-6)

@@ -170,3 +170,21 @@ def test_prior_success_matches_paper(capsys, name, paper_rate):
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     lo, hi = result["success_ci95"]
     assert lo - 0.03 <= paper_rate <= hi + 0.03
+
+
+def test_naive_released_variant_flies_east_west_first_and_keeps_state():
+    from lwh.priors import NaiveLegs
+
+    prior = NaivePrior(P, legs=NaiveLegs.released())
+    bearing = math.degrees(math.atan2(400, 300))  # goal 400 m east, 300 m north
+    prior(obs_for(goal_bearing_deg=bearing, dist_m=500.0), np.array([True]))
+    assert prior.east_leg[0]
+    # East offset within 50 m: north-south leg, the north-south tolerance shrinks.
+    bearing = math.degrees(math.atan2(30, 300))
+    prior(obs_for(goal_bearing_deg=bearing, dist_m=math.hypot(30, 300)), np.array([False]))
+    assert not prior.east_leg[0] and prior.tol_ns_m[0] == 45.0
+    # No reset at a new episode.
+    prior(obs_for(goal_bearing_deg=bearing, dist_m=math.hypot(30, 300)), np.array([True]))
+    assert prior.tol_ns_m[0] == 45.0
+    with pytest.raises(ValueError, match="first_leg"):
+        NaiveLegs(first_leg="diagonal")

@@ -34,16 +34,18 @@ DENSE_WEIGHTS = (1.0, 10.0, 5.0, 1.0)
 DENSE_SAFE_DISTANCE_M = 10.0
 
 
-def dense_reward(out: StepOutcome, scope_m: float = 100.0) -> np.ndarray:
+def dense_reward(out: StepOutcome, scope_m: float = 100.0, as_printed: bool = False) -> np.ndarray:
     """Appendix E: ``b_d*r_d + b_o*r_o + b_s*r_sp + b_c*r_c``.
 
     ``r_d`` is the progress toward the goal in metres (eq. 36); ``r_o = min(min_i d_i - d_s, 0)``
-    over the 16 normalised readings (the paper prints ``max``, which would reward distance;
-    see docs/deviations.md); ``r_sp`` is eq. 8; ``r_c = -1`` a step.
+    over the 16 normalised readings; ``r_sp`` is eq. 8; ``r_c = -1`` a step. The paper prints
+    ``max(min_i d_i - d_s, 0)``, which rewards distance although the text calls it a penalty;
+    ``as_printed=True`` (scheme ``dense_printed``) uses that form.
     """
     b_d, b_o, b_s, b_c = DENSE_WEIGHTS
     d_s = DENSE_SAFE_DISTANCE_M / scope_m
-    r_o = np.minimum(out.readings.min(axis=1) - d_s, 0.0)
+    gap = out.readings.min(axis=1) - d_s
+    r_o = np.maximum(gap, 0.0) if as_printed else np.minimum(gap, 0.0)
     return b_d * out.progress_m + b_o * r_o + b_s * sparse_reward(out) - b_c
 
 
@@ -56,6 +58,7 @@ def gymuav_sparse_reward(out: StepOutcome) -> np.ndarray:
 REWARD_SCHEMES: dict[str, Callable[..., np.ndarray]] = {
     "sparse": sparse_reward,
     "dense": dense_reward,
+    "dense_printed": dense_reward,
     "gymuav_sparse": gymuav_sparse_reward,
 }
 
@@ -68,6 +71,7 @@ def get_reward_fn(name: str, scope_m: float) -> Callable[[StepOutcome], np.ndarr
     """
     if name not in REWARD_SCHEMES:
         raise ValueError(f"unknown reward scheme {name!r}; valid schemes: {sorted(REWARD_SCHEMES)}")
-    if name == "dense":
-        return lambda out: dense_reward(out, scope_m)
+    if name in ("dense", "dense_printed"):
+        as_printed = name == "dense_printed"
+        return lambda out: dense_reward(out, scope_m, as_printed)
     return REWARD_SCHEMES[name]

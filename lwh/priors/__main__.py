@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from lwh.envs.params import PRESETS, make_params
-from lwh.priors.rules import PRIORS, make_prior
+from lwh.priors.rules import PRIORS, NaiveLegs, make_prior
 from lwh.progress import ProgressLine
 from lwh.rollout import run_episodes
 
@@ -31,6 +31,11 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("--reward", default="sparse")
     ev.add_argument("--mean-action", action="store_true", help="act with the mean, no noise")
     ev.add_argument("--num-envs", type=int, default=256)
+    ev.add_argument(
+        "--naive-released",
+        action="store_true",
+        help="Naive-Pri as in the released code (east-west leg first, no per-episode reset, 3000 m map)",
+    )
     return parser
 
 
@@ -44,7 +49,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--num-envs must be >= 1, got {args.num_envs}")
     try:
         params = make_params(args.preset)
-        prior = make_prior(args.prior, params, args.sigma_h, args.sigma_is_variance)
+        legs = NaiveLegs.released() if args.naive_released else None
+        prior = make_prior(args.prior, params, args.sigma_h, args.sigma_is_variance, legs)
     except ValueError as err:
         parser.error(str(err))
     # The action noise has its own stream, apart from the task streams (seed + i).
@@ -72,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         "sigma_h": args.sigma_h,
         "sigma_is_variance": args.sigma_is_variance,
         "mean_action": args.mean_action,
+        "naive_released": args.naive_released,
         "seed": args.seed,
         **stats.summary(),
         "wall_s": round(time.perf_counter() - t0, 2),

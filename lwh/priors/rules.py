@@ -109,10 +109,36 @@ class SenAvoPrior(RulePrior):
 
 @dataclass(frozen=True)
 class NaiveLegs:
-    """Naive-Pri's leg rule: start tolerance and its shrink per switch, metres."""
+    """Naive-Pri's leg rule and the switches back to the released code's variant.
+
+    Attributes:
+        tolerance_m: start tolerance of each axis, metres.
+        shrink_m: shrink of a tolerance at a switch, metres.
+        first_leg: ``"north_south"`` (the paper's Sec. I order, default) or
+            ``"east_west"`` (the released code's order).
+        reset_each_episode: reset legs and tolerances at every episode start (default);
+            False keeps them across episodes, as the released code does.
+        map_size_m: side of the map used to turn observation index 9 back into metres;
+            None (default) uses the simulator's own ``period * num_cells``; the released
+            code assumes 3000.
+    """
 
     tolerance_m: float = 50.0
     shrink_m: float = 5.0
+    first_leg: str = "north_south"
+    reset_each_episode: bool = True
+    map_size_m: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.first_leg not in ("north_south", "east_west"):
+            raise ValueError(f"first_leg must be 'north_south' or 'east_west', got {self.first_leg!r}")
+        if self.map_size_m is not None and not self.map_size_m > 0:
+            raise ValueError(f"map_size_m must be positive or None, got {self.map_size_m!r}")
+
+    @classmethod
+    def released(cls) -> NaiveLegs:
+        """The released LwH code's variant."""
+        return cls(first_leg="east_west", reset_each_episode=False, map_size_m=3000.0)
 
 
 class NaivePrior(RulePrior):
@@ -131,6 +157,7 @@ class NaivePrior(RulePrior):
        the east-west leg shrinks tol_ns by 5 m.
 
     Inside the box the route zig-zags with shrinking tolerances until it meets the goal.
+    With ``legs.first_leg="east_west"`` the two axes swap roles (the released code).
     """
 
     name = "naive"
@@ -151,26 +178,39 @@ class NaivePrior(RulePrior):
     def target_bearing(self, obs: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
         """Due north/south or due east/west, by the leg rule above."""
         n = obs.shape[0]
+        legs = self.legs
         if self.east_leg.shape != (n,):
             self.east_leg = np.zeros(n, dtype=bool)
             self.tol_ns_m = np.zeros(n)
             self.tol_ew_m = np.zeros(n)
             episode_start = np.ones(n, dtype=bool)
-        self.east_leg[episode_start] = False
-        self.tol_ns_m[episode_start] = self.legs.tolerance_m
-        self.tol_ew_m[episode_start] = self.legs.tolerance_m
+        elif not legs.reset_each_episode:
+            episode_start = np.zeros(n, dtype=bool)
+        first_is_ns = legs.first_leg == "north_south"
+        self.east_leg[episode_start] = not first_is_ns
+        self.tol_ns_m[episode_start] = legs.tolerance_m
+        self.tol_ew_m[episode_start] = legs.tolerance_m
 
         n_basic = self.params.num_basic_rays
-        dist = (obs[:, n_basic] / 2.0 + 0.5) * self.params.distance_scale_m
+        scale = self.params.distance_scale_m
+        if legs.map_size_m is not None:
+            scale = math.sqrt(2.0) * legs.map_size_m
+        dist = (obs[:, n_basic] / 2.0 + 0.5) * scale
         east = dist * obs[:, n_basic + 1]
         north = dist * obs[:, n_basic + 2]
-        far_ns = np.abs(north) > self.tol_ns_m
-        far_ew = np.abs(east) > self.tol_ew_m
-        to_east_leg = ~far_ns & far_ew
-        in_box = ~far_ns & ~far_ew
-        self.tol_ew_m -= np.where(to_east_leg & ~self.east_leg, self.legs.shrink_m, 0.0)
-        self.tol_ns_m -= np.where(in_box & self.east_leg, self.legs.shrink_m, 0.0)
-        self.east_leg = to_east_leg
+        if first_is_ns:
+            first_off, second_off = north, east
+            tol_first, tol_second, on_second = self.tol_ns_m, self.tol_ew_m, self.east_leg
+        else:
+            first_off, second_off = east, north
+            tol_first, tol_second, on_second = self.tol_ew_m, self.tol_ns_m, ~self.east_leg
+        far_first = np.abs(first_off) > tol_first
+        far_second = np.abs(second_off) > tol_second
+        to_second = ~far_first & far_second
+        in_box = ~far_first & ~far_second
+        tol_second -= np.where(to_second & ~on_second, legs.shrink_m, 0.0)
+        tol_first -= np.where(in_box & on_second, legs.shrink_m, 0.0)
+        self.east_leg = to_second if first_is_ns else ~to_second
 
         north_south = np.where(north >= 0.0, 0.0, np.pi)
         east_west = np.where(east >= 0.0, 0.5 * np.pi, 1.5 * np.pi)
@@ -181,7 +221,11 @@ PRIORS: dict[str, type[RulePrior]] = {"senavo": SenAvoPrior, "naive": NaivePrior
 
 
 def make_prior(
-    name: str, params: NavParams, sigma_h: float = 0.4, sigma_is_variance: bool = False
+    name: str,
+    params: NavParams,
+    sigma_h: float = 0.4,
+    sigma_is_variance: bool = False,
+    naive_legs: NaiveLegs | None = None,
 ) -> RulePrior:
     """The prior called ``name`` (``senavo`` or ``naive``).
 
@@ -190,4 +234,6 @@ def make_prior(
     """
     if name not in PRIORS:
         raise ValueError(f"unknown prior {name!r}; valid priors: {sorted(PRIORS)}")
+    if name == "naive":
+        return NaivePrior(params, sigma_h, sigma_is_variance, naive_legs or NaiveLegs())
     return PRIORS[name](params, sigma_h, sigma_is_variance)
