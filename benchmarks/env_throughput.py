@@ -67,10 +67,7 @@ def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[1, 16, 256, 4096])
     parser.add_argument("--preset", default="paper")
     args = parser.parse_args()
-    print(
-        f"machine: {cpu_model()}, {os.cpu_count()} cores, "
-        f"numpy {np.__version__}, preset {args.preset}"
-    )
+    print(f"machine: {cpu_model()}, {os.cpu_count()} cores, numpy {np.__version__}, preset {args.preset}")
     print("| num_envs | random actions (steps/s) | resets/s | SenAvo prior (steps/s) | resets/s |")
     print("|---:|---:|---:|---:|---:|")
     for n in args.sizes:

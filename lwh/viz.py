@@ -7,16 +7,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.collections import LineCollection, PatchCollection
+from matplotlib.patches import Circle
 
-matplotlib.use("Agg", force=False)
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.collections import LineCollection, PatchCollection  # noqa: E402
-from matplotlib.patches import Circle  # noqa: E402
-
-from lwh.envs.params import NavParams  # noqa: E402
-from lwh.envs.scenario import Scenario  # noqa: E402
+from lwh.envs.params import NavParams
+from lwh.envs.scenario import Scenario
 
 
 def _cells(params: NavParams, margin: int) -> tuple[np.ndarray, np.ndarray]:
