@@ -135,6 +135,45 @@ class NavBatch:
             speed=float(self.start_speed[i]),
         )
 
+    # ---------------------------------------------------------------- checkpointing
+    _ARRAYS = (
+        "start",
+        "goal",
+        "position",
+        "heading",
+        "speed",
+        "start_heading",
+        "start_speed",
+        "goal_distance",
+        "steps",
+        "readings_m",
+        "ready",
+    )
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue exactly: arrays, task keys, generator states.
+
+        Envs running placed scenarios are not supported (their grids are not saved).
+        """
+        if self.terrain.explicit.any():
+            raise ValueError("cannot checkpoint envs that run placed scenarios")
+        state = {k: getattr(self, k).copy() for k in self._ARRAYS}
+        state["terrain_key"] = self.terrain.key.copy()
+        state["rngs"] = [rng.bit_generator.state for rng in self.rngs]
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` saved."""
+        if len(state["rngs"]) != self.num_envs:
+            raise ValueError(f"checkpoint holds {len(state['rngs'])} envs, this batch has {self.num_envs}")
+        for k in self._ARRAYS:
+            setattr(self, k, np.array(state[k]))
+        self.terrain.key[:] = state["terrain_key"]
+        self.terrain.explicit[:] = False
+        for rng, rs in zip(self.rngs, state["rngs"], strict=True):
+            rng.bit_generator.state = rs
+        self.block = core.nearby_block(self.position, self.terrain, self.params)
+
     # ------------------------------------------------------------------------ step
     def observation(self, indices: np.ndarray | slice = slice(None)) -> np.ndarray:
         """Current observations of ``indices``, (n, obs_dim) float32."""
@@ -150,7 +189,7 @@ class NavBatch:
     def step(self, actions: np.ndarray) -> StepResult:
         """Advance every env by one step (the caller checks ``actions``)."""
         p = self.params
-        act = np.clip(actions, -1.0, 1.0)
+        act = np.minimum(np.maximum(actions, -1.0), 1.0)  # np.clip costs ~20 us a call
         mv = core.move(self.position, self.heading, self.speed, act, self.block, p)
         self.block = core.nearby_block(mv.position, self.terrain, p)
         readings_m = core.range_readings(mv.position, mv.heading, self.block, p)

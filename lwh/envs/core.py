@@ -86,9 +86,11 @@ def _first_hit(bx: np.ndarray, c2: np.ndarray, limit: float | np.ndarray) -> np.
     """
     disc = bx * bx - c2
     root = np.sqrt(np.maximum(disc, 0.0))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(c2 <= 0.0, 0.0, c2 / (bx + root))
-    hit = (c2 <= 0.0) | ((disc >= 0.0) & (bx > 0.0) & (t <= limit))
+    denom = bx + root
+    t = np.divide(c2, denom, out=np.full(np.broadcast(c2, denom).shape, np.inf), where=denom > 0.0)
+    inside = c2 <= 0.0
+    t = np.where(inside, 0.0, t)
+    hit = inside | ((disc >= 0.0) & (bx > 0.0) & (t <= limit))
     return np.where(hit, t, np.inf)
 
 
@@ -128,9 +130,8 @@ def range_readings(position: np.ndarray, heading: np.ndarray, block: Block, para
     np.maximum(disc, 0.0, out=disc)
     np.sqrt(disc, out=disc)
     disc += bx
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.divide(c2, disc, out=disc)
-    t = np.where(hit, np.minimum(t, params.scope_m), params.scope_m)
+    t = np.divide(c2, disc, out=np.full(disc.shape, params.scope_m), where=hit)
+    np.minimum(t, params.scope_m, out=t)
     # Pairs are grouped by env: reduce each group to its nearest hit.
     boundary = np.empty(env_idx.size, dtype=bool)
     boundary[0] = True
@@ -218,9 +219,9 @@ def observe(
     np.multiply(readings_m[:, n_basic:], scale, out=obs[:, n_basic + 6 :], casting="same_kind")
     obs[:, n_basic] = 2.0 * (dist / params.distance_scale_m - 0.5)
     # Bearing clockwise from north: sin = east offset / d, cos = north offset / d.
-    with np.errstate(divide="ignore", invalid="ignore"):
-        unit = offset / dist[:, None]
-    unit[dist == 0.0] = (0.0, 1.0)
+    at_goal = dist == 0.0
+    unit = offset / np.where(at_goal, 1.0, dist)[:, None]
+    unit[at_goal] = (0.0, 1.0)
     obs[:, n_basic + 1 : n_basic + 3] = unit
     obs[:, n_basic + 3] = np.sin(heading)
     obs[:, n_basic + 4] = np.cos(heading)

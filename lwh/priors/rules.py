@@ -92,7 +92,7 @@ class RulePrior:
         turn_right = np.argmin(basic, axis=1) <= (n_basic - 1) // 2
         steer = np.where(near, np.where(turn_right, AVOID_STEER, -AVOID_STEER), steer)
         speed = (obs[:, n_basic + 5] / 2.0 + 0.5) * self.params.max_speed_mps
-        throttle = np.clip(PRIOR_SPEED_MPS - speed, -THROTTLE_LIMIT, THROTTLE_LIMIT)
+        throttle = np.minimum(np.maximum(PRIOR_SPEED_MPS - speed, -THROTTLE_LIMIT), THROTTLE_LIMIT)
         mean = np.stack((steer, throttle), axis=1)
         return mean, np.full_like(mean, self.std)
 

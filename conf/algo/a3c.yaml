@@ -1,0 +1,8 @@
+# A3C: the same learner with no prior (pi_b = pi_theta).
+defaults:
+  - lwh
+  - override /prior: none
+  - _self_
+
+name: a3c
+use_prior: false

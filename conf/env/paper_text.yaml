@@ -1,0 +1,3 @@
+preset: paper_text
+# Any lwh.envs.NavParams field, e.g. overrides: {scope_m: 150.0}
+overrides: {}

@@ -1,0 +1,2 @@
+name: senavo
+sigma_is_variance: false
