@@ -1,8 +1,8 @@
 # lwh: one training run. Defaults are the paper's Table II (SPEC section 4).
 defaults:
   - base_config
+  - prior: senavo   # before algo: algo=a3c overrides it with prior=none
   - algo: lwh
-  - prior: senavo
   - reward: sparse
   - env: paper
   - tracking: mlflow

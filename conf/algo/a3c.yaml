@@ -1,7 +1,7 @@
 # A3C: the same learner with no prior (pi_b = pi_theta).
 defaults:
   - lwh
-  - override /prior: none
+  - override /prior@_global_.prior: none
   - _self_
 
 name: a3c
