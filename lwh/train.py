@@ -125,6 +125,12 @@ def train(
         ckpt_state = load_checkpoint(run_dir / "checkpoints" / "last.pt")
         _check_resumable(ckpt_state["config"], flat)
 
+    if ckpt_state is not None and ckpt_state.get("finished"):
+        done = ckpt_state["runner"]["global_steps"]
+        if done >= s.total_steps:
+            raise ConfigError(
+                f"the run in {run_dir} already finished at {done} steps; raise train.total_steps to continue it"
+            )
     torch.set_num_threads(s.torch_threads)
     # numpy's BLAS (acting, evaluation) on tiny matrices: threads only contend.
     threadpool_limits(1, user_api="blas")
@@ -162,9 +168,11 @@ def _train_loop(
     params = s.params
     ckpt_dir = run_dir / "checkpoints"
     next_log, next_eval, next_ckpt = 0, 0, s.checkpoint_every
+    losses: list[dict[str, float]] = []
     if ckpt_state is not None:
         runner.load_state_dict(ckpt_state["runner"])
         next_log, next_eval, next_ckpt = ckpt_state["next"]
+        losses = ckpt_state["pending_losses"]
         log.info("resumed from step %d", runner.global_steps)
     else:
         tracker.log_params(flat)
@@ -174,7 +182,6 @@ def _train_loop(
 
     progress = ProgressLine(f"{s.algo_name}/{s.prior} seed {s.seed}", total=s.total_steps)
     last_eval = ""
-    losses: list[dict[str, float]] = []
     t_window, steps_window = time.perf_counter(), runner.global_steps
     eval_seconds = 0.0
     while runner.global_steps < s.total_steps:
@@ -204,6 +211,7 @@ def _train_loop(
                 {
                     "runner": runner.state_dict(),
                     "next": (next_log, next_eval, next_ckpt + s.checkpoint_every),
+                    "pending_losses": losses,
                     "config": flat,
                     "run_id": tracker.run_id,
                 },
@@ -223,8 +231,10 @@ def _train_loop(
         {
             "runner": runner.state_dict(),
             "next": (next_log, next_eval, next_ckpt),
+            "pending_losses": [],
             "config": flat,
             "run_id": tracker.run_id,
+            "finished": True,
         },
         ckpt_dir,
     )

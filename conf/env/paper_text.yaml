@@ -1,3 +1,3 @@
 preset: paper_text
-# Any lwh.envs.NavParams field, e.g. overrides: {scope_m: 150.0}
+# Any lwh.envs.NavParams field, e.g. +env.overrides.scope_m=150
 overrides: {}

@@ -178,7 +178,7 @@ class SyncRunner:
             "obs": self.obs.copy(),
             "episode_start": self.episode_start.copy(),
             "env": self.env.batch.state_dict(),
-            "window_running": self.window.running.copy(),
+            "window": (self.window.running.copy(), list(self.window.returns), list(self.window.successes)),
         }
         if isinstance(self.prior, NaivePrior):
             state["naive"] = (
@@ -198,7 +198,12 @@ class SyncRunner:
         self.obs = np.array(state["obs"])
         self.episode_start = np.array(state["episode_start"])
         self.env.batch.load_state_dict(state["env"])
-        self.window.running = np.array(state["window_running"])
+        running, returns, successes = state["window"]
+        self.window.running, self.window.returns, self.window.successes = (
+            np.array(running),
+            returns,
+            successes,
+        )
         if "naive" in state and isinstance(self.prior, NaivePrior):
             east, ns, ew = state["naive"]
             self.prior.east_leg, self.prior.tol_ns_m, self.prior.tol_ew_m = east.copy(), ns.copy(), ew.copy()

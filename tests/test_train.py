@@ -1,0 +1,194 @@
+"""Config composition, validation, and tiny end-to-end runs of ``train``."""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from mlflow.tracking import MlflowClient
+
+from lwh.config import ConfigError, register_configs, validate
+from lwh.train import train
+
+CONF = str(Path(__file__).resolve().parents[1] / "conf")
+TINY = [
+    "train.total_steps=3200",
+    "train.log_every=640",
+    "train.checkpoint_every=1600",
+    "eval.every=1600",
+    "eval.episodes=4",
+    "eval.trajectories=2",
+    "+env.overrides.max_steps=60",
+]
+
+register_configs()
+
+
+def make_cfg(*overrides: str):
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+@pytest.mark.parametrize(
+    ("algo", "prior", "reward", "env", "tracking"),
+    [
+        (a, p, r, e, t)
+        for a, p, r, e, t in itertools.product(
+            ["lwh", "a3c"],
+            ["senavo", "naive", None],
+            ["sparse", "dense", "dense_printed", "gymuav_sparse"],
+            ["paper", "paper_text", "gymuav_v1"],
+            ["mlflow", "none"],
+        )
+        if (a == "a3c") == (p is None)
+    ],
+)
+def test_every_config_group_composes_and_validates(algo, prior, reward, env, tracking):
+    overrides = [f"algo={algo}", f"reward={reward}", f"env={env}", f"tracking={tracking}"]
+    if prior:
+        overrides.append(f"prior={prior}")
+    s = validate(make_cfg(*overrides))
+    assert s.algo_name == algo and s.reward == reward and s.env_preset == env
+    assert s.prior == (prior or "none") and s.learner.use_prior == (algo == "lwh")
+
+
+def test_defaults_are_table_ii():
+    s = validate(make_cfg())
+    L = s.learner
+    assert (L.lr, L.t_max, L.gamma, L.gae_lambda, L.beta, L.sigma_h) == (1e-4, 20, 0.99, 1.0, 5e-5, 0.4)
+    assert (s.total_steps, s.num_envs, s.eval_episodes) == (14_000_000, 16, 100)
+    assert L.amsgrad and L.entropy_coef == 0.01 and L.decay_clock == "worker"
+
+
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        (["sigma_h=-0.1"], r"sigma_h=-0.1 must be > 0"),
+        (["beta=-1e-5"], r"beta=-1e-05 must be >= 0"),
+        (["algo=a3c", "prior=naive"], "learns without a prior"),
+        (["algo.minibatches=0"], "algo.minibatches=0 must be >= 1"),
+        (["algo.decay_clock=wall"], r"decay_clock='wall'"),
+        (["+env.overrides.radius=3"], r"unknown simulator parameter\(s\) \['radius'\]"),
+        (["algo.runner=threads"], r"algo.runner='threads' is not allowed; choose one of \['async', 'sync'\]"),
+    ],
+)
+def test_bad_values_name_the_key(overrides, match):
+    with pytest.raises(ConfigError, match=match):
+        validate(make_cfg(*overrides))
+
+
+def test_tiny_run_without_tracking(tmp_path):
+    result = train(make_cfg(*TINY, "tracking=none"), run_dir=tmp_path / "run", launch_dir=tmp_path)
+    assert set(result) == {"eval/success_rate", "eval/crash_rate", "eval/return", "eval/episode_length"}
+    run = tmp_path / "run"
+    for name in (
+        "config.yaml",
+        "result.json",
+        "checkpoints/last.pt",
+        "final_trajectories.npz",
+        "trajectory_0.png",
+    ):
+        assert (run / name).is_file(), name
+    assert not (tmp_path / "mlflow.db").exists()
+
+
+def test_same_seed_same_metrics(tmp_path):
+    a = train(make_cfg(*TINY, "tracking=none", "seed=3"), run_dir=tmp_path / "a", launch_dir=tmp_path)
+    b = train(make_cfg(*TINY, "tracking=none", "seed=3"), run_dir=tmp_path / "b", launch_dir=tmp_path)
+    assert a == b
+    sa = torch.load(tmp_path / "a/checkpoints/last.pt", weights_only=False)["runner"]["model"]
+    sb = torch.load(tmp_path / "b/checkpoints/last.pt", weights_only=False)["runner"]["model"]
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    c = train(make_cfg(*TINY, "tracking=none", "seed=4"), run_dir=tmp_path / "c", launch_dir=tmp_path)
+    sc = torch.load(tmp_path / "c/checkpoints/last.pt", weights_only=False)["runner"]["model"]
+    assert not all(torch.equal(sa[k], sc[k]) for k in sa) or a != c
+
+
+def _client(tmp_path):
+    return MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+
+
+def test_mlflow_run_content(tmp_path, monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    train(
+        make_cfg(*TINY, "prior=naive", "sigma_h=0.3"),
+        run_dir=tmp_path / "run",
+        launch_dir=tmp_path,
+        overrides=["prior=naive", "sigma_h=0.3"],
+    )
+    client = _client(tmp_path)
+    (run,) = client.search_runs([client.get_experiment_by_name("lwh").experiment_id])
+    assert run.info.status == "FINISHED"
+    p = run.data.params
+    assert (p["algo"], p["prior"], p["sigma_h"], p["beta"], p["seed"], p["reward"], p["env"]) == (
+        "lwh",
+        "naive",
+        "0.3",
+        "5e-05",
+        "0",
+        "sparse",
+        "paper",
+    )
+    assert p["algo.lr"] == "0.0001" and p["train.total_steps"] == "3200"
+    tags = run.data.tags
+    assert tags["hydra.overrides"] == "prior=naive sigma_h=0.3"
+    assert len(tags["git.commit"]) in (7, 40) or tags["git.commit"] == "unknown"
+    assert tags["git.dirty"] in ("true", "false", "unknown")
+    expected = {
+        "eval/success_rate",
+        "eval/crash_rate",
+        "eval/return",
+        "eval/episode_length",
+        "train/episode_return",
+        "train/success_rate",
+        "train/prior_std",
+        "train/fps",
+        "loss/policy",
+        "loss/value",
+        "loss/entropy",
+    }
+    assert expected <= set(run.data.metrics)
+    steps = [m.step for m in client.get_metric_history(run.info.run_id, "eval/success_rate")]
+    assert steps == [0, 1600, 3200]
+    arts = {a.path for a in client.list_artifacts(run.info.run_id)}
+    assert {"config.yaml", "checkpoints", "evaluation"} <= arts
+    evals = {a.path for a in client.list_artifacts(run.info.run_id, "evaluation")}
+    assert "evaluation/final_trajectories.npz" in evals and "evaluation/trajectory_0.png" in evals
+
+
+@pytest.mark.parametrize(
+    ("error", "status"), [(RuntimeError("boom"), "FAILED"), (KeyboardInterrupt(), "KILLED")]
+)
+def test_failed_or_interrupted_runs_are_not_left_running(tmp_path, monkeypatch, error, status):
+    from lwh.algos.sync_runner import SyncRunner
+
+    calls = {"n": 0}
+    original = SyncRunner.iterate
+
+    def flaky(self):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise error
+        return original(self)
+
+    monkeypatch.setattr(SyncRunner, "iterate", flaky)
+    with pytest.raises(type(error)):
+        train(make_cfg(*TINY), run_dir=tmp_path / "run", launch_dir=tmp_path)
+    client = _client(tmp_path)
+    (run,) = client.search_runs([client.get_experiment_by_name("lwh").experiment_id])
+    assert run.info.status == status
+
+
+def test_finished_run_is_not_resumed_twice(tmp_path):
+    cfg = make_cfg(*TINY, "tracking=none")
+    train(cfg, run_dir=tmp_path / "run", launch_dir=tmp_path)
+    with pytest.raises(ConfigError, match="already finished"):
+        train(make_cfg(*TINY, "tracking=none", f"train.resume_from={tmp_path / 'run'}"), launch_dir=tmp_path)
+    with pytest.raises(ConfigError, match="config differs"):
+        train(
+            make_cfg(*TINY, "tracking=none", "seed=9", f"train.resume_from={tmp_path / 'run'}"),
+            launch_dir=tmp_path,
+        )
