@@ -129,7 +129,8 @@ def train(
         done = ckpt_state["runner"]["global_steps"]
         if done >= s.total_steps:
             raise ConfigError(
-                f"the run in {run_dir} already finished at {done} steps; raise train.total_steps to continue it"
+                f"the run in {run_dir} already finished at {done} steps; "
+                "raise train.total_steps to continue it"
             )
     torch.set_num_threads(s.torch_threads)
     # numpy's BLAS (acting, evaluation) on tiny matrices: threads only contend.
@@ -144,14 +145,17 @@ def train(
     tracker = make_tracker(s, launch_dir, run_name, tags, resume_id)
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
     status = "FAILED"
+    runner = make_runner(s)
     try:
-        result = _train_loop(s, cfg, flat, run_dir, tracker, ckpt_state)
+        result = _train_loop(s, cfg, flat, run_dir, tracker, ckpt_state, runner)
         status = "FINISHED"
         return result
     except KeyboardInterrupt:
         status = "KILLED"
         raise
     finally:
+        if hasattr(runner, "close"):
+            runner.close()
         tracker.close(status)
         signal.signal(signal.SIGTERM, previous)
 
@@ -163,8 +167,8 @@ def _train_loop(
     run_dir: Path,
     tracker: Tracker,
     ckpt_state: dict[str, Any] | None,
+    runner: SyncRunner,
 ) -> dict[str, float]:
-    runner = make_runner(s)
     params = s.params
     ckpt_dir = run_dir / "checkpoints"
     next_log, next_eval, next_ckpt = 0, 0, s.checkpoint_every
@@ -181,6 +185,9 @@ def _train_loop(
         tracker.log_artifact(run_dir / "config.yaml")
 
     progress = ProgressLine(f"{s.algo_name}/{s.prior} seed {s.seed}", total=s.total_steps)
+    timed = _TimedTracker(tracker)
+    tracker = timed
+    t_start = time.perf_counter()
     last_eval = ""
     t_window, steps_window = time.perf_counter(), runner.global_steps
     eval_seconds = 0.0
@@ -240,9 +247,41 @@ def _train_loop(
     )
     tracker.log_artifact(ckpt_dir / "last.pt", "checkpoints")
     _save_final_artifacts(stats, params, s, run_dir, tracker)
-    (run_dir / "result.json").write_text(json.dumps({**final, "steps": runner.global_steps}, indent=2))
-    log.info("final %s (evaluation took %.1f s)", json.dumps(final), eval_seconds)
+    wall = time.perf_counter() - t_start
+    timing = {
+        "wall_s": round(wall, 2),
+        "eval_s": round(eval_seconds, 2),
+        "tracking_s": round(timed.seconds, 2),
+        "steps": runner.global_steps,
+    }
+    (run_dir / "result.json").write_text(json.dumps({**final, **timing}, indent=2))
+    log.info(
+        "final %s; wall %.0f s, evaluation %.1f s (%.1f%%), tracking %.1f s (%.1f%%)",
+        json.dumps(final), wall, eval_seconds, 100 * eval_seconds / wall, timed.seconds, 100 * timed.seconds / wall,
+    )  # fmt: skip
     return final
+
+
+class _TimedTracker:
+    """Wraps a tracker and adds up the time spent in it (reported in result.json)."""
+
+    def __init__(self, inner: Tracker):
+        self.inner, self.seconds = inner, 0.0
+        self.run_id = inner.run_id
+
+    def __getattr__(self, name: str) -> Any:
+        attr = getattr(self.inner, name)
+        if not callable(attr):
+            return attr
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return attr(*args, **kwargs)
+            finally:
+                self.seconds += time.perf_counter() - t0
+
+        return timed
 
 
 def _save_final_artifacts(

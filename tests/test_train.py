@@ -192,3 +192,16 @@ def test_finished_run_is_not_resumed_twice(tmp_path):
             make_cfg(*TINY, "tracking=none", "seed=9", f"train.resume_from={tmp_path / 'run'}"),
             launch_dir=tmp_path,
         )
+
+
+def test_async_runner_trains_and_checkpoints(tmp_path):
+    cfg = make_cfg(
+        "algo.runner=async", "train.num_envs=2", "train.total_steps=600", "train.log_every=200",
+        "train.checkpoint_every=400", "eval.every=400", "eval.episodes=2", "eval.trajectories=0",
+        "+env.overrides.max_steps=50", "tracking=none",
+    )  # fmt: skip
+    result = train(cfg, run_dir=tmp_path / "run", launch_dir=tmp_path)
+    assert 0.0 <= result["eval/success_rate"] <= 1.0
+    state = torch.load(tmp_path / "run/checkpoints/last.pt", weights_only=False)["runner"]
+    assert state["global_steps"] >= 600
+    assert float(state["optimizer"]["state"][0]["step"]) > 0  # the shared Adam stepped
