@@ -257,8 +257,13 @@ def _train_loop(
     (run_dir / "result.json").write_text(json.dumps({**final, **timing}, indent=2))
     log.info(
         "final %s; wall %.0f s, evaluation %.1f s (%.1f%%), tracking %.1f s (%.1f%%)",
-        json.dumps(final), wall, eval_seconds, 100 * eval_seconds / wall, timed.seconds, 100 * timed.seconds / wall,
-    )  # fmt: skip
+        json.dumps(final),
+        wall,
+        eval_seconds,
+        100 * eval_seconds / wall,
+        timed.seconds,
+        100 * timed.seconds / wall,
+    )
     return final
 
 
