@@ -34,7 +34,7 @@ format: setup
 	$(VENV)/bin/ruff check --fix .
 
 demo: setup
-	$(PY) -m lwh.priors evaluate --prior naive --episodes 200 --seed 0 --sigma-h 0.4
+	$(PY) run.py algo=lwh prior=naive train.total_steps=300000 eval.every=100000
 
 bench: setup
 	$(PY) benchmarks/env_throughput.py

@@ -6,6 +6,9 @@ import os
 import sys
 from pathlib import Path
 
+# The paper presets (+experiment=...) are found wherever run.py is started from.
+os.environ.setdefault("LWH_EXPERIMENTS", str(Path(__file__).resolve().parent / "experiments"))
+
 # Small matrices: a multi-threaded BLAS only spins against the simulator and other runs.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")

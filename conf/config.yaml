@@ -27,6 +27,9 @@ eval:
   trajectories: 8         # final-evaluation episodes kept as an artifact and plotted
 
 hydra:
+  # Paper presets: +experiment=<name> (experiments/experiment/*.yaml).
+  searchpath:
+    - file://${oc.env:LWH_EXPERIMENTS,experiments}
   run:
     dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}-${algo.name}-${prior.name}-s${seed}
   sweep:

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from lwh.envs import Scenario, make_params
+
+os.environ.setdefault("LWH_EXPERIMENTS", str(Path(__file__).resolve().parents[1] / "experiments"))
 
 
 def empty_heights(params) -> np.ndarray:

@@ -205,3 +205,12 @@ def test_async_runner_trains_and_checkpoints(tmp_path):
     state = torch.load(tmp_path / "run/checkpoints/last.pt", weights_only=False)["runner"]
     assert state["global_steps"] >= 600
     assert float(state["optimizer"]["state"][0]["step"]) > 0  # the shared Adam stepped
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in (Path(CONF).parent / "experiments" / "experiment").glob("*.yaml")))
+def test_every_experiment_preset_composes_and_runs_tiny(tmp_path, name):
+    cfg = make_cfg(f"+experiment={name}", *TINY, "train.total_steps=640", "eval.every=640", "tracking=none")
+    s = validate(cfg)
+    assert s.experiment == name
+    result = train(cfg, run_dir=tmp_path / "run", launch_dir=tmp_path)
+    assert "eval/success_rate" in result
