@@ -26,7 +26,9 @@ def load(client: MlflowClient, experiment: str) -> list[dict]:
         raise SystemExit(f"no MLflow experiment named {experiment!r}")
     rows = []
     for run in client.search_runs([exp.experiment_id], filter_string="attributes.status = 'FINISHED'"):
-        history = sorted(client.get_metric_history(run.info.run_id, "eval/success_rate"), key=lambda m: m.step)
+        history = sorted(
+            client.get_metric_history(run.info.run_id, "eval/success_rate"), key=lambda m: m.step
+        )
         p = run.data.params
         rows.append(
             {
@@ -67,7 +69,8 @@ def compute(rows: list[dict]) -> dict[tuple[str, str], dict]:
 def table(results: dict[tuple[str, str], dict]) -> str:
     """A markdown table of final success rates beside the paper's Table I."""
     lines = [
-        "| algorithm | prior | seeds | final success, mean | per seed | best during training (mean) | paper | wall time per run |",
+        "| algorithm | prior | seeds | final success, mean | per seed | best during training (mean) "
+        "| paper | wall time per run |",
         "|---|---|---|---:|---|---:|---:|---:|",
     ]
     for (algo, prior), r in results.items():
@@ -75,7 +78,8 @@ def table(results: dict[tuple[str, str], dict]) -> str:
         per_seed = ", ".join(f"{v:.2f}" for v in r["final"])
         lines.append(
             f"| {algo} | {prior} | {len(r['seeds'])} | {r['final'].mean():.3f} | {per_seed} | "
-            f"{r['best'].mean():.3f} | {'' if paper is None else f'{paper:.2f}'} | {r['wall_s'].mean() / 60:.1f} min |"
+            f"{r['best'].mean():.3f} | {'' if paper is None else f'{paper:.2f}'} "
+            f"| {r['wall_s'].mean() / 60:.1f} min |"
         )
     return "\n".join(lines)
 
@@ -83,7 +87,9 @@ def table(results: dict[tuple[str, str], dict]) -> str:
 def plot(results: dict[tuple[str, str], dict]) -> tuple[plt.Figure, np.ndarray]:
     """Fig. 4: success vs env steps, one panel per prior (A3C, prior-free, in both)."""
     priors = sorted({p for (_, p) in results if p != "none"}) or ["none"]
-    fig, axes = plt.subplots(1, len(priors), figsize=(5.5 * len(priors), 4), squeeze=False, constrained_layout=True)
+    fig, axes = plt.subplots(
+        1, len(priors), figsize=(5.5 * len(priors), 4), squeeze=False, constrained_layout=True
+    )
     for ax, prior in zip(axes[0], priors, strict=True):
         for (algo, p), r in results.items():
             if p not in (prior, "none"):

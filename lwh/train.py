@@ -8,7 +8,7 @@ import signal
 import subprocess
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -26,6 +26,9 @@ from lwh.progress import ProgressLine
 from lwh.rollout import EpisodeStats
 from lwh.tracking import NullTracker, Tracker
 from lwh.viz import plot_trajectory
+
+if TYPE_CHECKING:
+    from lwh.algos.async_runner import AsyncRunner
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +68,7 @@ def git_tags(directory: Path) -> dict[str, str]:
     return {"git.commit": commit, "git.dirty": str(bool(status.strip())).lower()}
 
 
-def make_runner(s: Settings) -> SyncRunner:
+def make_runner(s: Settings) -> SyncRunner | AsyncRunner:
     """The runner the settings ask for."""
     if s.runner == "async":
         from lwh.algos.async_runner import AsyncRunner
@@ -167,7 +170,7 @@ def _train_loop(
     run_dir: Path,
     tracker: Tracker,
     ckpt_state: dict[str, Any] | None,
-    runner: SyncRunner,
+    runner: SyncRunner | AsyncRunner,
 ) -> dict[str, float]:
     params = s.params
     ckpt_dir = run_dir / "checkpoints"

@@ -207,7 +207,9 @@ def test_async_runner_trains_and_checkpoints(tmp_path):
     assert float(state["optimizer"]["state"][0]["step"]) > 0  # the shared Adam stepped
 
 
-@pytest.mark.parametrize("name", sorted(p.stem for p in (Path(CONF).parent / "experiments" / "experiment").glob("*.yaml")))
+@pytest.mark.parametrize(
+    "name", sorted(p.stem for p in (Path(CONF).parent / "experiments" / "experiment").glob("*.yaml"))
+)
 def test_every_experiment_preset_composes_and_runs_tiny(tmp_path, name):
     cfg = make_cfg(f"+experiment={name}", *TINY, "train.total_steps=640", "eval.every=640", "tracking=none")
     s = validate(cfg)
