@@ -121,11 +121,15 @@ def train(
     flat = flatten(cfg)
     ckpt_state: dict[str, Any] | None = None
     if s.resume_from is not None:
-        ckpt_state = load_checkpoint(find_checkpoint(s.resume_from))
-        _check_resumable(ckpt_state["config"], flat)
-        run_dir = find_checkpoint(s.resume_from).parent.parent
-    elif (run_dir / "checkpoints" / "last.pt").is_file():
-        ckpt_state = load_checkpoint(run_dir / "checkpoints" / "last.pt")
+        try:
+            ckpt_path = find_checkpoint(s.resume_from)
+        except FileNotFoundError as err:
+            raise ConfigError(f"train.resume_from: {err}") from None
+        run_dir = ckpt_path.parent.parent  # keep writing into the original run's directory
+    else:
+        ckpt_path = run_dir / "checkpoints" / "last.pt"  # a re-queued job restarts in place
+    if ckpt_path.is_file():
+        ckpt_state = load_checkpoint(ckpt_path)
         _check_resumable(ckpt_state["config"], flat)
 
     if ckpt_state is not None and ckpt_state.get("finished"):
@@ -146,10 +150,14 @@ def train(
     }
     resume_id = ckpt_state.get("run_id") if ckpt_state else None
     tracker = make_tracker(s, launch_dir, run_name, tags, resume_id)
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    status = "FAILED"
-    runner = make_runner(s)
     try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread (some launchers): leave signals alone
+        previous = None
+    status = "FAILED"
+    runner: SyncRunner | AsyncRunner | None = None
+    try:
+        runner = make_runner(s)
         result = _train_loop(s, cfg, flat, run_dir, tracker, ckpt_state, runner)
         status = "FINISHED"
         return result
@@ -157,10 +165,11 @@ def train(
         status = "KILLED"
         raise
     finally:
-        if hasattr(runner, "close"):
+        if runner is not None and hasattr(runner, "close"):
             runner.close()
         tracker.close(status)
-        signal.signal(signal.SIGTERM, previous)
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def _train_loop(

@@ -216,3 +216,8 @@ def test_every_experiment_preset_composes_and_runs_tiny(tmp_path, name):
     assert s.experiment == name
     result = train(cfg, run_dir=tmp_path / "run", launch_dir=tmp_path)
     assert "eval/success_rate" in result
+
+
+def test_resume_from_a_missing_checkpoint_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="train.resume_from: no checkpoint at"):
+        train(make_cfg(*TINY, "tracking=none", f"train.resume_from={tmp_path / 'nope'}"), launch_dir=tmp_path)
