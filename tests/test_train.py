@@ -219,5 +219,5 @@ def test_every_experiment_preset_composes_and_runs_tiny(tmp_path, name):
 
 
 def test_resume_from_a_missing_checkpoint_is_a_config_error(tmp_path):
-    with pytest.raises(ConfigError, match="train.resume_from: no checkpoint at"):
+    with pytest.raises(ConfigError, match=r"train\.resume_from: no checkpoint at"):
         train(make_cfg(*TINY, "tracking=none", f"train.resume_from={tmp_path / 'nope'}"), launch_dir=tmp_path)
