@@ -112,11 +112,11 @@ def plot(results: dict[Key, dict]) -> tuple[plt.Figure, np.ndarray]:
         style[key] = next(colors)
     for ax, prior in zip(axes[0], priors, strict=True):
         for key, r in results.items():
-            algo, p, mb, _budget = key
+            algo, p, mb, budget = key
             if p not in (prior, "none"):
                 continue
             seeds = ",".join(map(str, r["seeds"]))
-            label = f"{algo.upper()}, minibatches={mb} (seeds {seeds})"
+            label = f"{algo.upper()}, minibatches={mb}, {budget / 1e6:g}M steps (seeds {seeds})"
             for curve in r["curves"]:
                 ax.plot(r["steps"], curve, color=style[key], alpha=0.35, linewidth=0.8)
             ax.plot(r["steps"], r["mean"], color=style[key], linewidth=2.0, label=label)
