@@ -1,44 +1,133 @@
-"""Atomic checkpoint files: a crash while writing never leaves a broken ``last.pt``."""
+"""Checkpoint files: atomic writes, the previous checkpoint kept, safe loading.
+
+A checkpoint holds only tensors, numpy arrays and plain Python values. Arrays are stored as
+tensors (marked, and turned back into arrays on load), so files load with
+``torch.load(weights_only=True)``: a checkpoint received from someone else cannot run code.
+Every write goes to a temporary file that replaces ``last.pt`` atomically, after the
+previous ``last.pt`` became ``prev.pt``: a torn write or a damaged file costs one checkpoint
+interval, not the run.
+"""
 
 from __future__ import annotations
 
+import logging
 import os
+import pickle
+import zipfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
+log = logging.getLogger(__name__)
+
 CHECKPOINT_NAME = "last.pt"
+PREVIOUS_NAME = "prev.pt"
+#: Bumped when the layout of what runners save changes.
+FORMAT_VERSION = 2
+_ARRAY = "__ndarray__"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file cannot be read; the message names it."""
+
+
+def _encode(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return {_ARRAY: torch.from_numpy(np.ascontiguousarray(value).copy())}
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {k: _encode(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_encode(v) for v in value)
+    return value
+
+
+def _decode(value: Any) -> Any:
+    if isinstance(value, dict):
+        if set(value) == {_ARRAY}:
+            return value[_ARRAY].numpy()
+        return {k: _decode(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(_decode(v) for v in value)
+    return value
 
 
 def save_checkpoint(state: dict[str, Any], directory: Path) -> Path:
-    """Write ``state`` to ``directory/last.pt`` via a temporary file and an atomic rename."""
+    """Write ``state`` to ``directory/last.pt`` (temporary file, fsync, atomic rename), keeping
+    the one before as ``prev.pt``."""
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / CHECKPOINT_NAME
     tmp = directory / f".{CHECKPOINT_NAME}.tmp"
     with open(tmp, "wb") as f:
-        torch.save(state, f)
+        torch.save({"format": FORMAT_VERSION, "state": _encode(state)}, f)
         f.flush()
         os.fsync(f.fileno())
+    if path.is_file():
+        os.replace(path, directory / PREVIOUS_NAME)
     os.replace(tmp, path)
     return path
 
 
 def find_checkpoint(location: str | Path) -> Path:
-    """The checkpoint at ``location``: a file, a checkpoint directory, or a run directory.
+    """The checkpoint at ``location``: a file, a checkpoint directory, or a run directory
+    (``last.pt``, or ``prev.pt`` if a crash came between the two renames of a save).
 
     Raises:
         FileNotFoundError: naming where it looked.
     """
     loc = Path(location)
-    for candidate in (loc, loc / CHECKPOINT_NAME, loc / "checkpoints" / CHECKPOINT_NAME):
-        if candidate.is_file():
-            return candidate
+    for directory in (loc, loc / "checkpoints"):
+        for name in (CHECKPOINT_NAME, PREVIOUS_NAME):
+            if (directory / name).is_file():
+                return directory / name
+    if loc.is_file():
+        return loc
     raise FileNotFoundError(
         f"no checkpoint at {loc} (looked for {CHECKPOINT_NAME} and checkpoints/{CHECKPOINT_NAME})"
     )
 
 
-def load_checkpoint(path: Path) -> dict[str, Any]:
-    """Read a checkpoint written by :func:`save_checkpoint`."""
-    return torch.load(path, map_location="cpu", weights_only=False)
+def read_checkpoint(path: Path) -> dict[str, Any]:
+    """Read one checkpoint file.
+
+    Raises:
+        CheckpointError: the file is damaged, not a checkpoint, or of another format.
+    """
+    try:
+        raw = torch.load(path, map_location="cpu", weights_only=True)
+    except (OSError, RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise CheckpointError(f"checkpoint {path} cannot be read ({first[:200]})") from None
+    if not isinstance(raw, dict) or raw.get("format") != FORMAT_VERSION:
+        found = raw.get("format", "none") if isinstance(raw, dict) else type(raw).__name__
+        raise CheckpointError(
+            f"checkpoint {path} has format {found}; this version reads format {FORMAT_VERSION}"
+        )
+    return _decode(raw["state"])
+
+
+def load_checkpoint(path: Path) -> tuple[dict[str, Any], Path]:
+    """Read ``path``; if it is damaged and ``prev.pt`` beside it is not, fall back to that
+    one (logged), losing one checkpoint interval.
+
+    Returns:
+        The state and the file it came from.
+
+    Raises:
+        CheckpointError: naming the file(s) that could not be read.
+    """
+    try:
+        return read_checkpoint(path), path
+    except CheckpointError as err:
+        previous = path.parent / PREVIOUS_NAME
+        if path.name == PREVIOUS_NAME or not previous.is_file():
+            raise
+        try:
+            state = read_checkpoint(previous)
+        except CheckpointError as err_prev:
+            raise CheckpointError(f"{err}; and {err_prev}") from None
+        log.warning("%s; resuming from the previous checkpoint %s", err, previous)
+        return state, previous

@@ -12,9 +12,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf
 
-from lwh.algos.lwh import LwHConfig
+from lwh.algos import ALGOS, RunContext
 from lwh.envs.params import PRESETS, NavParams, make_params
 from lwh.envs.rewards import REWARD_SCHEMES
 from lwh.priors import PRIORS, NaiveLegs
@@ -22,25 +22,6 @@ from lwh.priors import PRIORS, NaiveLegs
 
 class ConfigError(ValueError):
     """A configuration value is out of range or inconsistent; the message names it."""
-
-
-@dataclass
-class AlgoSchema:
-    name: str = "lwh"
-    runner: str = "sync"
-    use_prior: bool = True
-    lr: float = 1e-4
-    amsgrad: bool = True
-    t_max: int = 20
-    gamma: float = 0.99
-    gae_lambda: float = 1.0
-    entropy_coef: float = 0.01
-    value_coef: float = 0.5
-    max_grad_norm: float = 0.0
-    decay_target: str = "variance"
-    decay_clock: str = "worker"
-    logprob: str = "behaviour"
-    minibatches: int = 4
 
 
 @dataclass
@@ -91,7 +72,8 @@ class EvalSchema:
 
 @dataclass
 class ConfigSchema:
-    algo: AlgoSchema = field(default_factory=AlgoSchema)
+    # Each algo/ option is validated by its own schema (the algorithm's config dataclass).
+    algo: Any = MISSING
     prior: PriorSchema = field(default_factory=PriorSchema)
     reward: RewardSchema = field(default_factory=RewardSchema)
     env: EnvSchema = field(default_factory=EnvSchema)
@@ -104,7 +86,8 @@ class ConfigSchema:
 
 
 def register_configs() -> None:
-    """Register the schema as ``base_config`` (the first entry of conf/config.yaml)."""
+    """Register the schema as ``base_config`` (the first entry of conf/config.yaml); the
+    algorithms' schemas (``algo/<name>_schema``) are registered with the algorithms."""
     ConfigStore.instance().store(name="base_config", node=ConfigSchema)
 
 
@@ -113,9 +96,11 @@ class Settings:
     """A validated run configuration, in the types the library takes."""
 
     algo_name: str
-    runner: str
-    learner: LwHConfig
+    algo: Any  # the algorithm's config dataclass
     prior: str
+    sigma_h: float
+    sigma_is_variance: bool
+    beta: float
     naive_legs: NaiveLegs
     reward: str
     env_preset: str
@@ -141,6 +126,21 @@ class Settings:
         """The simulator parameters."""
         return make_params(self.env_preset, **self.env_overrides)
 
+    @property
+    def context(self) -> RunContext:
+        """What the algorithm gets besides its own config."""
+        return RunContext(
+            params=self.params,
+            reward=self.reward,
+            prior=self.prior,
+            sigma_h=self.sigma_h,
+            sigma_is_variance=self.sigma_is_variance,
+            naive_legs=self.naive_legs,
+            beta=self.beta,
+            num_envs=self.num_envs,
+            seed=self.seed,
+        )
+
 
 def _choice(key: str, value: Any, allowed: list[str]) -> None:
     if value not in allowed:
@@ -159,25 +159,14 @@ def validate(cfg: DictConfig) -> Settings:
         ConfigError: naming the first bad key, its value and what is allowed.
     """
     a, p, t, e = cfg.algo, cfg.prior, cfg.train, cfg.eval
-    _choice("algo.name", a.name, ["lwh", "a3c"])
-    _choice("algo.runner", a.runner, ["sync", "async"])
+    _choice("algo.name", a.name, list(ALGOS))
     _choice("prior", p.name, [*PRIORS, "none"])
     _choice("reward", cfg.reward.name, list(REWARD_SCHEMES))
     _choice("env", cfg.env.preset, list(PRESETS))
     _choice("tracking", cfg.tracking.backend, ["mlflow", "none"])
-    _at_least("sigma_h", cfg.sigma_h, 0.0, strict=a.use_prior)
+    _at_least("seed", cfg.seed, 0)
+    _at_least("sigma_h", cfg.sigma_h, 0.0)
     _at_least("beta", cfg.beta, 0.0)
-    if a.use_prior and p.name == "none":
-        raise ConfigError(f"algo={a.name} needs a prior; choose prior=senavo or prior=naive (or algo=a3c)")
-    if not a.use_prior and p.name != "none":
-        raise ConfigError(f"algo={a.name} learns without a prior; drop prior={p.name} (it would be ignored)")
-    _at_least("algo.lr", a.lr, 0.0, strict=True)
-    _at_least("algo.t_max", a.t_max, 1)
-    _at_least("algo.minibatches", a.minibatches, 1)
-    for key in ("gamma", "gae_lambda"):
-        value = getattr(a, key)
-        if not 0.0 <= value <= 1.0:
-            raise ConfigError(f"algo.{key}={value!r} must lie in [0, 1]")
     _at_least("train.total_steps", t.total_steps, 1)
     _at_least("train.num_envs", t.num_envs, 1)
     _at_least("train.log_every", t.log_every, 1)
@@ -186,37 +175,27 @@ def validate(cfg: DictConfig) -> Settings:
     _at_least("eval.every", e.every, 1)
     _at_least("eval.episodes", e.episodes, 1)
     _at_least("eval.trajectories", e.trajectories, 0)
+    spec = ALGOS[a.name]
     try:
-        learner = LwHConfig(
-            lr=a.lr,
-            t_max=a.t_max,
-            gamma=a.gamma,
-            gae_lambda=a.gae_lambda,
-            entropy_coef=a.entropy_coef,
-            value_coef=a.value_coef,
-            amsgrad=a.amsgrad,
-            max_grad_norm=a.max_grad_norm,
-            use_prior=a.use_prior,
-            sigma_h=cfg.sigma_h,
-            sigma_is_variance=p.sigma_is_variance,
-            beta=cfg.beta,
-            decay_target=a.decay_target,
-            decay_clock=a.decay_clock,
-            logprob=a.logprob,
-            minibatches=a.minibatches,
-        )
+        fields = OmegaConf.to_container(a, resolve=True)
+        assert isinstance(fields, dict)
+        algo = spec.config_class(**fields)
         legs = NaiveLegs(
             first_leg=p.first_leg, reset_each_episode=p.reset_each_episode, map_size_m=p.map_size_m
         )
         overrides = OmegaConf.to_container(cfg.env.overrides, resolve=True)
         make_params(cfg.env.preset, **overrides)
+    except TypeError as err:
+        raise ConfigError(f"algo={a.name}: {err}") from None
     except ValueError as err:
         raise ConfigError(str(err)) from None
-    return Settings(
+    settings = Settings(
         algo_name=a.name,
-        runner=a.runner,
-        learner=learner,
+        algo=algo,
         prior=p.name,
+        sigma_h=float(cfg.sigma_h),
+        sigma_is_variance=bool(p.sigma_is_variance),
+        beta=float(cfg.beta),
         naive_legs=legs,
         reward=cfg.reward.name,
         env_preset=cfg.env.preset,
@@ -237,6 +216,12 @@ def validate(cfg: DictConfig) -> Settings:
         experiment=cfg.tracking.experiment,
         flush_every_s=cfg.tracking.flush_every_s,
     )
+    if spec.check is not None:
+        try:
+            spec.check(algo, settings.context)
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
+    return settings
 
 
 def flatten(cfg: DictConfig) -> dict[str, Any]:

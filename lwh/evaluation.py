@@ -3,33 +3,23 @@ a fixed set of tasks from their own seed stream, the same for every run."""
 
 from __future__ import annotations
 
-import numpy as np
-import torch
-
-from lwh.algos.lwh import ActorCritic, numpy_forward, numpy_weights
 from lwh.envs.params import NavParams
-from lwh.rollout import EpisodeStats, run_episodes
+from lwh.rollout import BatchPolicy, EpisodeStats, run_episodes
 
 #: Seed of the evaluation tasks: shared by all runs, algorithms and training seeds.
 EVAL_SEED = 20_240_601
 
 
 def evaluate_policy(
-    model: ActorCritic,
+    policy: BatchPolicy,
     params: NavParams,
     episodes: int = 100,
     seed: int = EVAL_SEED,
     reward: str = "sparse",
     record: int = 0,
 ) -> EpisodeStats:
-    """Run ``episodes`` fixed tasks with the learned policy's mean action."""
-    with torch.no_grad():
-        weights = numpy_weights(model)
-
-    def mean_action(obs: np.ndarray, start: np.ndarray) -> np.ndarray:
-        return numpy_forward(weights, obs)[1]
-
-    return run_episodes(mean_action, params, episodes, seed, reward=reward, num_envs=episodes, record=record)
+    """Run ``episodes`` fixed tasks with ``policy`` (a runner's ``eval_policy()``)."""
+    return run_episodes(policy, params, episodes, seed, reward=reward, num_envs=episodes, record=record)
 
 
 def eval_metrics(stats: EpisodeStats) -> dict[str, float]:

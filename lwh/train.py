@@ -8,7 +8,7 @@ import signal
 import subprocess
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -16,8 +16,15 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from threadpoolctl import threadpool_limits
 
-from lwh.algos.sync_runner import SyncRunner
-from lwh.checkpoint import find_checkpoint, load_checkpoint, save_checkpoint
+from lwh.algos import ALGOS, Runner
+from lwh.checkpoint import (
+    CHECKPOINT_NAME,
+    PREVIOUS_NAME,
+    CheckpointError,
+    find_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+)
 from lwh.config import ConfigError, Settings, flatten, validate
 from lwh.envs.params import NavParams
 from lwh.envs.vector_env import UavNavVectorEnv
@@ -26,9 +33,6 @@ from lwh.progress import ProgressLine
 from lwh.rollout import EpisodeStats
 from lwh.tracking import NullTracker, Tracker
 from lwh.viz import plot_trajectory
-
-if TYPE_CHECKING:
-    from lwh.algos.async_runner import AsyncRunner
 
 log = logging.getLogger(__name__)
 
@@ -66,15 +70,6 @@ def git_tags(directory: Path) -> dict[str, str]:
     except (OSError, subprocess.SubprocessError):
         return {"git.commit": "unknown", "git.dirty": "unknown"}
     return {"git.commit": commit, "git.dirty": str(bool(status.strip())).lower()}
-
-
-def make_runner(s: Settings) -> SyncRunner | AsyncRunner:
-    """The runner the settings ask for."""
-    if s.runner == "async":
-        from lwh.algos.async_runner import AsyncRunner
-
-        return AsyncRunner(s.learner, s.params, s.reward, s.prior, s.num_envs, s.seed, s.naive_legs)
-    return SyncRunner(s.learner, s.params, s.reward, s.prior, s.num_envs, s.seed, s.naive_legs)
 
 
 def make_tracker(
@@ -127,9 +122,15 @@ def train(
             raise ConfigError(f"train.resume_from: {err}") from None
         run_dir = ckpt_path.parent.parent  # keep writing into the original run's directory
     else:
-        ckpt_path = run_dir / "checkpoints" / "last.pt"  # a re-queued job restarts in place
+        # A re-queued job restarts in place.
+        ckpt_path = run_dir / "checkpoints" / CHECKPOINT_NAME
+        if not ckpt_path.is_file() and (run_dir / "checkpoints" / PREVIOUS_NAME).is_file():
+            ckpt_path = run_dir / "checkpoints" / PREVIOUS_NAME
     if ckpt_path.is_file():
-        ckpt_state = load_checkpoint(ckpt_path)
+        try:
+            ckpt_state, _ = load_checkpoint(ckpt_path)
+        except CheckpointError as err:
+            raise ConfigError(str(err)) from None
         _check_resumable(ckpt_state["config"], flat)
 
     if ckpt_state is not None and ckpt_state.get("finished"):
@@ -155,9 +156,9 @@ def train(
     except ValueError:  # not the main thread (some launchers): leave signals alone
         previous = None
     status = "FAILED"
-    runner: SyncRunner | AsyncRunner | None = None
+    runner: Runner | None = None
     try:
-        runner = make_runner(s)
+        runner = ALGOS[s.algo_name].make(s.algo, s.context)
         result = _train_loop(s, cfg, flat, run_dir, tracker, ckpt_state, runner)
         status = "FINISHED"
         return result
@@ -165,7 +166,7 @@ def train(
         status = "KILLED"
         raise
     finally:
-        if runner is not None and hasattr(runner, "close"):
+        if runner is not None:
             runner.close()
         tracker.close(status)
         if previous is not None:
@@ -179,7 +180,7 @@ def _train_loop(
     run_dir: Path,
     tracker: Tracker,
     ckpt_state: dict[str, Any] | None,
-    runner: SyncRunner | AsyncRunner,
+    runner: Runner,
 ) -> dict[str, float]:
     params = s.params
     ckpt_dir = run_dir / "checkpoints"
@@ -207,7 +208,7 @@ def _train_loop(
         if runner.global_steps >= next_eval:
             t0 = time.perf_counter()
             metrics = eval_metrics(
-                evaluate_policy(runner.model, params, s.eval_episodes, s.eval_seed, s.reward)
+                evaluate_policy(runner.eval_policy(), params, s.eval_episodes, s.eval_seed, s.reward)
             )
             eval_seconds += time.perf_counter() - t0
             tracker.log_metrics(metrics, runner.global_steps)
@@ -218,8 +219,7 @@ def _train_loop(
         if steps >= next_log:
             elapsed = time.perf_counter() - t_window
             metrics = {k: float(np.mean([x[k] for x in losses])) for k in losses[0]}
-            metrics.update(runner.window.drain())
-            metrics["train/prior_std"] = runner.prior_std()
+            metrics.update(runner.log_metrics())
             metrics["train/fps"] = (steps - steps_window) / max(elapsed, 1e-9)
             tracker.log_metrics(metrics, steps)
             losses, t_window, steps_window = [], time.perf_counter(), steps
@@ -242,7 +242,7 @@ def _train_loop(
 
     # Final evaluation, with trajectories kept and plotted.
     stats = evaluate_policy(
-        runner.model, params, s.eval_episodes, s.eval_seed, s.reward, record=s.eval_trajectories
+        runner.eval_policy(), params, s.eval_episodes, s.eval_seed, s.reward, record=s.eval_trajectories
     )
     final = eval_metrics(stats)
     tracker.log_metrics(final, runner.global_steps)
@@ -257,7 +257,7 @@ def _train_loop(
         },
         ckpt_dir,
     )
-    tracker.log_artifact(ckpt_dir / "last.pt", "checkpoints")
+    tracker.log_artifact(ckpt_dir / CHECKPOINT_NAME, "checkpoints")
     _save_final_artifacts(stats, params, s, run_dir, tracker)
     wall = time.perf_counter() - t_start
     timing = {

@@ -1,8 +1,5 @@
-# A3C: the same learner with no prior (pi_b = pi_theta).
+# A3C: the LwH learner with no prior (pi_b = pi_theta); defaults in lwh/algos/lwh.py.
 defaults:
-  - lwh
+  - a3c_schema
   - override /prior@_global_.prior: none
   - _self_
-
-name: a3c
-use_prior: false

@@ -8,8 +8,5 @@ hydra:
       sigma_h: 0.2,0.3,0.4,0.5
       beta: 5e-6,1e-5,5e-5,1e-4
       seed: 0,1,2
-# A3C's optimizer-step count (one step per worker segment; docs/results.md shows why).
-algo:
-  minibatches: 16
 tracking:
   experiment: fig6

@@ -8,8 +8,5 @@ hydra:
     params:
       prior: senavo,naive
       seed: 0,1,2
-# A3C's optimizer-step count (one step per worker segment; docs/results.md shows why).
-algo:
-  minibatches: 16
 tracking:
   experiment: fig8

@@ -1,233 +1,304 @@
 """LwH: learning with a non-expert helper (Sec. III-B, Algorithm 1), and A3C as its
 no-prior special case.
 
-Reads top to bottom: config, network (Fig. 2), prior schedule (eq. 25), behaviour policy
-(eq. 18, 22-24), loss (eq. 19, released-code form), update.
+Reads top to bottom: config (Table II and the SPEC section 4 switches), prior schedule
+(eq. 25), loss and its gradient (eq. 19, released-code form), the two updates with A3C's
+optimizer-step count, the synchronous runner, and the factory. The network is
+``actor_critic.ActorCritic``; acting, the rollout record and GAE are ``onpolicy``'s.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
-import torch
-from torch import nn
 
-from lwh.algos.common import gae, gaussian_entropy, gaussian_log_prob, gaussian_product, mlp
+from lwh.algos.actor_critic import ActorCritic, ForwardCache, heads_backward, split_heads
+from lwh.algos.adam import FlatAdam
+from lwh.algos.onpolicy import Collector, Rollout, env_base_seed, gaussian_product
+from lwh.algos.registry import RunContext, Runner, seed_stream
+from lwh.rollout import BatchPolicy
+
+LOG_2PI = math.log(2.0 * math.pi)
 
 
 # ----------------------------------------------------------------------------- config
-@dataclass(frozen=True)
+@dataclass
 class LwHConfig:
-    """Hyperparameters (Table II) and the SPEC section 4 switches.
+    """Hyperparameters (Table II) and the SPEC section 4 switches; the only place their
+    defaults live (``conf/algo/lwh.yaml`` and ``a3c.yaml`` name this schema).
 
     Attributes:
+        runner: ``sync``: J envs in one process, batched acting; ``async``: J worker
+            processes sharing the model and Adam, the paper's literal A3C.
         use_prior: False gives A3C (behaviour policy = learned policy).
+        update: how a rollout of J worker segments becomes optimizer steps (sync runner):
+            ``sequential``: one Adam step per segment, each on the parameters the previous
+            step left; ``a3c``: each segment's gradient at the parameters that collected it
+            (an A3C worker's local copy), applied one after another.
+        minibatches: optimizer steps per rollout; None (default) = J, one per worker
+            segment, A3C's count. Fewer steps group the segments (J must then be a multiple
+            for ``update=a3c``).
         decay_target: the prior's ``variance`` (released code) or ``std`` (the paper's
             wording) is multiplied by ``1 + beta * (t - 1)``.
         decay_clock: ``worker``: t counts the steps of one worker, T / J (released code);
             ``global``: t counts all steps T.
         logprob: the policy gradient uses log pi_b (``behaviour``, released code) or
             log pi_theta (``learned``, eq. 19 as printed).
-        minibatches: optimizer steps per synchronous rollout of J segments (sync runner);
-            J makes one step per worker segment, as many as A3C.
+        max_grad_norm: clip each step's gradient to this L2 norm; 0: no clipping (released code).
     """
 
+    name: str = "lwh"
+    runner: str = "sync"
+    use_prior: bool = True
+    update: str = "sequential"
+    minibatches: int | None = None
     lr: float = 1e-4
+    amsgrad: bool = True
     t_max: int = 20
     gamma: float = 0.99
     gae_lambda: float = 1.0
     entropy_coef: float = 0.01
     value_coef: float = 0.5
-    amsgrad: bool = True
-    max_grad_norm: float = 0.0  # 0: no clipping (released code)
-    use_prior: bool = True
-    sigma_h: float = 0.4
-    sigma_is_variance: bool = False
-    beta: float = 5e-5
+    max_grad_norm: float = 0.0
     decay_target: str = "variance"
     decay_clock: str = "worker"
     logprob: str = "behaviour"
-    minibatches: int = 16
 
     def __post_init__(self) -> None:
         choices = {
+            "runner": ("sync", "async"),
+            "update": ("sequential", "a3c"),
             "decay_target": ("variance", "std"),
             "decay_clock": ("worker", "global"),
             "logprob": ("behaviour", "learned"),
         }
         for key, allowed in choices.items():
             if getattr(self, key) not in allowed:
-                raise ValueError(f"algo.{key}={getattr(self, key)!r}; allowed: {list(allowed)}")
-        if self.sigma_h < 0 or self.beta < 0:
-            raise ValueError(f"sigma_h and beta must be >= 0, got {self.sigma_h}, {self.beta}")
+                raise ValueError(f"algo.{key}={getattr(self, key)!r} is not allowed; choose one of {sorted(allowed)}")
+        lows = {"lr": 0.0, "t_max": 1, "minibatches": 1, "max_grad_norm": 0.0, "entropy_coef": 0.0}
+        for key, low in lows.items():
+            value = getattr(self, key)
+            if value is not None and (value < low or (key == "lr" and value == low)):
+                raise ValueError(f"algo.{key}={value!r} must be {'>' if key == 'lr' else '>='} {low}")
+        for key in ("gamma", "gae_lambda"):
+            if not 0.0 <= getattr(self, key) <= 1.0:
+                raise ValueError(f"algo.{key}={getattr(self, key)!r} must lie in [0, 1]")
 
 
-# ---------------------------------------------------------------------------- network
-class ActorCritic(nn.Module):
-    """Fig. 2 (released code): one trunk 256-256-128-128 with LeakyReLU(0.1) and three heads:
-    value; mean = softsign; variance = 0.5 * (softsign + 1) + 1e-5."""
-
-    def __init__(self, obs_dim: int, act_dim: int = 2, hidden: tuple[int, ...] = (256, 256, 128, 128)):
-        super().__init__()
-        self.act_dim = act_dim
-        self.trunk = mlp([obs_dim, *hidden], nn.LeakyReLU, negative_slope=0.1)
-        # The three heads as one layer (value | mean | variance): the same functions and the
-        # same initialisation as three separate layers, one matrix product fewer twice over.
-        self.heads = nn.Linear(hidden[-1], 1 + 2 * act_dim)
-
-    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Value (B,), mean (B, A) and variance (B, A) of the learned policy."""
-        # Functional calls skip nn.Module dispatch, which dominates at these batch sizes.
-        z = obs
-        for layer in self.trunk[::2]:
-            z = nn.functional.leaky_relu(nn.functional.linear(z, layer.weight, layer.bias), 0.1)
-        out = nn.functional.linear(z, self.heads.weight, self.heads.bias)
-        a = self.act_dim
-        squashed = nn.functional.softsign(out[:, 1:])
-        return out[:, 0], squashed[:, :a], 0.5 * (squashed[:, a:] + 1.0) + 1e-5
+def check(cfg: LwHConfig, ctx: RunContext) -> None:
+    """Settings that cannot work together (raised before anything is written)."""
+    if cfg.use_prior and ctx.prior == "none":
+        raise ValueError(f"algo={cfg.name} needs a prior; choose prior=senavo or prior=naive (or algo=a3c)")
+    if not cfg.use_prior and ctx.prior != "none":
+        raise ValueError(f"algo={cfg.name} learns without a prior; drop prior={ctx.prior} (it would be ignored)")
+    if cfg.use_prior and not ctx.sigma_h > 0:
+        raise ValueError(f"sigma_h={ctx.sigma_h!r} must be > 0")
+    groups = num_groups(cfg, ctx.num_envs)
+    if cfg.runner == "sync" and cfg.update == "a3c" and ctx.num_envs % groups:
+        raise ValueError(
+            f"algo.update=a3c needs train.num_envs ({ctx.num_envs}) to be a multiple of algo.minibatches ({groups})"
+        )
 
 
-def numpy_weights(model: ActorCritic) -> list[tuple[np.ndarray, np.ndarray]]:
-    """A float32 numpy copy of the network's layers (W transposed, b), for fast acting."""
-    layers = [*model.trunk[::2], model.heads]
-    return [(m.weight.detach().numpy().T.copy(), m.bias.detach().numpy().copy()) for m in layers]
-
-
-def numpy_forward(
-    weights: list[tuple[np.ndarray, np.ndarray]], obs: np.ndarray, act_dim: int = 2
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``ActorCritic.forward`` in numpy: value (B,), mean and variance (B, A).
-
-    Acting with small batches costs a fraction of a torch call; the update still uses torch.
-    """
-    z = obs
-    for w, b in weights[:-1]:
-        z = z @ w + b
-        z = np.maximum(z, 0.1 * z)  # LeakyReLU(0.1)
-    w, b = weights[-1]
-    out = z @ w + b
-    squashed = out[:, 1:] / (1.0 + np.abs(out[:, 1:]))  # softsign
-    return out[:, 0], squashed[:, :act_dim], 0.5 * (squashed[:, act_dim:] + 1.0) + 1e-5
+def num_groups(cfg: LwHConfig, num_envs: int) -> int:
+    """Optimizer steps per rollout: ``minibatches``, or J (A3C's count) when unset."""
+    return num_envs if cfg.minibatches is None else max(1, min(cfg.minibatches, num_envs))
 
 
 # --------------------------------------------------------------------- prior schedule
-def prior_variance_scale(cfg: LwHConfig, global_steps: int, num_workers: int) -> float:
+def prior_variance_scale(cfg: LwHConfig, beta: float, global_steps: int, num_workers: int) -> float:
     """Factor on the prior's variance after ``global_steps`` env steps (eq. 25, released code).
 
     The prior's variance (or standard deviation, ``decay_target="std"``) is multiplied by
     ``1 + beta * (t - 1)``, t = steps of one worker (T / J) or all steps (T).
     """
     t = global_steps / num_workers if cfg.decay_clock == "worker" else float(global_steps)
-    factor = 1.0 + cfg.beta * max(t - 1.0, 0.0)
+    factor = 1.0 + beta * max(t - 1.0, 0.0)
     return factor if cfg.decay_target == "variance" else factor * factor
 
 
-# -------------------------------------------------------------------- behaviour policy
-class Behaviour(NamedTuple):
-    """The behaviour Gaussian pi_b and the learned one pi_theta, per sample."""
-
-    value: torch.Tensor  # (B,)
-    mu_theta: torch.Tensor  # (B, A)
-    var_theta: torch.Tensor
-    mu_b: torch.Tensor
-    var_b: torch.Tensor
-
-
-def behaviour(
-    model: ActorCritic, obs: torch.Tensor, prior_mu: torch.Tensor | None, prior_var: torch.Tensor | None
-) -> Behaviour:
-    """pi_b proportional to pi_theta * pi_h (eq. 18); pi_b = pi_theta without a prior (A3C)."""
-    value, mu, var = model(obs)
-    if prior_mu is None or prior_var is None:
-        return Behaviour(value, mu, var, mu, var)
-    mu_b, var_b = gaussian_product(mu, var, prior_mu, prior_var)
-    return Behaviour(value, mu, var, mu_b, var_b)
-
-
 # -------------------------------------------------------------------------- loss
-class Segment(NamedTuple):
-    """A (T, N) rollout segment with its targets (computed at collection time)."""
+class Batch(NamedTuple):
+    """Samples flattened for the update, (B, ...): one worker segment after another."""
 
-    obs: torch.Tensor  # (T, N, D)
-    actions: torch.Tensor  # (T, N, A) unclipped samples
-    prior_mu: torch.Tensor | None  # (T, N, A)
-    prior_var: torch.Tensor | None  # (T, N, A)
-    advantages: torch.Tensor  # (T, N) GAE of pi_b
-    returns: torch.Tensor  # (T, N) value targets
-
-
-def segment_targets(
-    rewards: torch.Tensor,
-    values: torch.Tensor,
-    next_values: torch.Tensor,
-    episode_end: torch.Tensor,
-    cfg: LwHConfig,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Advantages and value targets of a segment (Algorithm 1 l.14), from the values the
-    collecting policy predicted, as the A3C worker computes them."""
-    adv = gae(rewards, values, next_values, episode_end, cfg.gamma, cfg.gae_lambda)
-    return adv, adv + values
+    obs: np.ndarray  # (B, D)
+    actions: np.ndarray  # (B, A) unclipped samples
+    prior_mu: np.ndarray | None  # (B, A)
+    prior_var: np.ndarray | None  # (B, A)
+    advantages: np.ndarray  # (B,) GAE of pi_b
+    returns: np.ndarray  # (B,) value targets
 
 
-def lwh_loss(
-    model: ActorCritic, seg: Segment, cfg: LwHConfig, columns: slice | None = None
-) -> tuple[torch.Tensor, dict[str, float]]:
-    """The released code's loss over a segment: sums over samples (no means).
+def segment_major(rollout: Rollout, cfg: LwHConfig) -> Batch:
+    """The rollout as a :class:`Batch` whose env columns (worker segments) are contiguous,
+    with targets from the collecting values, as the A3C worker computes them."""
+    adv, returns = rollout.targets(cfg.gamma, cfg.gae_lambda)
+
+    def flat(x: np.ndarray | None) -> np.ndarray | None:
+        if x is None:
+            return None
+        x = x.swapaxes(0, 1)  # (N, T, ...)
+        return np.ascontiguousarray(x.reshape(x.shape[0] * x.shape[1], *x.shape[2:]))
+
+    return Batch(
+        flat(rollout.obs), flat(rollout.actions), flat(rollout.prior_mu), flat(rollout.prior_var), flat(adv),
+        flat(returns),
+    )  # fmt: skip
+
+
+def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.ndarray, dict[str, float]]:
+    """The released code's loss over a batch and its gradient with respect to the network's
+    output (sums over samples, no means).
 
     ``policy = -sum(log pi_b(a|s) * A) - entropy_coef * sum(H(pi_theta))``,
-    ``value = 0.5 * sum((R - V)^2)``, ``total = policy + value_coef * value``.
+    ``value = 0.5 * sum((R - V)^2)``, ``total = policy + value_coef * value``;
+    pi_b = pi_theta * pi_h normalised (eq. 22-24), pi_b = pi_theta without a prior.
+
+    Returns:
+        d total / d out, (B, 1 + 2A); and the ``loss/...`` metrics.
     """
-    cols = columns if columns is not None else slice(None)
-    obs = seg.obs[:, cols]
-    T, N = obs.shape[:2]
-    flat = obs.reshape(T * N, -1)
-    pm = None if seg.prior_mu is None else seg.prior_mu[:, cols].reshape(T * N, -1)
-    pv = None if seg.prior_var is None else seg.prior_var[:, cols].reshape(T * N, -1)
-    out = behaviour(model, flat, pm, pv)
-    adv = seg.advantages[:, cols].reshape(-1)
-    returns = seg.returns[:, cols].reshape(-1)
-    actions = seg.actions[:, cols].reshape(T * N, -1)
-    if cfg.logprob == "behaviour":
-        logp = gaussian_log_prob(actions, out.mu_b, out.var_b)
+    value, mu, var = split_heads(out)
+    a, adv = batch.actions, batch.advantages[:, None]
+    if batch.prior_mu is not None and batch.prior_var is not None:
+        mu_h, var_h = batch.prior_mu, batch.prior_var
+        mu_b, var_b = gaussian_product(mu, var, mu_h, var_h)
     else:
-        logp = gaussian_log_prob(actions, out.mu_theta, out.var_theta)
-    entropy = gaussian_entropy(out.var_theta)
-    policy_loss = -(logp * adv).sum() - cfg.entropy_coef * entropy.sum()
-    value_loss = 0.5 * ((returns - out.value) ** 2).sum()
-    total = policy_loss + cfg.value_coef * value_loss
-    info = {
-        "loss/policy": float(policy_loss.detach()),
-        "loss/value": float(value_loss.detach()),
-        "loss/entropy": float(entropy.detach().mean()),
-    }
-    return total, info
+        mu_b, var_b = mu, var
+    use_b = cfg.logprob == "behaviour" and batch.prior_mu is not None
+    m, v = (mu_b, var_b) if use_b else (mu, var)
+    diff = a - m
+    logp = -0.5 * (diff * diff / v + np.log(v) + LOG_2PI)  # (B, A)
+    entropy = 0.5 * (np.log(var) + LOG_2PI + 1.0)  # (B, A) of pi_theta
+    err = value - batch.returns
+    policy_loss = -float((logp.sum(1) * batch.advantages).sum()) - cfg.entropy_coef * float(entropy.sum())
+    value_loss = 0.5 * float((err * err).sum())
+
+    # Gradients: d logp / d m = diff / v; d logp / d v = 0.5 (diff^2 / v^2 - 1 / v).
+    d_m = -adv * diff / v
+    d_v = -adv * 0.5 * (diff * diff / (v * v) - 1.0 / v)
+    if use_b:
+        # Through the product: d mu_b/d mu = var_h/tot, d mu_b/d var = var_h (mu_h - mu)/tot^2,
+        # d var_b/d var = (var_h/tot)^2.
+        ratio = var_h / (var + var_h)
+        d_mu = d_m * ratio
+        d_var = d_m * ratio * (mu_h - mu) / (var + var_h) + d_v * ratio * ratio
+    else:
+        d_mu, d_var = d_m, d_v
+    d_var = d_var - cfg.entropy_coef * 0.5 / var
+    d_out = heads_backward(out, cfg.value_coef * err, d_mu, d_var)
+    info = {"loss/policy": policy_loss, "loss/value": value_loss, "loss/entropy": float(entropy.sum(1).mean())}
+    return d_out, info
 
 
 # -------------------------------------------------------------------------- update
-def make_optimizer(model: nn.Module, cfg: LwHConfig) -> torch.optim.Adam:
-    """Adam with amsgrad (released code)."""
-    # fused: one kernel for all parameters (much cheaper than per-tensor steps on small nets).
-    return torch.optim.Adam(model.parameters(), lr=cfg.lr, amsgrad=cfg.amsgrad, fused=True)
+def update(net: ActorCritic, opt: FlatAdam, batch: Batch, cfg: LwHConfig, groups: int) -> dict[str, float]:
+    """A3C's optimizer-step count: ``groups`` Adam steps on a batch of ``groups`` blocks of
+    worker segments (``groups = J``: one step per 20-sample segment).
 
-
-def update(
-    model: ActorCritic, optimizer: torch.optim.Optimizer, seg: Segment, cfg: LwHConfig
-) -> dict[str, float]:
-    """Optimizer steps on a segment of N env columns, split into ``cfg.minibatches`` groups
-    of columns (each column is one worker's t_max-step segment, as in A3C)."""
-    n = seg.obs.shape[1]
-    groups = max(1, min(cfg.minibatches, n))
-    bounds = np.linspace(0, n, groups + 1).astype(int)
+    ``sequential``: block g's gradient at the parameters step g - 1 left.
+    ``a3c``: every block's gradient at the collecting parameters (one batched pass,
+    per-block weight gradients as batched matrix products), applied one after another.
+    With one block the two are the same computation.
+    """
+    n = batch.obs.shape[0]
+    if cfg.update == "a3c":
+        cache: ForwardCache = net.forward_train(batch.obs)
+        d_out, info = lwh_loss_grad(cache.out, batch, cfg)
+        for grad in net.backward(cache, d_out, groups):
+            opt.step(grad)
+        # Per-step sums, as the sequential update reports them.
+        return {k: v if k == "loss/entropy" else v / groups for k, v in info.items()}
+    segments = n // cfg.t_max
     infos: list[dict[str, float]] = []
-    for lo, hi in itertools.pairwise(bounds):
-        loss, info = lwh_loss(model, seg, cfg, slice(lo, hi))
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if cfg.max_grad_norm > 0:
-            nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
-        optimizer.step()
+    for lo, hi in itertools.pairwise(np.linspace(0, segments, groups + 1).astype(int) * cfg.t_max):
+        part = Batch(*(None if x is None else x[lo:hi] for x in batch))
+        cache = net.forward_train(part.obs)
+        d_out, info = lwh_loss_grad(cache.out, part, cfg)
+        opt.step(net.backward(cache, d_out, 1)[0])
         infos.append(info)
     return {k: float(np.mean([i[k] for i in infos])) for k in infos[0]}
+
+
+# -------------------------------------------------------------------------- runner
+class LwHRunner:
+    """Synchronous runner: J envs in one vector env, batched acting, A3C's step count.
+
+    Each iteration collects a t_max-step segment from all J envs with the behaviour policy,
+    then takes one Adam step per worker segment (``algo.minibatches`` to group them): a run
+    makes T / t_max optimizer steps on T samples, exactly as many as the paper's A3C.
+    """
+
+    def __init__(self, cfg: LwHConfig, ctx: RunContext):
+        self.cfg, self.ctx = cfg, ctx
+        self.groups = num_groups(cfg, ctx.num_envs)
+        self.net = ActorCritic(ctx.params.obs_dim, rng=seed_stream(ctx.seed, 0x1417))
+        self.opt = FlatAdam(self.net.flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm)
+        self.steps = 0
+        prior = ctx.make_prior() if cfg.use_prior else None
+        self.collector = Collector(
+            ctx.params,
+            ctx.reward,
+            ctx.num_envs,
+            prior,
+            lambda k: prior_variance_scale(cfg, ctx.beta, self.steps + k, ctx.num_envs),
+            seed_stream(ctx.seed, 0xAC7),
+            env_base_seed(ctx.seed),
+        )
+
+    @property
+    def global_steps(self) -> int:
+        """Env steps over all envs."""
+        return self.steps
+
+    def iterate(self) -> dict[str, float]:
+        """Collect one segment from every env, then update."""
+        rollout = self.collector.collect(self.net, self.cfg.t_max)
+        self.steps += rollout.rewards.size
+        return update(self.net, self.opt, segment_major(rollout, self.cfg), self.cfg, self.groups)
+
+    def prior_std(self) -> float:
+        """The prior's current standard deviation (0 without a prior)."""
+        prior = self.collector.prior
+        if prior is None:
+            return 0.0
+        return prior.std * math.sqrt(prior_variance_scale(self.cfg, self.ctx.beta, self.steps, self.ctx.num_envs))
+
+    def log_metrics(self) -> dict[str, float]:
+        """Episodes finished since the last call, and the prior's spread."""
+        return {**self.collector.window.drain(), "train/prior_std": self.prior_std()}
+
+    def eval_policy(self) -> BatchPolicy:
+        """The learned policy's mean action."""
+        return lambda obs, start: self.net.forward(obs).mu
+
+    def state_dict(self) -> dict[str, Any]:
+        """Network, optimizer, collector (envs, noise, prior, episodes) and the step count."""
+        return {
+            "net": self.net.state_dict(),
+            "optimizer": self.opt.state_dict(),
+            "collector": self.collector.state_dict(),
+            "global_steps": self.steps,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Continue from a :meth:`state_dict` exactly."""
+        self.net.load_state_dict(state["net"])
+        self.opt.load_state_dict(state["optimizer"])
+        self.collector.load_state_dict(state["collector"])
+        self.steps = int(state["global_steps"])
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+def make_runner(cfg: LwHConfig, ctx: RunContext) -> Runner:
+    """The synchronous runner, or the async one (``algo.runner=async``)."""
+    if cfg.runner == "async":
+        from lwh.algos.lwh_async import AsyncLwHRunner
+
+        return AsyncLwHRunner(cfg, ctx)
+    return LwHRunner(cfg, ctx)

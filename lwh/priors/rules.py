@@ -72,6 +72,13 @@ class RulePrior:
         """Bearing to steer toward, (N,) radians."""
         raise NotImplementedError
 
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """The per-env state the rules carry between calls (none for a memoryless prior)."""
+        return {}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        """Restore a :meth:`state_dict`."""
+
     def __call__(self, obs: np.ndarray, episode_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean and standard deviation of the prior, each (N, 2).
 
@@ -174,6 +181,16 @@ class NaivePrior(RulePrior):
         self.east_leg = np.zeros(0, dtype=bool)
         self.tol_ns_m = np.zeros(0)
         self.tol_ew_m = np.zeros(0)
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """Each env's current leg and tolerances."""
+        return {"east_leg": self.east_leg.copy(), "tol_ns_m": self.tol_ns_m.copy(), "tol_ew_m": self.tol_ew_m.copy()}
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        """Restore a :meth:`state_dict`."""
+        self.east_leg = np.array(state["east_leg"], dtype=bool)
+        self.tol_ns_m = np.array(state["tol_ns_m"], dtype=np.float64)
+        self.tol_ew_m = np.array(state["tol_ew_m"], dtype=np.float64)
 
     def target_bearing(self, obs: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
         """Due north/south or due east/west, by the leg rule above."""

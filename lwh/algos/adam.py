@@ -1,0 +1,97 @@
+"""Adam (amsgrad, as the released code) on a flat numpy parameter vector.
+
+The vector is shared with a torch tensor (no copy), and each step is torch's fused Adam
+kernel through its functional form: one call over all 121,733 parameters, about half the
+time of the same update written as numpy array operations, and without the per-step
+bookkeeping of ``torch.optim.Optimizer.step`` (hooks, profiler records), which at one step
+per 20 samples is a quarter of the cost.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from torch.optim.adam import adam as adam_step
+
+BETA1, BETA2, EPS = 0.9, 0.999, 1e-8  # torch's defaults, as the released code
+
+
+class FlatAdam:
+    """Adam over one flat float32 vector, updated in place; the same arithmetic as
+    ``torch.optim.Adam(fused=True)``.
+
+    Args:
+        flat: the parameters, updated in place (numpy views of them stay valid): an array,
+            or a tensor (a shared-memory one, for processes that step one optimizer).
+        lr, amsgrad: Adam's settings.
+        max_grad_norm: clip each gradient to this L2 norm first (0: no clipping).
+        state: existing moments to use in place (another process's shared ones); fresh
+            zeros otherwise, in shared memory if ``shared``.
+    """
+
+    def __init__(
+        self,
+        flat: np.ndarray | torch.Tensor,
+        lr: float,
+        amsgrad: bool = True,
+        max_grad_norm: float = 0.0,
+        state: dict[str, torch.Tensor] | None = None,
+        shared: bool = False,
+    ):
+        self.param = flat if isinstance(flat, torch.Tensor) else torch.from_numpy(flat)
+        self.lr, self.amsgrad, self.max_grad_norm = lr, amsgrad, max_grad_norm
+        if state is None:
+            state = {
+                "step": torch.zeros((), dtype=torch.float32),
+                "exp_avg": torch.zeros_like(self.param),
+                "exp_avg_sq": torch.zeros_like(self.param),
+                "max_exp_avg_sq": torch.zeros_like(self.param) if amsgrad else torch.zeros(0),
+            }
+            if shared:
+                for tensor in state.values():
+                    tensor.share_memory_()
+        self.state = state
+
+    def step(self, grad: np.ndarray) -> None:
+        """One Adam step with ``grad`` (same shape as the parameters; may be scaled in place)."""
+        if self.max_grad_norm > 0:
+            norm = float(np.sqrt(np.dot(grad, grad)))
+            if norm > self.max_grad_norm:
+                grad *= self.max_grad_norm / (norm + 1e-6)
+        s = self.state
+        with torch.no_grad():
+            adam_step(
+                [self.param],
+                [torch.from_numpy(grad)],
+                [s["exp_avg"]],
+                [s["exp_avg_sq"]],
+                [s["max_exp_avg_sq"]] if self.amsgrad else [],
+                [s["step"]],
+                fused=True,
+                amsgrad=self.amsgrad,
+                beta1=BETA1,
+                beta2=BETA2,
+                lr=self.lr,
+                weight_decay=0.0,
+                eps=EPS,
+                maximize=False,
+            )
+
+    @property
+    def steps(self) -> int:
+        """Steps taken."""
+        return int(self.state["step"])
+
+    def state_dict(self) -> dict[str, Any]:
+        """Moments and step count (tensors, copies)."""
+        return {k: v.clone() for k, v in self.state.items()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`state_dict` in place (shared moments stay shared)."""
+        for key, tensor in self.state.items():
+            saved = torch.as_tensor(state[key])
+            if saved.shape != tensor.shape:
+                raise ValueError(f"optimizer state {key!r} has shape {tuple(saved.shape)}, expected {tuple(tensor.shape)}")
+            tensor.copy_(saved)

@@ -1,0 +1,189 @@
+"""Asynchronous LwH/A3C runner: the paper's literal A3C. J worker processes, each with its
+own env and a local copy of the network; the parameters and Adam's moments live in shared
+memory. Each worker copies the shared weights, collects up to t_max steps (its segment ends
+with its episode), computes its gradient at the weights it collected with, and applies it
+to the shared parameters with the shared Adam (Hogwild-style, as the released code).
+
+Collection, loss and gradient are the synchronous runner's (``onpolicy.Collector``,
+``lwh.lwh_loss_grad``, ``ActorCritic.backward``). Runs are not bit-reproducible (the
+interleaving of workers is up to the OS); a resumed run restores the parameters, the
+optimizer and the step counter, and restarts the workers' envs.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import time
+from typing import Any
+
+import numpy as np
+import torch
+import torch.multiprocessing as mp
+
+from lwh.algos.actor_critic import ActorCritic
+from lwh.algos.adam import FlatAdam
+from lwh.algos.lwh import LwHConfig, lwh_loss_grad, prior_variance_scale, segment_major
+from lwh.algos.onpolicy import Collector, env_base_seed
+from lwh.algos.registry import RunContext, seed_stream
+from lwh.priors import prior_std
+from lwh.rollout import BatchPolicy
+
+#: Seconds ``close`` waits for the workers to finish their segment and exit.
+CLOSE_TIMEOUT_S = 5.0
+
+
+def _worker(
+    rank: int,
+    cfg: LwHConfig,
+    ctx: RunContext,
+    shared_flat: torch.Tensor,
+    shared_state: dict[str, torch.Tensor],
+    counter: Any,
+    stop: Any,
+    reports: Any,
+) -> None:
+    torch.set_num_threads(1)
+    shared = shared_flat.numpy()
+    opt = FlatAdam(shared_flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm, state=shared_state)
+    local = ActorCritic(ctx.params.obs_dim, rng=np.random.default_rng(0))
+    prior = ctx.make_prior() if cfg.use_prior else None
+    collector = Collector(
+        ctx.params,
+        ctx.reward,
+        1,
+        prior,
+        # decay_clock="worker": t = T / J from the shared counter, as the sync runner.
+        lambda k: prior_variance_scale(cfg, ctx.beta, counter.value + k, ctx.num_envs),
+        seed_stream(ctx.seed, 0xA5C, rank),
+        env_base_seed(ctx.seed) + rank,
+    )
+    window = collector.window
+    while not stop.is_set():
+        np.copyto(local.flat, shared)  # pull the shared weights
+        rollout = collector.collect(local, cfg.t_max, stop_at_episode_end=True)
+        with counter.get_lock():
+            counter.value += rollout.rewards.size
+        batch = segment_major(rollout, cfg)
+        cache = local.forward_train(batch.obs)
+        d_out, info = lwh_loss_grad(cache.out, batch, cfg)
+        opt.step(local.backward(cache, d_out, 1)[0])  # the local gradient, on the shared weights
+        reports.put(("loss", info))
+        if window.returns:
+            reports.put(("episodes", window.returns, window.successes))
+            window.returns, window.successes = [], []
+
+
+class AsyncLwHRunner:
+    """J asynchronous A3C workers behind the :class:`~lwh.algos.registry.Runner` protocol."""
+
+    def __init__(self, cfg: LwHConfig, ctx: RunContext):
+        self.cfg, self.ctx = cfg, ctx
+        init = ActorCritic(ctx.params.obs_dim, rng=seed_stream(ctx.seed, 0x1417))
+        self.shared_flat = torch.from_numpy(init.flat.copy()).share_memory_()
+        self.net = ActorCritic(ctx.params.obs_dim, flat=self.shared_flat.numpy())
+        self.opt = FlatAdam(self.shared_flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm, shared=True)
+        self._ctx = mp.get_context("spawn")
+        self._counter = self._ctx.Value("q", 0)
+        self._stop = self._ctx.Event()
+        self._reports = self._ctx.Queue()
+        self._procs: list[Any] = []
+        self._returns: list[float] = []
+        self._successes: list[bool] = []
+
+    @property
+    def global_steps(self) -> int:
+        """Env steps taken by all workers."""
+        return int(self._counter.value)
+
+    def _start(self) -> None:
+        for rank in range(self.ctx.num_envs):
+            args = (
+                rank, self.cfg, self.ctx, self.shared_flat, self.opt.state, self._counter, self._stop, self._reports,
+            )  # fmt: skip
+            proc = self._ctx.Process(target=_worker, args=args, daemon=True)
+            proc.start()
+            self._procs.append(proc)
+
+    def iterate(self) -> dict[str, float]:
+        """Wait for about one synchronous rollout's worth of steps; the workers' mean losses."""
+        if not self._procs:
+            self._start()
+        target = self.global_steps + self.ctx.num_envs * self.cfg.t_max
+        losses: list[dict[str, float]] = []
+        while self.global_steps < target:
+            if not any(p.is_alive() for p in self._procs):
+                raise RuntimeError("all async workers died; see their output above")
+            try:
+                self._handle(self._reports.get(timeout=0.05), losses)
+            except queue.Empty:
+                continue
+        self._drain(losses)
+        if not losses:
+            return {"loss/policy": math.nan, "loss/value": math.nan, "loss/entropy": math.nan}
+        return {k: float(np.mean([x[k] for x in losses])) for k in losses[0]}
+
+    def _handle(self, item: tuple, losses: list[dict[str, float]]) -> None:
+        if item[0] == "loss":
+            losses.append(item[1])
+        else:
+            self._returns += item[1]
+            self._successes += item[2]
+
+    def _drain(self, losses: list[dict[str, float]]) -> None:
+        while True:
+            try:
+                self._handle(self._reports.get_nowait(), losses)
+            except queue.Empty:
+                return
+
+    def log_metrics(self) -> dict[str, float]:
+        """Episodes the workers finished since the last call, and the prior's spread."""
+        out: dict[str, float] = {}
+        if self._returns:
+            out = {
+                "train/episode_return": float(np.mean(self._returns)),
+                "train/success_rate": float(np.mean(self._successes)),
+                "train/episodes": float(len(self._returns)),
+            }
+        self._returns, self._successes = [], []
+        std = 0.0
+        if self.cfg.use_prior:
+            scale = prior_variance_scale(self.cfg, self.ctx.beta, self.global_steps, self.ctx.num_envs)
+            std = prior_std(self.ctx.sigma_h, self.ctx.sigma_is_variance) * math.sqrt(scale)
+        return {**out, "train/prior_std": std}
+
+    def eval_policy(self) -> BatchPolicy:
+        """The mean action of a snapshot of the shared weights (workers go on updating them)."""
+        snapshot = ActorCritic(self.ctx.params.obs_dim, flat=self.net.flat.copy())
+        return lambda obs, start: snapshot.forward(obs).mu
+
+    def close(self) -> None:
+        """Stop the workers and wait for them to exit.
+
+        A worker that has put reports on the queue exits only once they are read off the
+        pipe, so the queue is drained while waiting; stragglers are terminated.
+        """
+        self._stop.set()
+        deadline = time.monotonic() + CLOSE_TIMEOUT_S
+        losses: list[dict[str, float]] = []
+        while any(p.is_alive() for p in self._procs) and time.monotonic() < deadline:
+            self._drain(losses)
+            for proc in self._procs:
+                proc.join(timeout=0.01)
+        for proc in self._procs:
+            if proc.is_alive():
+                proc.terminate()
+                proc.join(timeout=1.0)
+        self._procs = []
+        self._reports.close()
+
+    def state_dict(self) -> dict[str, Any]:
+        """Parameters, optimizer and step counter (workers' envs restart on resume)."""
+        return {"net": self.net.state_dict(), "optimizer": self.opt.state_dict(), "global_steps": self.global_steps}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`state_dict` snapshot before the workers start."""
+        self.net.load_state_dict(state["net"])
+        self.opt.load_state_dict(state["optimizer"])
+        self._counter.value = int(state["global_steps"])
