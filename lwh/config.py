@@ -165,7 +165,7 @@ def validate(cfg: DictConfig) -> Settings:
     _choice("env", cfg.env.preset, list(PRESETS))
     _choice("tracking", cfg.tracking.backend, ["mlflow", "none"])
     _at_least("seed", cfg.seed, 0)
-    _at_least("sigma_h", cfg.sigma_h, 0.0)
+    _at_least("sigma_h", cfg.sigma_h, 0.0, strict=p.name != "none")
     _at_least("beta", cfg.beta, 0.0)
     _at_least("train.total_steps", t.total_steps, 1)
     _at_least("train.num_envs", t.num_envs, 1)

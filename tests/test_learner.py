@@ -1,4 +1,4 @@
-"""The learner's pieces against hand computations."""
+"""The learner's pieces against hand computations and torch autograd."""
 
 from __future__ import annotations
 
@@ -7,136 +7,238 @@ import math
 import numpy as np
 import pytest
 import torch
+from reference_lwh import flat_grad, torch_forward, torch_loss, torch_params
 
-from lwh.algos.common import gae, gaussian_entropy, gaussian_log_prob, gaussian_product
-from lwh.algos.lwh import (
-    ActorCritic,
-    LwHConfig,
-    Segment,
-    lwh_loss,
-    numpy_forward,
-    numpy_weights,
-    prior_variance_scale,
-    segment_targets,
-)
+from lwh.algos.actor_critic import ActorCritic
+from lwh.algos.adam import FlatAdam
+from lwh.algos.lwh import Batch, LwHConfig, lwh_loss_grad, prior_variance_scale, update
+from lwh.algos.onpolicy import gae, gaussian_product
 
 
 def test_gae_by_hand_with_terminal_and_truncation():
     # One env, 3 steps; gamma 0.5, lambda 0.5.
-    r = torch.tensor([[1.0], [0.0], [2.0]])
-    v = torch.tensor([[0.5], [1.0], [1.5]])
+    r = np.array([[1.0], [0.0], [2.0]])
+    v = np.array([[0.5], [1.0], [1.5]])
     # Step 1 ends the episode by truncation (bootstrap 4.0 from its final observation).
-    nv = torch.tensor([[1.0], [4.0], [3.0]])
-    end = torch.tensor([[False], [True], [False]])
+    nv = np.array([[1.0], [4.0], [3.0]])
+    end = np.array([[False], [True], [False]])
     adv = gae(r, v, nv, end, gamma=0.5, lam=0.5)
     d2 = 2.0 + 0.5 * 3.0 - 1.5  # 2.0
     d1 = 0.0 + 0.5 * 4.0 - 1.0  # 1.0, no carry across the episode end
     d0 = 1.0 + 0.5 * 1.0 - 0.5  # 1.0
-    expected = [d0 + 0.25 * d1, d1, d2]
-    torch.testing.assert_close(adv[:, 0], torch.tensor(expected))
+    np.testing.assert_allclose(adv[:, 0], [d0 + 0.25 * d1, d1, d2])
 
 
 def test_gae_lambda_one_gives_discounted_returns_minus_value():
-    r = torch.tensor([[0.0], [0.0], [1.0]])
-    v = torch.tensor([[0.2], [0.3], [0.4]])
-    nv = torch.tensor([[0.3], [0.4], [0.0]])  # a true terminal at the end: V = 0
-    end = torch.tensor([[False], [False], [True]])
+    r = np.array([[0.0], [0.0], [1.0]])
+    v = np.array([[0.2], [0.3], [0.4]])
+    nv = np.array([[0.3], [0.4], [0.0]])  # a true terminal at the end: V = 0
+    end = np.array([[False], [False], [True]])
     adv = gae(r, v, nv, end, gamma=0.99, lam=1.0)
-    torch.testing.assert_close(adv[:, 0] + v[:, 0], torch.tensor([0.99**2, 0.99, 1.0]))
+    np.testing.assert_allclose(adv[:, 0] + v[:, 0], [0.99**2, 0.99, 1.0], rtol=1e-6)
 
 
 def test_product_of_gaussians():
-    mu, var = gaussian_product(
-        torch.tensor([0.0]), torch.tensor([1.0]), torch.tensor([1.0]), torch.tensor([0.25])
-    )
+    mu, var = gaussian_product(np.array([0.0]), np.array([1.0]), np.array([1.0]), np.array([0.25]))
     # var_b = 0.25 * 1 / 1.25 = 0.2; mu_b = (1 * 1 + 0.25 * 0) / 1.25 = 0.8
-    torch.testing.assert_close(mu, torch.tensor([0.8]))
-    torch.testing.assert_close(var, torch.tensor([0.2]))
-
-
-def test_gaussian_log_prob_and_entropy():
-    x, mu, var = torch.tensor([[0.5, -1.0]]), torch.tensor([[0.0, 0.0]]), torch.tensor([[0.25, 4.0]])
-    expected = sum(
-        -0.5 * ((a - 0.0) ** 2 / s + math.log(s) + math.log(2 * math.pi))
-        for a, s in ((0.5, 0.25), (-1.0, 4.0))
-    )
-    assert float(gaussian_log_prob(x, mu, var)) == pytest.approx(expected, abs=1e-6)
-    ent = sum(0.5 * (math.log(s) + math.log(2 * math.pi) + 1) for s in (0.25, 4.0))
-    assert float(gaussian_entropy(var)) == pytest.approx(ent, abs=1e-6)
+    np.testing.assert_allclose(mu, [0.8])
+    np.testing.assert_allclose(var, [0.2])
 
 
 def test_prior_variance_decay_schedule():
-    cfg = LwHConfig(beta=5e-5)
-    # Worker clock: t = T / J = 16000 / 16 = 1000 -> 1 + 5e-5 * 999.
-    assert prior_variance_scale(cfg, 16_000, 16) == pytest.approx(1 + 5e-5 * 999)
-    glob = LwHConfig(beta=5e-5, decay_clock="global")
-    assert prior_variance_scale(glob, 16_000, 16) == pytest.approx(1 + 5e-5 * 15_999)
-    std = LwHConfig(beta=5e-5, decay_target="std")
-    assert prior_variance_scale(std, 16_000, 16) == pytest.approx((1 + 5e-5 * 999) ** 2)
-    assert prior_variance_scale(LwHConfig(beta=0.0), 10**7, 16) == 1.0
-    assert prior_variance_scale(cfg, 0, 16) == 1.0
-
-
-def test_network_heads_ranges_and_numpy_twin():
-    torch.manual_seed(0)
-    model = ActorCritic(22)
-    obs = torch.randn(64, 22) * 3
-    value, mu, var = model(obs)
-    assert value.shape == (64,) and mu.shape == var.shape == (64, 2)
-    assert mu.abs().max() < 1.0 and var.min() > 1e-5 and var.max() <= 1.0 + 1e-5
-    v2, m2, s2 = numpy_forward(numpy_weights(model), obs.numpy())
-    np.testing.assert_allclose(v2, value.detach().numpy(), atol=1e-5)
-    np.testing.assert_allclose(m2, mu.detach().numpy(), atol=1e-5)
-    np.testing.assert_allclose(s2, var.detach().numpy(), atol=1e-5)
-    n_params = sum(p.numel() for p in model.parameters())
-    assert n_params == 22 * 256 + 256 + 256 * 256 + 256 + 256 * 128 + 128 + 128 * 128 + 128 + 128 * 5 + 5
-
-
-def test_loss_matches_the_released_formula():
-    torch.manual_seed(1)
-    model = ActorCritic(22)
-    T, N = 3, 2
-    obs = torch.randn(T, N, 22)
-    actions = torch.randn(T, N, 2)
-    pmu, pvar = torch.rand(T, N, 2) - 0.5, torch.full((T, N, 2), 0.16)
-    rewards = torch.tensor([[0.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
-    values = torch.randn(T, N)
-    nxt = torch.randn(T, N)
-    end = torch.tensor([[False, False], [False, True], [False, False]])
     cfg = LwHConfig()
-    adv, ret = segment_targets(rewards, values, nxt, end, cfg)
-    loss, info = lwh_loss(model, Segment(obs, actions, pmu, pvar, adv, ret), cfg)
-    # By hand, sample by sample.
-    total = 0.0
-    for t in range(T):
-        for i in range(N):
-            v, mu, var = (x[0] for x in model(obs[t, i : i + 1]))
-            mu_b = (var * pmu[t, i] + pvar[t, i] * mu) / (var + pvar[t, i])
-            var_b = var * pvar[t, i] / (var + pvar[t, i])
-            logp = (
-                -0.5 * ((actions[t, i] - mu_b) ** 2 / var_b + torch.log(var_b) + math.log(2 * math.pi))
-            ).sum()
-            ent = (0.5 * (torch.log(var) + math.log(2 * math.pi) + 1)).sum()
-            total = total - logp * adv[t, i] - 0.01 * ent + 0.5 * 0.5 * (ret[t, i] - v) ** 2
-    assert float(loss) == pytest.approx(float(total), rel=1e-5)
-    assert set(info) == {"loss/policy", "loss/value", "loss/entropy"}
+    # Worker clock: t = T / J = 16000 / 16 = 1000 -> 1 + 5e-5 * 999.
+    assert prior_variance_scale(cfg, 5e-5, 16_000, 16) == pytest.approx(1 + 5e-5 * 999)
+    glob = LwHConfig(decay_clock="global")
+    assert prior_variance_scale(glob, 5e-5, 16_000, 16) == pytest.approx(1 + 5e-5 * 15_999)
+    std = LwHConfig(decay_target="std")
+    assert prior_variance_scale(std, 5e-5, 16_000, 16) == pytest.approx((1 + 5e-5 * 999) ** 2)
+    assert prior_variance_scale(cfg, 0.0, 10**7, 16) == 1.0
+    assert prior_variance_scale(cfg, 5e-5, 0, 16) == 1.0
 
 
-def test_a3c_loss_uses_the_learned_policy_only():
-    torch.manual_seed(2)
-    model = ActorCritic(22)
-    obs, actions = torch.randn(2, 1, 22), torch.randn(2, 1, 2)
-    adv, ret = torch.ones(2, 1), torch.zeros(2, 1)
-    cfg = LwHConfig(use_prior=False)
-    loss, _ = lwh_loss(model, Segment(obs, actions, None, None, adv, ret), cfg)
-    v, mu, var = model(obs.reshape(2, 22))
-    logp = gaussian_log_prob(actions.reshape(2, 2), mu, var)
-    expected = -logp.sum() - 0.01 * gaussian_entropy(var).sum() + 0.25 * (v**2).sum()
-    assert float(loss) == pytest.approx(float(expected), rel=1e-5)
+def test_network_heads_ranges_size_and_torch_twin():
+    net = ActorCritic(22, rng=np.random.default_rng(0))
+    obs = np.random.default_rng(1).standard_normal((64, 22)).astype(np.float32) * 3
+    value, mu, var = net.forward(obs)
+    assert value.shape == (64,) and mu.shape == var.shape == (64, 2)
+    assert np.abs(mu).max() < 1.0 and var.min() > 1e-5 and var.max() <= 1.0 + 1e-5
+    with torch.no_grad():
+        tv, tm, ts = torch_forward(torch_params(net), torch.from_numpy(obs))
+    np.testing.assert_allclose(value, tv.numpy(), atol=1e-5)
+    np.testing.assert_allclose(mu, tm.numpy(), atol=1e-6)
+    np.testing.assert_allclose(var, ts.numpy(), atol=1e-6)
+    assert net.num_params == 22 * 256 + 256 + 256 * 256 + 256 + 256 * 128 + 128 + 128 * 128 + 128 + 128 * 5 + 5
+    # torch nn.Linear's initialisation: uniform within 1/sqrt(fan_in).
+    W1, b1 = net.layers[0]
+    assert np.abs(W1).max() <= 1 / math.sqrt(22) and np.abs(W1).max() > 0.9 / math.sqrt(22)
+
+
+def _batch(rng: np.random.Generator, B: int, with_prior: bool = True) -> Batch:
+    f32 = np.float32
+    return Batch(
+        obs=(rng.standard_normal((B, 22)) * 2).astype(f32),
+        actions=rng.standard_normal((B, 2)).astype(f32),
+        prior_mu=(rng.random((B, 2)) - 0.5).astype(f32) if with_prior else None,
+        prior_var=rng.uniform(0.05, 0.5, (B, 2)).astype(f32) if with_prior else None,
+        advantages=rng.standard_normal(B).astype(f32),
+        returns=rng.standard_normal(B).astype(f32),
+    )
+
+
+def _torch_batch(b: Batch, rows: slice = slice(None)) -> dict:
+    def t(x):
+        return None if x is None else torch.from_numpy(np.ascontiguousarray(x[rows]))
+
+    return {
+        "obs": t(b.obs), "actions": t(b.actions), "prior_mu": t(b.prior_mu), "prior_var": t(b.prior_var),
+        "adv": t(b.advantages), "returns": t(b.returns),
+    }  # fmt: skip
+
+
+def test_loss_matches_the_released_formula_sample_by_sample():
+    rng = np.random.default_rng(3)
+    net = ActorCritic(22, rng=rng)
+    b = _batch(rng, 6)
+    cache = net.forward_train(b.obs)
+    _, info = lwh_loss_grad(cache.out, b, LwHConfig())
+    policy = value = 0.0
+    for i in range(6):
+        v, mu, var = (x[0] for x in net.forward(b.obs[i : i + 1]))
+        pm, pv = b.prior_mu[i], b.prior_var[i]
+        mu_b, var_b = (var * pm + pv * mu) / (var + pv), var * pv / (var + pv)
+        logp = np.sum(-0.5 * ((b.actions[i] - mu_b) ** 2 / var_b + np.log(var_b) + math.log(2 * math.pi)))
+        ent = np.sum(0.5 * (np.log(var) + math.log(2 * math.pi) + 1))
+        policy += -logp * b.advantages[i] - 0.01 * ent
+        value += 0.5 * (b.returns[i] - v) ** 2
+    assert info["loss/policy"] == pytest.approx(policy, rel=1e-5)
+    assert info["loss/value"] == pytest.approx(value, rel=1e-5)
+
+
+@pytest.mark.parametrize("logprob", ["behaviour", "learned"])
+@pytest.mark.parametrize("with_prior", [True, False])
+def test_gradient_equals_torch_autograd(logprob, with_prior):
+    rng = np.random.default_rng(4)
+    net = ActorCritic(22, rng=rng)
+    b = _batch(rng, 20, with_prior)
+    cfg = LwHConfig(logprob=logprob)
+    cache = net.forward_train(b.obs)
+    d_out, _ = lwh_loss_grad(cache.out, b, cfg)
+    grad = net.backward(cache, d_out, 1)[0]
+    layers = torch_params(net)
+    tb = _torch_batch(b)
+    loss = torch_loss(layers, tb["obs"], tb["actions"], tb["prior_mu"], tb["prior_var"], tb["adv"], tb["returns"],
+                      logprob=logprob)  # fmt: skip
+    loss.backward()
+    ref = flat_grad(layers)
+    np.testing.assert_allclose(grad, ref, atol=1e-5, rtol=1e-5)
+
+
+def test_batched_per_segment_gradients_equal_each_segment_alone():
+    rng = np.random.default_rng(5)
+    net = ActorCritic(22, rng=rng)
+    J, T = 4, 20
+    b = _batch(rng, J * T)
+    cache = net.forward_train(b.obs)
+    d_out, _ = lwh_loss_grad(cache.out, b, LwHConfig())
+    grads = net.backward(cache, d_out, J)
+    assert grads.shape == (J, net.num_params)
+    for g in range(J):
+        layers = torch_params(net)
+        tb = _torch_batch(b, slice(g * T, (g + 1) * T))
+        torch_loss(layers, tb["obs"], tb["actions"], tb["prior_mu"], tb["prior_var"], tb["adv"], tb["returns"]).backward()
+        np.testing.assert_allclose(grads[g], flat_grad(layers), atol=1e-5, rtol=1e-5)
+
+
+def _torch_sequential(net: ActorCritic, b: Batch, T: int, lr: float) -> np.ndarray:
+    """The first build's update: torch autograd, torch Adam (amsgrad), one step per segment."""
+    layers = torch_params(net)
+    opt = torch.optim.Adam([p for pair in layers for p in pair], lr=lr, amsgrad=True)
+    for g in range(b.obs.shape[0] // T):
+        tb = _torch_batch(b, slice(g * T, (g + 1) * T))
+        opt.zero_grad()
+        torch_loss(layers, tb["obs"], tb["actions"], tb["prior_mu"], tb["prior_var"], tb["adv"], tb["returns"]).backward()
+        opt.step()
+    return np.concatenate([x.detach().numpy().ravel() for pair in layers for x in pair])
+
+
+def test_sequential_update_equals_torch_autograd_and_adam():
+    rng = np.random.default_rng(6)
+    net = ActorCritic(22, rng=rng)
+    b = _batch(rng, 3 * 20)
+    expected = _torch_sequential(net, b, 20, lr=1e-3)
+    cfg = LwHConfig(lr=1e-3)
+    update(net, FlatAdam(net.flat, cfg.lr), b, cfg, groups=3)
+    np.testing.assert_allclose(net.flat, expected, atol=1e-5)
+
+
+class _RecordingAdam(FlatAdam):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.seen: list[np.ndarray] = []
+
+    def step(self, grad):
+        self.seen.append(grad.copy())
+        super().step(grad)
+
+
+def test_a3c_update_applies_gradients_taken_at_the_collecting_weights():
+    rng = np.random.default_rng(7)
+    net = ActorCritic(22, rng=rng)
+    b = _batch(rng, 2 * 20)
+    cfg = LwHConfig(update="a3c", lr=1e-3)
+    # Reference: each segment's gradient alone, at the start weights.
+    expected = []
+    for g in range(2):
+        layers = torch_params(net)
+        tb = _torch_batch(b, slice(g * 20, (g + 1) * 20))
+        torch_loss(layers, tb["obs"], tb["actions"], tb["prior_mu"], tb["prior_var"], tb["adv"], tb["returns"]).backward()
+        expected.append(flat_grad(layers))
+    start = net.flat.copy()
+    opt = _RecordingAdam(net.flat, cfg.lr)
+    update(net, opt, b, cfg, groups=2)
+    assert len(opt.seen) == 2 and opt.steps == 2
+    for got, ref in zip(opt.seen, expected, strict=True):
+        np.testing.assert_allclose(got, ref, atol=1e-5, rtol=1e-5)
+    assert not np.array_equal(net.flat, start)
+    # The sequential update takes the second gradient after the first step instead.
+    seq = ActorCritic(22, flat=start.copy())
+    seq_opt = _RecordingAdam(seq.flat, cfg.lr)
+    update(seq, seq_opt, b, LwHConfig(lr=1e-3), groups=2)
+    np.testing.assert_allclose(seq_opt.seen[0], opt.seen[0], atol=1e-6)
+    assert np.abs(seq_opt.seen[1] - opt.seen[1]).max() > 1e-4
+
+
+def test_with_one_segment_the_two_updates_are_identical():
+    rng = np.random.default_rng(8)
+    b = _batch(rng, 20)
+    nets = [ActorCritic(22, rng=np.random.default_rng(9)) for _ in range(2)]
+    for net, kind in zip(nets, ("sequential", "a3c"), strict=True):
+        cfg = LwHConfig(update=kind)
+        update(net, FlatAdam(net.flat, cfg.lr), b, cfg, groups=1)
+    np.testing.assert_array_equal(nets[0].flat, nets[1].flat)
+
+
+def test_flat_adam_equals_torch_adam_and_clips():
+    rng = np.random.default_rng(10)
+    flat = np.zeros(50, dtype=np.float32)
+    adam = FlatAdam(flat, 1e-2, amsgrad=True, max_grad_norm=1.0)
+    p = torch.zeros(50, requires_grad=True)
+    opt = torch.optim.Adam([p], lr=1e-2, amsgrad=True)
+    for _ in range(5):
+        g = rng.standard_normal(50).astype(np.float32) * 3
+        p.grad = torch.from_numpy(g.copy())
+        torch.nn.utils.clip_grad_norm_([p], 1.0)
+        opt.step()
+        adam.step(g)
+    np.testing.assert_allclose(flat, p.detach().numpy(), atol=1e-7)
+    assert adam.steps == 5
 
 
 def test_config_switch_errors():
-    with pytest.raises(ValueError, match=r"decay_target='sigma'.*\['variance', 'std'\]"):
+    with pytest.raises(ValueError, match=r"decay_target='sigma'.*\['std', 'variance'\]"):
         LwHConfig(decay_target="sigma")
-    with pytest.raises(ValueError, match="sigma_h and beta"):
-        LwHConfig(beta=-1.0)
+    with pytest.raises(ValueError, match=r"algo.update='batched'.*\['a3c', 'sequential'\]"):
+        LwHConfig(update="batched")
+    with pytest.raises(ValueError, match="algo.lr=0.0 must be > 0"):
+        LwHConfig(lr=0.0)

@@ -5,11 +5,12 @@ from __future__ import annotations
 import itertools
 from pathlib import Path
 
+import numpy as np
 import pytest
-import torch
 from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 
+from lwh.checkpoint import read_checkpoint
 from lwh.config import ConfigError, register_configs, validate
 from lwh.train import train
 
@@ -52,15 +53,31 @@ def test_every_config_group_composes_and_validates(algo, prior, reward, env, tra
         overrides.append(f"prior={prior}")
     s = validate(make_cfg(*overrides))
     assert s.algo_name == algo and s.reward == reward and s.env_preset == env
-    assert s.prior == (prior or "none") and s.learner.use_prior == (algo == "lwh")
+    assert s.prior == (prior or "none") and s.algo.use_prior == (algo == "lwh")
 
 
 def test_defaults_are_table_ii():
     s = validate(make_cfg())
-    L = s.learner
-    assert (L.lr, L.t_max, L.gamma, L.gae_lambda, L.beta, L.sigma_h) == (1e-4, 20, 0.99, 1.0, 5e-5, 0.4)
+    L = s.algo
+    assert (L.lr, L.t_max, L.gamma, L.gae_lambda, s.beta, s.sigma_h) == (1e-4, 20, 0.99, 1.0, 5e-5, 0.4)
     assert (s.total_steps, s.num_envs, s.eval_episodes) == (14_000_000, 16, 100)
     assert L.amsgrad and L.entropy_coef == 0.01 and L.decay_clock == "worker"
+    # A3C's optimizer-step count: one sequential step per worker segment.
+    assert (L.update, L.minibatches, L.runner) == ("sequential", None, "sync")
+
+
+def test_algorithm_defaults_have_one_source():
+    from lwh.algos.lwh import LwHConfig
+
+    composed = validate(make_cfg()).algo
+    assert composed == LwHConfig()
+    a3c = validate(make_cfg("algo=a3c")).algo
+    assert a3c == LwHConfig(name="a3c", use_prior=False)
+    # The yaml files restate no value: every key of the option comes from the schema.
+    for name in ("lwh", "a3c"):
+        text = (Path(CONF) / "algo" / f"{name}.yaml").read_text()
+        keys = [ln.split(":")[0] for ln in text.splitlines() if ln and not ln.startswith(("#", " ", "-"))]
+        assert keys == ["defaults"], (name, keys)
 
 
 @pytest.mark.parametrize(
@@ -73,6 +90,9 @@ def test_defaults_are_table_ii():
         (["algo.decay_clock=wall"], r"decay_clock='wall'"),
         (["+env.overrides.radius=3"], r"unknown simulator parameter\(s\) \['radius'\]"),
         (["algo.runner=threads"], r"algo.runner='threads' is not allowed; choose one of \['async', 'sync'\]"),
+        (["algo.update=batched"], r"algo.update='batched' is not allowed; choose one of \['a3c', 'sequential'\]"),
+        (["algo.update=a3c", "algo.minibatches=5"], r"num_envs \(16\) to be a multiple of algo.minibatches \(5\)"),
+        (["seed=-1"], r"seed=-1 must be >= 0"),
     ],
 )
 def test_bad_values_name_the_key(overrides, match):
@@ -99,12 +119,12 @@ def test_same_seed_same_metrics(tmp_path):
     a = train(make_cfg(*TINY, "tracking=none", "seed=3"), run_dir=tmp_path / "a", launch_dir=tmp_path)
     b = train(make_cfg(*TINY, "tracking=none", "seed=3"), run_dir=tmp_path / "b", launch_dir=tmp_path)
     assert a == b
-    sa = torch.load(tmp_path / "a/checkpoints/last.pt", weights_only=False)["runner"]["model"]
-    sb = torch.load(tmp_path / "b/checkpoints/last.pt", weights_only=False)["runner"]["model"]
-    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    sa = read_checkpoint(tmp_path / "a/checkpoints/last.pt")["runner"]["net"]["flat"]
+    sb = read_checkpoint(tmp_path / "b/checkpoints/last.pt")["runner"]["net"]["flat"]
+    np.testing.assert_array_equal(sa, sb)
     c = train(make_cfg(*TINY, "tracking=none", "seed=4"), run_dir=tmp_path / "c", launch_dir=tmp_path)
-    sc = torch.load(tmp_path / "c/checkpoints/last.pt", weights_only=False)["runner"]["model"]
-    assert not all(torch.equal(sa[k], sc[k]) for k in sa) or a != c
+    sc = read_checkpoint(tmp_path / "c/checkpoints/last.pt")["runner"]["net"]["flat"]
+    assert not np.array_equal(sa, sc)
 
 
 def _client(tmp_path):
@@ -163,10 +183,10 @@ def test_mlflow_run_content(tmp_path, monkeypatch):
     ("error", "status"), [(RuntimeError("boom"), "FAILED"), (KeyboardInterrupt(), "KILLED")]
 )
 def test_failed_or_interrupted_runs_are_not_left_running(tmp_path, monkeypatch, error, status):
-    from lwh.algos.sync_runner import SyncRunner
+    from lwh.algos.lwh import LwHRunner
 
     calls = {"n": 0}
-    original = SyncRunner.iterate
+    original = LwHRunner.iterate
 
     def flaky(self):
         calls["n"] += 1
@@ -174,7 +194,7 @@ def test_failed_or_interrupted_runs_are_not_left_running(tmp_path, monkeypatch, 
             raise error
         return original(self)
 
-    monkeypatch.setattr(SyncRunner, "iterate", flaky)
+    monkeypatch.setattr(LwHRunner, "iterate", flaky)
     with pytest.raises(type(error)):
         train(make_cfg(*TINY), run_dir=tmp_path / "run", launch_dir=tmp_path)
     client = _client(tmp_path)
@@ -202,9 +222,9 @@ def test_async_runner_trains_and_checkpoints(tmp_path):
     )  # fmt: skip
     result = train(cfg, run_dir=tmp_path / "run", launch_dir=tmp_path)
     assert 0.0 <= result["eval/success_rate"] <= 1.0
-    state = torch.load(tmp_path / "run/checkpoints/last.pt", weights_only=False)["runner"]
+    state = read_checkpoint(tmp_path / "run/checkpoints/last.pt")["runner"]
     assert state["global_steps"] >= 600
-    assert float(state["optimizer"]["state"][0]["step"]) > 0  # the shared Adam stepped
+    assert float(state["optimizer"]["step"]) > 0  # the shared Adam stepped
 
 
 @pytest.mark.parametrize(

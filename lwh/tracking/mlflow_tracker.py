@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from mlflow.entities import Metric, Param, RunTag
+from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 #: MLflow accepts at most this many metrics / params per log_batch call.
@@ -58,16 +59,24 @@ class MlflowTracker:
             self.client.update_run(resume_run_id, status="RUNNING")
             self.client.set_tag(resume_run_id, "resumed", str(int(run.data.tags.get("resumed", "0")) + 1))
         else:
-            exp = self.client.get_experiment_by_name(experiment)
-            if exp is None:
-                artifact_root.mkdir(parents=True, exist_ok=True)
-                exp_id = self.client.create_experiment(
-                    experiment, artifact_location=artifact_root.resolve().as_uri()
-                )
-            else:
-                exp_id = exp.experiment_id
+            exp_id = self._experiment_id(experiment, artifact_root)
             run = self.client.create_run(exp_id, run_name=run_name, tags=tags)
             self.run_id = run.info.run_id
+
+    def _experiment_id(self, experiment: str, artifact_root: Path) -> str:
+        """The experiment's id, creating it if needed. Runs started together (a launcher's
+        processes) may race to create it: the loser reads the winner's."""
+        exp = self.client.get_experiment_by_name(experiment)
+        if exp is not None:
+            return exp.experiment_id
+        artifact_root.mkdir(parents=True, exist_ok=True)
+        try:
+            return self.client.create_experiment(experiment, artifact_location=artifact_root.resolve().as_uri())
+        except MlflowException:
+            exp = self.client.get_experiment_by_name(experiment)
+            if exp is None:
+                raise
+            return exp.experiment_id
 
     def log_params(self, params: dict[str, Any]) -> None:
         """Write all params (strings of at most 6000 characters)."""
