@@ -21,8 +21,11 @@ class ProgressLine:
         unit: str = "steps",
         stream: TextIO | None = None,
         log_every_s: float = 10.0,
+        start: float = 0.0,
     ):
-        self.label, self.total, self.unit = label, total, unit
+        """``start``: units already done before this line began (a resumed run); the rate
+        counts only what is done from here on."""
+        self.label, self.total, self.unit, self.start = label, total, unit, start
         self.stream = stream if stream is not None else sys.stderr
         self.live = bool(getattr(self.stream, "isatty", lambda: False)())
         self.log_every_s = log_every_s
@@ -34,8 +37,9 @@ class ProgressLine:
     def format(self, done: float, extra: str = "") -> str:
         """The text of the line for ``done`` units."""
         elapsed = time.perf_counter() - self.t0
-        rate = done / elapsed if elapsed > 0 else 0.0
-        eta = (self.total - done) / rate if rate > 0 else float("inf")
+        rate = (done - self.start) / elapsed if elapsed > 0 else 0.0
+        left = max(self.total - done, 0.0)
+        eta = left / rate if rate > 0 else (0.0 if left == 0 else float("inf"))
         eta_txt = f"{eta:,.0f}s" if eta != float("inf") else "?"
         text = f"{self.label}: {done:,.0f}/{self.total:,.0f} {self.unit}, {rate:,.0f}/s, ETA {eta_txt}"
         return f"{text}, {extra}" if extra else text

@@ -159,6 +159,8 @@ def train(
     runner: Runner | None = None
     try:
         runner = ALGOS[s.algo_name].make(s.algo, s.context)
+        if not isinstance(runner, Runner):
+            raise TypeError(f"algo={s.algo_name}: its factory returned {type(runner).__name__}, not a Runner")
         result = _train_loop(s, cfg, flat, run_dir, tracker, ckpt_state, runner)
         status = "FINISHED"
         return result
@@ -197,7 +199,9 @@ def _train_loop(
         (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
         tracker.log_artifact(run_dir / "config.yaml")
 
-    progress = ProgressLine(f"{s.algo_name}/{s.prior} seed {s.seed}", total=s.total_steps)
+    progress = ProgressLine(
+        f"{s.algo_name}/{s.prior} seed {s.seed}", total=s.total_steps, start=runner.global_steps
+    )
     timed = _TimedTracker(tracker)
     tracker = timed
     t_start = time.perf_counter()

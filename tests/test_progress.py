@@ -28,3 +28,14 @@ def test_live_line_on_a_terminal():
     line.update(10)
     line.close()
     assert out.getvalue().startswith("\r\x1b[2K") and out.getvalue().endswith("\n")
+
+
+def test_eta_never_negative_and_rate_excludes_resumed_steps(monkeypatch):
+    clock = {"t": 100.0}
+    monkeypatch.setattr("lwh.progress.time.perf_counter", lambda: clock["t"])
+    line = ProgressLine("run", total=1000, stream=io.StringIO(), start=600)
+    clock["t"] += 10.0
+    # 200 steps in 10 s since the resume: 20/s, 200 left -> 10 s.
+    assert "800/1,000 steps, 20/s, ETA 10s" in line.format(800)
+    # Overshooting the total (the last iteration's steps) gives ETA 0s, not -0s.
+    assert line.format(1040).endswith("ETA 0s")

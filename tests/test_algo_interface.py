@@ -1,0 +1,103 @@
+"""The algorithm seam: a second algorithm registered from outside runs through run.py, and
+the async runner exits promptly."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mlflow.tracking import MlflowClient
+
+from lwh.algos import ALGOS, RunContext, Runner
+
+ROOT = Path(__file__).resolve().parents[1]
+PLUGINS = Path(__file__).resolve().parent / "plugins"
+#: run.py, after importing the toy algorithm (as a user's own package would be).
+LAUNCH = (
+    "import runpy, sys; sys.path.insert(0, {plugins!r}); import toy_algo; "
+    "sys.argv = ['run.py'] + sys.argv[1:]; runpy.run_path({run!r}, run_name='__main__')"
+)
+
+
+def run_toy(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    code = LAUNCH.format(plugins=str(PLUGINS), run=str(ROOT / "run.py"))
+    search = f"hydra.searchpath=[file://{PLUGINS / 'conf'}]"
+    return subprocess.run(
+        [sys.executable, "-c", code, "algo=toy", search, *args],
+        cwd=cwd, capture_output=True, text=True, timeout=180, env=env,
+    )  # fmt: skip
+
+
+def test_lwh_and_a3c_are_registered_runners():
+    from lwh.envs import make_params
+    from lwh.priors import NaiveLegs
+
+    assert {"lwh", "a3c"} <= set(ALGOS)
+    for name, prior in (("lwh", "naive"), ("a3c", "none")):
+        spec = ALGOS[name]
+        ctx = RunContext(make_params("paper"), "sparse", prior, 0.4, False, NaiveLegs(), 5e-5, 2, 0)
+        spec.check(spec.defaults, ctx)
+        runner = spec.make(spec.defaults, ctx)
+        assert isinstance(runner, Runner)
+        metrics = runner.iterate()
+        assert runner.global_steps == 2 * 20 and set(metrics) == {"loss/policy", "loss/value", "loss/entropy"}
+        assert runner.eval_policy()(np.zeros((3, 22), np.float32), np.ones(3, bool)).shape == (3, 2)
+        runner.close()
+
+
+def test_a_registered_toy_algorithm_runs_through_run_py(tmp_path):
+    out = run_toy(
+        ["train.total_steps=3200", "train.log_every=640", "eval.every=1600", "eval.episodes=4",
+         "eval.trajectories=1", "algo.throttle=0.8"],
+        tmp_path,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    (run,) = client.search_runs([client.get_experiment_by_name("lwh").experiment_id])
+    assert run.info.status == "FINISHED"
+    assert run.data.params["algo"] == "toy" and run.data.params["algo.throttle"] == "0.8"
+    assert run.data.params["algo.steps_per_iter"] == "10"  # the schema's default
+    assert "loss/toy" in run.data.metrics and "eval/success_rate" in run.data.metrics
+    steps = [m.step for m in client.get_metric_history(run.info.run_id, "eval/success_rate")]
+    assert steps == [0, 1600, 3200]
+
+
+@pytest.mark.parametrize(
+    ("arg", "needle"),
+    [
+        ("algo.throttle=fast", "throttle"),  # the schema's type
+        ("+algo.lr=0.1", "lr"),  # a key the schema lacks
+        ("algo.throttle=2", "algo.throttle=2.0 must lie in [-1, 1]"),  # the algorithm's check
+    ],
+)
+def test_the_toy_schema_validates(tmp_path, arg, needle):
+    out = run_toy([arg, "tracking=none"], tmp_path)
+    assert out.returncode != 0 and needle in out.stderr, out.stderr[-2000:]
+    assert "Traceback" not in out.stderr
+
+
+def test_async_run_exits_within_10_s_of_its_final_evaluation(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    proc = subprocess.Popen(
+        [sys.executable, str(ROOT / "run.py"), "algo.runner=async", "train.num_envs=4",
+         "train.total_steps=4000", "eval.every=100000", "eval.episodes=4", "eval.trajectories=0",
+         "tracking=none"],
+        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    final_at = None
+    lines = []
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        lines.append(line)
+        if "final {" in line:
+            final_at = time.monotonic()
+    proc.wait(timeout=120)
+    assert proc.returncode == 0, "".join(lines)[-3000:]
+    assert final_at is not None
+    assert time.monotonic() - final_at < 10.0
