@@ -38,7 +38,7 @@ class ForwardCache(NamedTuple):
     """What the backward pass needs: each layer's input and LeakyReLU slope, and the output."""
 
     inputs: list[np.ndarray]  # layer i's input, (B, in_i)
-    slopes: list[np.ndarray]  # d LeakyReLU / d pre-activation of layers 0..L-2, (B, out_i)
+    positive: list[np.ndarray]  # where layers 0..L-2's pre-activation is > 0, (B, out_i) bool
     out: np.ndarray  # (B, 1 + 2A): value | mean pre-activation | variance pre-activation
 
 
@@ -137,19 +137,18 @@ class ActorCritic:
 
     def forward_train(self, obs: np.ndarray) -> ForwardCache:
         """Forward pass that keeps what :meth:`backward` needs."""
-        inputs, slopes = [obs], []
+        inputs, positive = [obs], []
         z = obs
         for W, b in self.layers[:-1]:
-            h = z @ W
-            h += b
-            slope = np.where(h > 0.0, np.float32(1.0), SLOPE)
-            z = h * slope
+            z = z @ W
+            z += b
+            positive.append(z > 0.0)
+            z = np.maximum(z, SLOPE * z)  # LeakyReLU(0.1)
             inputs.append(z)
-            slopes.append(slope)
         W, b = self.layers[-1]
         out = z @ W
         out += b
-        return ForwardCache(inputs, slopes, out)
+        return ForwardCache(inputs, positive, out)
 
     # --------------------------------------------------------------------- backward
     def backward(self, cache: ForwardCache, d_out: np.ndarray, groups: int = 1) -> np.ndarray:
@@ -189,7 +188,11 @@ class ActorCritic:
             np.sum(d3, axis=1, out=grads[:, b_sl])
             if i > 0:
                 # d @ W.T computed as (W @ d.T).T: the faster BLAS layout at small batches.
-                d = (W @ d.T).T * cache.slopes[i - 1]
+                dz = (W @ d.T).T
+                # LeakyReLU': 1 where the pre-activation was positive, 0.1 elsewhere
+                # (a masked copy is several times cheaper than np.where on these sizes).
+                d = dz * SLOPE
+                np.copyto(d, dz, where=cache.positive[i - 1])
         return grads
 
     # ------------------------------------------------------------------ state
