@@ -1,146 +1,166 @@
-"""Learning benchmark results from MLflow: final success rates (Table I) and curves (Fig. 4).
+"""Learning benchmark results: final success rates (Table I) and curves (Fig. 4).
 
     python benchmarks/learning_results.py --experiment table1 [--tracking-uri sqlite:///mlflow.db]
-        [--figure docs/figures/fig4.png]
+        [--export docs/results/table1.csv] [--figure docs/figures/fig4.png]
+    python benchmarks/learning_results.py --csv docs/results/table1.csv     # without the store
 
-Load (MLflow -> tidy rows) -> compute (per algorithm and prior: mean and spread over seeds)
--> plot (one panel per prior, one curve per algorithm).
+Load (MLflow or an exported CSV -> one tidy row per evaluation) -> compute (per algorithm,
+prior, update and budget: final success per seed, mean curves) -> plot (one panel per
+prior, one curve per configuration). The CSV keeps the results when the store is gone.
 """
 
 from __future__ import annotations
 
 import argparse
-from collections import defaultdict
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
-from mlflow.tracking import MlflowClient
+import pandas as pd
 
 PAPER_TABLE_I = {("lwh", "senavo"): 0.97, ("lwh", "naive"): 0.96, ("a3c", "none"): 0.00}
+#: Columns that identify a configuration (rows of the table, curves of the figure).
+CONFIG = ["algo", "prior", "update", "steps_per_rollout", "budget"]
+COLUMNS = ["run_id", *CONFIG, "seed", "step", "success", "wall_s", "git_commit"]
 
 
-def load(client: MlflowClient, experiments: list[str]) -> list[dict]:
-    """One row per finished run: algo, prior, minibatches, seed, steps (E,), success (E,)."""
+def _steps_per_rollout(params: dict[str, str]) -> str:
+    """Optimizer steps per rollout of J segments: J (A3C's count) unless minibatches is set."""
+    mb = params.get("algo.minibatches", "None")
+    return params["train.num_envs"] if mb in ("None", "") else mb
+
+
+def load_mlflow(tracking_uri: str, experiments: list[str]) -> pd.DataFrame:
+    """One row per evaluation of every FINISHED run of ``experiments``."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri)
     rows = []
     for name in experiments:
-        rows += _load_one(client, name)
-    return rows
-
-
-def _load_one(client: MlflowClient, experiment: str) -> list[dict]:
-    exp = client.get_experiment_by_name(experiment)
-    if exp is None:
-        raise SystemExit(f"no MLflow experiment named {experiment!r}")
-    rows = []
-    for run in client.search_runs([exp.experiment_id], filter_string="attributes.status = 'FINISHED'"):
-        history = sorted(
-            client.get_metric_history(run.info.run_id, "eval/success_rate"), key=lambda m: m.step
-        )
-        p = run.data.params
-        rows.append(
-            {
+        exp = client.get_experiment_by_name(name)
+        if exp is None:
+            raise SystemExit(f"no MLflow experiment named {name!r} in {tracking_uri}")
+        for run in client.search_runs([exp.experiment_id], filter_string="attributes.status = 'FINISHED'"):
+            p = run.data.params
+            base = {
+                "run_id": run.info.run_id,
                 "algo": p["algo"],
                 "prior": p["prior"],
-                "minibatches": int(p["algo.minibatches"]),
+                "update": p.get("algo.update", "sequential"),
+                "steps_per_rollout": _steps_per_rollout(p),
                 "budget": int(p["train.total_steps"]),
                 "seed": int(p["seed"]),
-                "steps": np.array([m.step for m in history]),
-                "success": np.array([m.value for m in history]),
                 "wall_s": (run.info.end_time - run.info.start_time) / 1000.0,
+                "git_commit": run.data.tags.get("git.commit", "unknown")[:12],
+            }
+            for m in client.get_metric_history(run.info.run_id, "eval/success_rate"):
+                rows.append({**base, "step": int(m.step), "success": float(m.value)})
+    return pd.DataFrame(rows, columns=COLUMNS).sort_values([*CONFIG, "seed", "step"], ignore_index=True)
+
+
+def load_csv(paths: list[Path]) -> pd.DataFrame:
+    """Rows exported by ``--export``."""
+    frame = pd.concat([pd.read_csv(p, dtype={"steps_per_rollout": str}) for p in paths], ignore_index=True)
+    return frame[COLUMNS].sort_values([*CONFIG, "seed", "step"], ignore_index=True)
+
+
+def compute(frame: pd.DataFrame) -> pd.DataFrame:
+    """Per configuration: seeds, final and best success per seed, wall time.
+
+    Returns one row per configuration with array-valued columns ``final`` (S,), ``best`` (S,).
+    """
+    out = []
+    for key, group in frame.groupby(CONFIG, sort=True):
+        per_run = group.sort_values("step").groupby("run_id")
+        runs = sorted(
+            ((int(g["seed"].iloc[0]), g["success"].to_numpy(), float(g["wall_s"].iloc[0])) for _, g in per_run),
+        )
+        out.append(
+            {
+                **dict(zip(CONFIG, key, strict=True)),
+                "seeds": [s for s, _, _ in runs],
+                "final": np.array([c[-1] for _, c, _ in runs]),
+                "best": np.array([c.max() for _, c, _ in runs]),
+                "wall_s": np.array([w for _, _, w in runs]),
             }
         )
-    return rows
+    return pd.DataFrame(out)
 
 
-Key = tuple[str, str, int, int]  # algo, prior, minibatches, step budget
+def curves(frame: pd.DataFrame) -> dict[tuple, tuple[np.ndarray, np.ndarray]]:
+    """Per configuration: evaluation steps (E,) and success (S, E), seeds in order."""
+    result = {}
+    for key, group in frame.groupby(CONFIG, sort=True):
+        table = group.pivot_table(index="seed", columns="step", values="success").dropna(axis=1)
+        result[key] = (table.columns.to_numpy(), table.to_numpy())
+    return result
 
 
-def compute(rows: list[dict]) -> dict[Key, dict]:
-    """Per (algo, prior, minibatches, budget): seeds, final success per seed, curves."""
-    groups: dict[Key, list[dict]] = defaultdict(list)
-    for r in rows:
-        groups[(r["algo"], r["prior"], r["minibatches"], r["budget"])].append(r)
-    out = {}
-    for key, runs in sorted(groups.items()):
-        runs = sorted(runs, key=lambda r: r["seed"])
-        n = min(len(r["steps"]) for r in runs)
-        curves = np.stack([r["success"][:n] for r in runs])  # (seeds, E)
-        finals = np.array([r["success"][-1] for r in runs])
-        out[key] = {
-            "seeds": sorted(r["seed"] for r in runs),
-            "final": finals,
-            "best": np.array([r["success"].max() for r in runs]),
-            "steps": runs[0]["steps"][:n],
-            "curves": curves,
-            "mean": curves.mean(axis=0),
-            "min": curves.min(axis=0),
-            "max": curves.max(axis=0),
-            "wall_s": np.array([r["wall_s"] for r in runs]),
-        }
-    return out
-
-
-def table(results: dict[Key, dict]) -> str:
+def table(results: pd.DataFrame) -> str:
     """A markdown table of final success rates beside the paper's Table I."""
     lines = [
-        "| algorithm | prior | minibatches | steps | seeds | final success, mean | per seed "
-        "| best during training (mean) | paper | wall time per run |",
-        "|---|---|---:|---:|---|---:|---|---:|---:|---:|",
+        "| algorithm | prior | update | optimizer steps per rollout | steps | seeds | final success, mean "
+        "| per seed | best during training (mean) | paper | wall time per run |",
+        "|---|---|---|---:|---:|---|---:|---|---:|---:|---:|",
     ]
-    for (algo, prior, mb, budget), r in results.items():
-        paper = PAPER_TABLE_I.get((algo, prior)) if budget == 14_000_000 else None
-        per_seed = ", ".join(f"{v:.2f}" for v in r["final"])
+    for r in results.itertuples():
+        paper = PAPER_TABLE_I.get((r.algo, r.prior)) if r.budget == 14_000_000 else None
+        per_seed = ", ".join(f"{v:.2f}" for v in r.final)
         lines.append(
-            f"| {algo} | {prior} | {mb} | {budget:.1e} | {', '.join(map(str, r['seeds']))} "
-            f"| {r['final'].mean():.3f} | {per_seed} | "
-            f"{r['best'].mean():.3f} | {'' if paper is None else f'{paper:.2f}'} "
-            f"| {r['wall_s'].mean() / 60:.1f} min |"
+            f"| {r.algo} | {r.prior} | {r.update} | {r.steps_per_rollout} | {r.budget:.1e} "
+            f"| {', '.join(map(str, r.seeds))} | {r.final.mean():.3f} | {per_seed} | {r.best.mean():.3f} "
+            f"| {'' if paper is None else f'{paper:.2f}'} | {r.wall_s.mean() / 60:.1f} min |"
         )
     return "\n".join(lines)
 
 
-def plot(results: dict[Key, dict]) -> tuple[plt.Figure, np.ndarray]:
-    """Fig. 4: success vs env steps, one panel per prior (A3C, prior-free, in each);
-    thin lines are seeds, thick lines their mean."""
-    priors = [p for p in ("senavo", "naive") if any(k[1] == p for k in results)] or ["none"]
-    fig, axes = plt.subplots(
-        1, len(priors), figsize=(6 * len(priors), 4.2), squeeze=False, constrained_layout=True
-    )
-    colors = iter(plt.rcParams["axes.prop_cycle"].by_key()["color"] * 4)
-    style = {}
-    for key in results:
-        style[key] = next(colors)
+def plot(frame: pd.DataFrame) -> tuple[plt.Figure, np.ndarray]:
+    """Fig. 4: success vs env steps, one panel per prior (prior-free A3C in each); thin
+    lines are seeds, thick lines their mean."""
+    data = curves(frame)
+    priors = [p for p in ("senavo", "naive") if any(k[1] == p for k in data)] or ["none"]
+    fig, axes = plt.subplots(1, len(priors), figsize=(6 * len(priors), 4.2), squeeze=False, constrained_layout=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"] * 4
+    style = {key: colors[i] for i, key in enumerate(data)}
     for ax, prior in zip(axes[0], priors, strict=True):
-        for key, r in results.items():
-            algo, p, mb, budget = key
+        for key, (steps, success) in data.items():
+            algo, p, update, per_rollout, budget = key
             if p not in (prior, "none"):
                 continue
-            seeds = ",".join(map(str, r["seeds"]))
-            label = f"{algo.upper()}, minibatches={mb}, {budget / 1e6:g}M steps (seeds {seeds})"
-            for curve in r["curves"]:
-                ax.plot(r["steps"], curve, color=style[key], alpha=0.35, linewidth=0.8)
-            ax.plot(r["steps"], r["mean"], color=style[key], linewidth=2.0, label=label)
+            label = f"{algo.upper()}, {update}, {per_rollout} steps/rollout, {budget / 1e6:g}M ({len(success)} seeds)"
+            for curve in success:
+                ax.plot(steps, curve, color=style[key], alpha=0.35, linewidth=0.8)
+            ax.plot(steps, success.mean(axis=0), color=style[key], linewidth=2.0, label=label)
         ax.set_title({"senavo": "(a) SenAvo-Pri", "naive": "(b) Naive-Pri"}.get(prior, prior))
         ax.set_xlabel("training step (env steps)")
         ax.set_ylabel("success rate (mean action, 100 tasks)")
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
-        ax.legend(loc="center right", fontsize=8)
+        ax.legend(loc="center right", fontsize=7)
     return fig, axes
 
 
 def main() -> None:
-    """Print the table; save the figure."""
-    parser = argparse.ArgumentParser(description=__doc__)
+    """Print the table; export and plot on request."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--experiment", nargs="+", default=["table1"])
     parser.add_argument("--tracking-uri", default="sqlite:///mlflow.db")
-    parser.add_argument("--figure", default="docs/figures/fig4.png")
+    parser.add_argument("--csv", nargs="+", type=Path, help="load exported rows instead of MLflow")
+    parser.add_argument("--export", type=Path, help="write the tidy rows to this CSV")
+    parser.add_argument("--figure", type=Path, help="save Fig. 4 here")
     args = parser.parse_args()
-    results = compute(load(MlflowClient(args.tracking_uri), args.experiment))
-    print(table(results))
-    fig, _ = plot(results)
-    fig.savefig(args.figure, dpi=110)
-    print(f"figure: {args.figure}")
+    frame = load_csv(args.csv) if args.csv else load_mlflow(args.tracking_uri, args.experiment)
+    if frame.empty:
+        raise SystemExit("no finished runs found")
+    if args.export:
+        args.export.parent.mkdir(parents=True, exist_ok=True)
+        frame.to_csv(args.export, index=False)
+        print(f"rows: {args.export}")
+    print(table(compute(frame)))
+    if args.figure:
+        fig, _ = plot(frame)
+        fig.savefig(args.figure, dpi=110)
+        print(f"figure: {args.figure}")
 
 
 if __name__ == "__main__":

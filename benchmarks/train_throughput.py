@@ -1,67 +1,159 @@
-"""End-to-end training throughput (env steps/s) of both runners at J = 16, one process.
+"""End-to-end training throughput (env steps/s on one core), with evaluation and tracking,
+against the limit of this network and simulator measured in the same invocation.
 
-    python benchmarks/train_throughput.py [--seconds 30] [--runners sync async] [--minibatches 4 16]
+    python benchmarks/train_throughput.py [--steps 2000000] [--landed 46f27b4] [--async]
 
-Measures collection, acting and updates (no evaluation, no tracking) of LwH with the
-SenAvo prior on ``env=paper``, after a short warm-up.
+Each row is a real ``run.py`` run (LwH + SenAvo-Pri, env=paper, J = 16, evaluation every
+500,000 steps on 100 tasks, MLflow into a temporary sqlite store), one after another, the
+machine otherwise idle; the figure is steps / wall time of the training loop from its
+``result.json`` (start-up excluded). ``--landed REV`` adds the same run of another commit
+(checked out in a temporary git worktree), for ratios measured side by side.
+
+The limit: an env step costs ~0.96 MFLOP of matrix products (acting forward, training
+forward and backward of the 22-256-256-128-128-5 network) plus one simulator step; with the
+matmul rate and the simulator's cost per step (at 256 envs, where per-call overhead is
+amortised) measured here, ``limit = 1 / (flop / rate + simulator seconds per step)``.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
+import json
 import os
+import platform
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import torch  # noqa: E402
+import numpy as np  # noqa: E402
+from threadpoolctl import threadpool_limits  # noqa: E402
 
-from lwh.algos.lwh import LwHConfig  # noqa: E402
-from lwh.envs import make_params  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
+SIZES = [22, 256, 256, 128, 128, 5]
+
+#: (label, optimizer steps per 16 x 20 samples, overrides)
+ROWS = [
+    ("sequential, A3C's count (default)", "16", []),
+    ("a3c, A3C's count", "16", ["algo.update=a3c"]),
+    ("sequential, minibatches=4", "4", ["algo.minibatches=4"]),
+    ("sequential, minibatches=1", "1", ["algo.minibatches=1"]),
+]
 
 
-def measure(runner_name: str, minibatches: int, seconds: float, num_envs: int) -> float:
-    """Env steps per second over about ``seconds`` after warm-up."""
-    cfg = LwHConfig(minibatches=minibatches)
-    params = make_params("paper")
-    if runner_name == "async":
-        from lwh.algos.async_runner import AsyncRunner
+def flop_per_env_step() -> int:
+    """Acting forward + training forward + backward (no input gradient) of one sample."""
+    macs = sum(a * b for a, b in itertools.pairwise(SIZES))
+    return 2 * macs + 2 * macs + 2 * (2 * macs - SIZES[0] * SIZES[1])
 
-        runner = AsyncRunner(cfg, params, "sparse", "senavo", num_envs, 0)
-    else:
-        from lwh.algos.sync_runner import SyncRunner
 
-        runner = SyncRunner(cfg, params, "sparse", "senavo", num_envs, 0)
-    try:
-        warm = time.perf_counter()
-        while time.perf_counter() - warm < (20.0 if runner_name == "async" else 2.0):
-            runner.iterate()
-        t0, s0 = time.perf_counter(), runner.global_steps
+def matmul_rate(seconds: float = 2.0) -> float:
+    """float32 FLOP/s of numpy's matmul at (320, 256) @ (256, 256), one thread."""
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((320, 256), dtype=np.float32)
+    b = rng.standard_normal((256, 256), dtype=np.float32)
+    with threadpool_limits(1):
+        for _ in range(50):
+            a @ b
+        n, t0 = 0, time.perf_counter()
         while time.perf_counter() - t0 < seconds:
-            runner.iterate()
-        return (runner.global_steps - s0) / (time.perf_counter() - t0)
-    finally:
-        if hasattr(runner, "close"):
-            runner.close()
+            a @ b
+            n += 1
+        dt = time.perf_counter() - t0
+    return n * 2 * 320 * 256 * 256 / dt
+
+
+def simulator_seconds_per_step(num_envs: int = 256, seconds: float = 2.0) -> float:
+    """Seconds per env step of the simulator with SenAvo-Pri choosing the actions."""
+    from lwh.envs import UavNavVectorEnv, make_params
+    from lwh.priors import make_prior
+
+    params = make_params("paper")
+    env = UavNavVectorEnv(num_envs, preset=params)
+    prior = make_prior("senavo", params)
+    obs, _ = env.reset(seed=0)
+    start = np.ones(num_envs, dtype=bool)
+    rng = np.random.default_rng(0)
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        mu, std = prior(obs, start)
+        obs, _, term, trunc, _ = env.step(mu + std * rng.standard_normal(mu.shape))
+        start = term | trunc
+        n += num_envs
+    return (time.perf_counter() - t0) / n
+
+
+def run_once(code_root: Path, overrides: list[str], steps: int, work: Path, name: str) -> dict:
+    """One run.py run; its result.json."""
+    run_dir = work / name
+    args = [
+        sys.executable, str(code_root / "run.py"), "algo=lwh", "prior=senavo",
+        f"train.total_steps={steps}", f"hydra.run.dir={run_dir}",
+        f"tracking.tracking_uri=sqlite:///{work / 'mlflow.db'}", "tracking.experiment=throughput",
+        "eval.trajectories=0", *overrides,
+    ]  # fmt: skip
+    out = subprocess.run(args, cwd=work, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise SystemExit(f"{name} failed:\n{out.stderr[-3000:]}")
+    return json.loads((run_dir / "result.json").read_text())
 
 
 def main() -> None:
-    """Print a markdown table."""
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--seconds", type=float, default=30.0)
-    parser.add_argument("--runners", nargs="+", default=["sync", "async"])
-    parser.add_argument("--minibatches", type=int, nargs="+", default=[4, 16, 1])
-    parser.add_argument("--num-envs", type=int, default=16)
+    """Print one markdown table."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=2_000_000, help="env steps per run")
+    parser.add_argument("--landed", default=None, help="also measure this commit (e.g. 46f27b4)")
+    parser.add_argument("--landed-overrides", nargs="*", default=["algo.minibatches=16"])
+    parser.add_argument("--async", dest="with_async", action="store_true", help="also the async runner")
     args = parser.parse_args()
-    torch.set_num_threads(1)
-    print(f"{os.cpu_count()} cores, torch {torch.__version__}, J = {args.num_envs}, env=paper, LwH + SenAvo")
-    print("| runner | optimizer steps per J x t_max samples | env steps/s |")
-    print("|---|---:|---:|")
-    for name in args.runners:
-        for mb in args.minibatches if name == "sync" else [args.num_envs]:
-            fps = measure(name, mb, args.seconds, args.num_envs)
-            print(f"| {name} | {mb} | {fps:,.0f} |", flush=True)
+
+    rate = matmul_rate()
+    sim = simulator_seconds_per_step()
+    flop = flop_per_env_step()
+    limit = 1.0 / (flop / rate + sim)
+    cpu = platform.processor() or platform.machine()
+    try:
+        cpu = next(ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    print(f"{cpu}, {os.cpu_count()} cores; one run at a time, {args.steps:,} env steps each")
+    print(
+        f"matmul {rate / 1e9:.1f} GFLOP/s; simulator {sim * 1e6:.2f} us/step at 256 envs; "
+        f"{flop / 1e6:.3f} MFLOP/step -> limit {limit:,.0f} env-steps/s"
+    )
+    print()
+    print("| run | optimizer steps per 16 x 20 samples | env steps/s | share of limit | eval | tracking |")
+    print("|---|---:|---:|---:|---:|---:|")
+    rows = list(ROWS)
+    if args.with_async:
+        rows.append(("async (16 processes, 2 cores)", "1 per worker segment", ["algo.runner=async"]))
+    with tempfile.TemporaryDirectory(prefix="lwh-throughput-") as tmp:
+        work = Path(tmp)
+        plan = [(label, count, overrides, ROOT) for label, count, overrides in rows]
+        if args.landed:
+            tree = work / "landed"
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), args.landed],
+                           check=True, capture_output=True)  # fmt: skip
+            label = f"landed {args.landed} ({' '.join(args.landed_overrides)})"
+            plan.insert(0, (label, "16", args.landed_overrides, tree))
+        try:
+            for i, (label, count, overrides, code_root) in enumerate(plan):
+                result = run_once(code_root, overrides, args.steps, work, f"run{i}")
+                fps = result["steps"] / result["wall_s"]
+                print(
+                    f"| {label} | {count} | {fps:,.0f} | {fps / limit:.0%} | "
+                    f"{result['eval_s'] / result['wall_s']:.1%} | {result['tracking_s'] / result['wall_s']:.1%} |",
+                    flush=True,
+                )
+        finally:
+            if args.landed:
+                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(work / "landed")],
+                               capture_output=True)  # fmt: skip
 
 
 if __name__ == "__main__":
