@@ -73,7 +73,10 @@ def compute(frame: pd.DataFrame) -> pd.DataFrame:
     for key, group in frame.groupby(CONFIG, sort=True):
         per_run = group.sort_values("step").groupby("run_id")
         runs = sorted(
-            ((int(g["seed"].iloc[0]), g["success"].to_numpy(), float(g["wall_s"].iloc[0])) for _, g in per_run),
+            (
+                (int(g["seed"].iloc[0]), g["success"].to_numpy(), float(g["wall_s"].iloc[0]))
+                for _, g in per_run
+            ),
         )
         out.append(
             {
@@ -119,7 +122,9 @@ def plot(frame: pd.DataFrame) -> tuple[plt.Figure, np.ndarray]:
     lines are seeds, thick lines their mean."""
     data = curves(frame)
     priors = [p for p in ("senavo", "naive") if any(k[1] == p for k in data)] or ["none"]
-    fig, axes = plt.subplots(1, len(priors), figsize=(6 * len(priors), 4.2), squeeze=False, constrained_layout=True)
+    fig, axes = plt.subplots(
+        1, len(priors), figsize=(6 * len(priors), 4.2), squeeze=False, constrained_layout=True
+    )
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"] * 4
     style = {key: colors[i] for i, key in enumerate(data)}
     for ax, prior in zip(axes[0], priors, strict=True):
@@ -127,7 +132,10 @@ def plot(frame: pd.DataFrame) -> tuple[plt.Figure, np.ndarray]:
             algo, p, update, per_rollout, budget = key
             if p not in (prior, "none"):
                 continue
-            label = f"{algo.upper()}, {update}, {per_rollout} steps/rollout, {budget / 1e6:g}M ({len(success)} seeds)"
+            label = (
+                f"{algo.upper()}, {update}, {per_rollout} steps/rollout, "
+                f"{budget / 1e6:g}M ({len(success)} seeds)"
+            )
             for curve in success:
                 ax.plot(steps, curve, color=style[key], alpha=0.35, linewidth=0.8)
             ax.plot(steps, success.mean(axis=0), color=style[key], linewidth=2.0, label=label)
@@ -142,7 +150,9 @@ def plot(frame: pd.DataFrame) -> tuple[plt.Figure, np.ndarray]:
 
 def main() -> None:
     """Print the table; export and plot on request."""
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--experiment", nargs="+", default=["table1"])
     parser.add_argument("--tracking-uri", default="sqlite:///mlflow.db")
     parser.add_argument("--csv", nargs="+", type=Path, help="load exported rows instead of MLflow")

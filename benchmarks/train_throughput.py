@@ -2,6 +2,7 @@
 against the limit of this network and simulator measured in the same invocation.
 
     python benchmarks/train_throughput.py [--steps 2000000] [--landed 46f27b4] [--async]
+    python benchmarks/train_throughput.py --breakdown     # ms per piece of an iteration
 
 Each row is a real ``run.py`` run (LwH + SenAvo-Pri, env=paper, J = 16, evaluation every
 500,000 steps on 100 tasks, MLflow into a temporary sqlite store), one after another, the
@@ -18,6 +19,7 @@ amortised) measured here, ``limit = 1 / (flop / rate + simulator seconds per ste
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
 import os
@@ -88,6 +90,53 @@ def simulator_seconds_per_step(num_envs: int = 256, seconds: float = 2.0) -> flo
     return (time.perf_counter() - t0) / n
 
 
+def breakdown(seconds: float = 2.0) -> list[tuple[str, float]]:
+    """Milliseconds of each piece of a synchronous iteration (J = 16, t_max = 20), in process."""
+    from lwh.algos.lwh import LwHConfig, LwHRunner, lwh_loss_grad, segment_major, update
+    from lwh.algos.registry import RunContext
+    from lwh.envs import make_params
+    from lwh.priors import NaiveLegs
+
+    def per_call(fn, n_min: int = 20) -> float:
+        for _ in range(5):
+            fn()
+        n, t0 = 0, time.perf_counter()
+        while n < n_min or time.perf_counter() - t0 < seconds:
+            fn()
+            n += 1
+        return (time.perf_counter() - t0) / n * 1e3
+
+    ctx = RunContext(make_params("paper"), "sparse", "senavo", 0.4, False, NaiveLegs(), 5e-5, 16, 0)
+    with threadpool_limits(1):
+        runner = LwHRunner(LwHConfig(), ctx)
+        for _ in range(20):
+            runner.iterate()
+        net, cfg = runner.net, runner.cfg
+        rollout = runner.collector.collect(net, cfg.t_max)
+        batch = segment_major(rollout, cfg)
+        seg = type(batch)(*(None if x is None else x[: cfg.t_max] for x in batch))
+        cache = net.forward_train(seg.obs)
+        d_out, _ = lwh_loss_grad(cache.out, seg, cfg)
+        grad = net.backward(cache, d_out, 1)[0].copy()
+        a3c = LwHConfig(update="a3c")
+        return [
+            (
+                "collect one rollout (20 steps of 16 envs, acting, prior)",
+                per_call(lambda: runner.collector.collect(net, 20)),
+            ),
+            ("acting forward, 16 observations", per_call(lambda: net.forward(rollout.obs[0]))),
+            ("forward of one 20-sample segment", per_call(lambda: net.forward_train(seg.obs))),
+            (
+                "loss and its output gradient, one segment",
+                per_call(lambda: lwh_loss_grad(cache.out, seg, cfg)),
+            ),
+            ("backward, one segment", per_call(lambda: net.backward(cache, d_out, 1))),
+            ("Adam step over 121,733 parameters", per_call(lambda: runner.opt.step(grad.copy()))),
+            ("sequential update, 16 steps", per_call(lambda: update(net, runner.opt, batch, cfg, 16))),
+            ("a3c update, 16 steps", per_call(lambda: update(net, runner.opt, batch, a3c, 16))),
+        ]
+
+
 def run_once(code_root: Path, overrides: list[str], steps: int, work: Path, name: str) -> dict:
     """One run.py run; its result.json."""
     run_dir = work / name
@@ -105,22 +154,28 @@ def run_once(code_root: Path, overrides: list[str], steps: int, work: Path, name
 
 def main() -> None:
     """Print one markdown table."""
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--steps", type=int, default=2_000_000, help="env steps per run")
     parser.add_argument("--landed", default=None, help="also measure this commit (e.g. 46f27b4)")
     parser.add_argument("--landed-overrides", nargs="*", default=["algo.minibatches=16"])
     parser.add_argument("--async", dest="with_async", action="store_true", help="also the async runner")
+    parser.add_argument("--breakdown", action="store_true", help="only the per-piece timings")
     args = parser.parse_args()
+    if args.breakdown:
+        print("| piece | ms |\n|---|---:|")
+        for name, ms in breakdown():
+            print(f"| {name} | {ms:.3f} |")
+        return
 
     rate = matmul_rate()
     sim = simulator_seconds_per_step()
     flop = flop_per_env_step()
     limit = 1.0 / (flop / rate + sim)
     cpu = platform.processor() or platform.machine()
-    try:
-        cpu = next(ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
+    with contextlib.suppress(OSError, StopIteration), open("/proc/cpuinfo") as info:
+        cpu = next(ln.split(":", 1)[1].strip() for ln in info if ln.startswith("model name"))
     print(f"{cpu}, {os.cpu_count()} cores; one run at a time, {args.steps:,} env steps each")
     print(
         f"matmul {rate / 1e9:.1f} GFLOP/s; simulator {sim * 1e6:.2f} us/step at 256 envs; "
@@ -145,15 +200,17 @@ def main() -> None:
             for i, (label, count, overrides, code_root) in enumerate(plan):
                 result = run_once(code_root, overrides, args.steps, work, f"run{i}")
                 fps = result["steps"] / result["wall_s"]
+                eval_share = result["eval_s"] / result["wall_s"]
+                tracking_share = result["tracking_s"] / result["wall_s"]
                 print(
-                    f"| {label} | {count} | {fps:,.0f} | {fps / limit:.0%} | "
-                    f"{result['eval_s'] / result['wall_s']:.1%} | {result['tracking_s'] / result['wall_s']:.1%} |",
+                    f"| {label} | {count} | {fps:,.0f} | {fps / limit:.0%} "
+                    f"| {eval_share:.1%} | {tracking_share:.1%} |",
                     flush=True,
                 )
         finally:
             if args.landed:
-                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(work / "landed")],
-                               capture_output=True)  # fmt: skip
+                remove = ["git", "-C", str(ROOT), "worktree", "remove", "--force", str(work / "landed")]
+                subprocess.run(remove, capture_output=True)
 
 
 if __name__ == "__main__":

@@ -15,9 +15,7 @@ LOG_2PI = math.log(2.0 * math.pi)
 
 def torch_params(net: ActorCritic) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """Leaf tensors (W as (in, out), b) with gradients, copied from ``net``."""
-    return [
-        (torch.tensor(W, requires_grad=True), torch.tensor(b, requires_grad=True)) for W, b in net.layers
-    ]
+    return [(torch.tensor(W, requires_grad=True), torch.tensor(b, requires_grad=True)) for W, b in net.layers]
 
 
 def torch_forward(layers, obs: torch.Tensor):
@@ -31,8 +29,18 @@ def torch_forward(layers, obs: torch.Tensor):
     return out[:, 0], s[:, :2], 0.5 * (s[:, 2:] + 1.0) + 1e-5
 
 
-def torch_loss(layers, obs, actions, prior_mu, prior_var, adv, returns, entropy_coef=0.01, value_coef=0.5,
-               logprob="behaviour"):
+def torch_loss(
+    layers,
+    obs,
+    actions,
+    prior_mu,
+    prior_var,
+    adv,
+    returns,
+    entropy_coef=0.01,
+    value_coef=0.5,
+    logprob="behaviour",
+):
     """The released code's loss: sums over samples."""
     value, mu, var = torch_forward(layers, obs)
     if prior_mu is not None:

@@ -103,7 +103,9 @@ def test_resume_falls_back_to_the_previous_checkpoint(tmp_path):
     last.write_bytes(b"")  # an empty file: the write was torn before any byte
     prev = read_checkpoint(last.parent / "prev.pt")
     assert not prev.get("finished")  # the periodic checkpoint before the final one
-    resume = make_cfg(*TINY, "tracking=none", "train.total_steps=8000", f"train.resume_from={last.parent.parent}")
+    resume = make_cfg(
+        *TINY, "tracking=none", "train.total_steps=8000", f"train.resume_from={last.parent.parent}"
+    )
     result = train(resume, launch_dir=tmp_path)
     assert "eval/success_rate" in result
     assert read_checkpoint(last)["runner"]["global_steps"] == 8000

@@ -68,7 +68,9 @@ def test_network_heads_ranges_size_and_torch_twin():
     np.testing.assert_allclose(value, tv.numpy(), atol=1e-5)
     np.testing.assert_allclose(mu, tm.numpy(), atol=1e-6)
     np.testing.assert_allclose(var, ts.numpy(), atol=1e-6)
-    assert net.num_params == 22 * 256 + 256 + 256 * 256 + 256 + 256 * 128 + 128 + 128 * 128 + 128 + 128 * 5 + 5
+    assert (
+        net.num_params == 22 * 256 + 256 + 256 * 256 + 256 + 256 * 128 + 128 + 128 * 128 + 128 + 128 * 5 + 5
+    )
     # torch nn.Linear's initialisation: uniform within 1/sqrt(fan_in).
     W1, b1 = net.layers[0]
     assert np.abs(W1).max() <= 1 / math.sqrt(22) and np.abs(W1).max() > 0.9 / math.sqrt(22)
@@ -127,8 +129,8 @@ def test_gradient_equals_torch_autograd(logprob, with_prior):
     grad = net.backward(cache, d_out, 1)[0]
     layers = torch_params(net)
     tb = _torch_batch(b)
-    loss = torch_loss(layers, tb["obs"], tb["actions"], tb["prior_mu"], tb["prior_var"], tb["adv"], tb["returns"],
-                      logprob=logprob)  # fmt: skip
+    args = (tb["obs"], tb["actions"], tb["prior_mu"], tb["prior_var"], tb["adv"], tb["returns"])
+    loss = torch_loss(layers, *args, logprob=logprob)
     loss.backward()
     ref = flat_grad(layers)
     np.testing.assert_allclose(grad, ref, atol=1e-5, rtol=1e-5)
@@ -146,7 +148,9 @@ def test_batched_per_segment_gradients_equal_each_segment_alone():
     for g in range(J):
         layers = torch_params(net)
         tb = _torch_batch(b, slice(g * T, (g + 1) * T))
-        torch_loss(layers, tb["obs"], tb["actions"], tb["prior_mu"], tb["prior_var"], tb["adv"], tb["returns"]).backward()
+        torch_loss(
+            layers, tb["obs"], tb["actions"], tb["prior_mu"], tb["prior_var"], tb["adv"], tb["returns"]
+        ).backward()
         np.testing.assert_allclose(grads[g], flat_grad(layers), atol=1e-5, rtol=1e-5)
 
 
@@ -157,7 +161,9 @@ def _torch_sequential(net: ActorCritic, b: Batch, T: int, lr: float) -> np.ndarr
     for g in range(b.obs.shape[0] // T):
         tb = _torch_batch(b, slice(g * T, (g + 1) * T))
         opt.zero_grad()
-        torch_loss(layers, tb["obs"], tb["actions"], tb["prior_mu"], tb["prior_var"], tb["adv"], tb["returns"]).backward()
+        torch_loss(
+            layers, tb["obs"], tb["actions"], tb["prior_mu"], tb["prior_var"], tb["adv"], tb["returns"]
+        ).backward()
         opt.step()
     return np.concatenate([x.detach().numpy().ravel() for pair in layers for x in pair])
 
@@ -192,7 +198,9 @@ def test_a3c_update_applies_gradients_taken_at_the_collecting_weights():
     for g in range(2):
         layers = torch_params(net)
         tb = _torch_batch(b, slice(g * 20, (g + 1) * 20))
-        torch_loss(layers, tb["obs"], tb["actions"], tb["prior_mu"], tb["prior_var"], tb["adv"], tb["returns"]).backward()
+        torch_loss(
+            layers, tb["obs"], tb["actions"], tb["prior_mu"], tb["prior_var"], tb["adv"], tb["returns"]
+        ).backward()
         expected.append(flat_grad(layers))
     start = net.flat.copy()
     opt = _RecordingAdam(net.flat, cfg.lr)
@@ -240,5 +248,5 @@ def test_config_switch_errors():
         LwHConfig(decay_target="sigma")
     with pytest.raises(ValueError, match=r"algo.update='batched'.*\['a3c', 'sequential'\]"):
         LwHConfig(update="batched")
-    with pytest.raises(ValueError, match="algo.lr=0.0 must be > 0"):
+    with pytest.raises(ValueError, match=r"algo\.lr=0\.0 must be > 0"):
         LwHConfig(lr=0.0)

@@ -90,8 +90,14 @@ def test_algorithm_defaults_have_one_source():
         (["algo.decay_clock=wall"], r"decay_clock='wall'"),
         (["+env.overrides.radius=3"], r"unknown simulator parameter\(s\) \['radius'\]"),
         (["algo.runner=threads"], r"algo.runner='threads' is not allowed; choose one of \['async', 'sync'\]"),
-        (["algo.update=batched"], r"algo.update='batched' is not allowed; choose one of \['a3c', 'sequential'\]"),
-        (["algo.update=a3c", "algo.minibatches=5"], r"num_envs \(16\) to be a multiple of algo.minibatches \(5\)"),
+        (
+            ["algo.update=batched"],
+            r"algo.update='batched' is not allowed; choose one of \['a3c', 'sequential'\]",
+        ),
+        (
+            ["algo.update=a3c", "algo.minibatches=5"],
+            r"num_envs \(16\) to be a multiple of algo.minibatches \(5\)",
+        ),
         (["seed=-1"], r"seed=-1 must be >= 0"),
     ],
 )
@@ -122,7 +128,7 @@ def test_same_seed_same_metrics(tmp_path):
     sa = read_checkpoint(tmp_path / "a/checkpoints/last.pt")["runner"]["net"]["flat"]
     sb = read_checkpoint(tmp_path / "b/checkpoints/last.pt")["runner"]["net"]["flat"]
     np.testing.assert_array_equal(sa, sb)
-    c = train(make_cfg(*TINY, "tracking=none", "seed=4"), run_dir=tmp_path / "c", launch_dir=tmp_path)
+    train(make_cfg(*TINY, "tracking=none", "seed=4"), run_dir=tmp_path / "c", launch_dir=tmp_path)
     sc = read_checkpoint(tmp_path / "c/checkpoints/last.pt")["runner"]["net"]["flat"]
     assert not np.array_equal(sa, sc)
 

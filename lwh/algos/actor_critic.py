@@ -100,7 +100,9 @@ class ActorCritic:
             self.flat = np.zeros(self.num_params, dtype=np.float32)
         else:
             if flat.shape != (self.num_params,) or flat.dtype != np.float32:
-                raise ValueError(f"flat must be float32 of shape ({self.num_params},), got {flat.dtype} {flat.shape}")
+                raise ValueError(
+                    f"flat must be float32 of shape ({self.num_params},), got {flat.dtype} {flat.shape}"
+                )
             self.flat = flat
         # Offsets of each layer's (W, b) in the flat vector.
         self.slices: list[tuple[slice, slice]] = []

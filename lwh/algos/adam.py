@@ -93,5 +93,7 @@ class FlatAdam:
         for key, tensor in self.state.items():
             saved = torch.as_tensor(state[key])
             if saved.shape != tensor.shape:
-                raise ValueError(f"optimizer state {key!r} has shape {tuple(saved.shape)}, expected {tuple(tensor.shape)}")
+                raise ValueError(
+                    f"optimizer state {key!r} has shape {tuple(saved.shape)}, expected {tuple(tensor.shape)}"
+                )
             tensor.copy_(saved)

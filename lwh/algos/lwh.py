@@ -78,7 +78,9 @@ class LwHConfig:
         }
         for key, allowed in choices.items():
             if getattr(self, key) not in allowed:
-                raise ValueError(f"algo.{key}={getattr(self, key)!r} is not allowed; choose one of {sorted(allowed)}")
+                raise ValueError(
+                    f"algo.{key}={getattr(self, key)!r} is not allowed; choose one of {sorted(allowed)}"
+                )
         lows = {"lr": 0.0, "t_max": 1, "minibatches": 1, "max_grad_norm": 0.0, "entropy_coef": 0.0}
         for key, low in lows.items():
             value = getattr(self, key)
@@ -94,13 +96,16 @@ def check(cfg: LwHConfig, ctx: RunContext) -> None:
     if cfg.use_prior and ctx.prior == "none":
         raise ValueError(f"algo={cfg.name} needs a prior; choose prior=senavo or prior=naive (or algo=a3c)")
     if not cfg.use_prior and ctx.prior != "none":
-        raise ValueError(f"algo={cfg.name} learns without a prior; drop prior={ctx.prior} (it would be ignored)")
+        raise ValueError(
+            f"algo={cfg.name} learns without a prior; drop prior={ctx.prior} (it would be ignored)"
+        )
     if cfg.use_prior and not ctx.sigma_h > 0:
         raise ValueError(f"sigma_h={ctx.sigma_h!r} must be > 0")
     groups = num_groups(cfg, ctx.num_envs)
     if cfg.runner == "sync" and cfg.update == "a3c" and ctx.num_envs % groups:
         raise ValueError(
-            f"algo.update=a3c needs train.num_envs ({ctx.num_envs}) to be a multiple of algo.minibatches ({groups})"
+            f"algo.update=a3c needs train.num_envs ({ctx.num_envs}) to be a multiple of "
+            f"algo.minibatches ({groups})"
         )
 
 
@@ -190,7 +195,11 @@ def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.nda
         d_mu, d_var = d_m, d_v
     d_var = d_var - cfg.entropy_coef * 0.5 / var
     d_out = heads_backward(out, cfg.value_coef * err, d_mu, d_var)
-    info = {"loss/policy": policy_loss, "loss/value": value_loss, "loss/entropy": float(entropy.sum(1).mean())}
+    info = {
+        "loss/policy": policy_loss,
+        "loss/value": value_loss,
+        "loss/entropy": float(entropy.sum(1).mean()),
+    }
     return d_out, info
 
 
@@ -265,7 +274,9 @@ class LwHRunner:
         prior = self.collector.prior
         if prior is None:
             return 0.0
-        return prior.std * math.sqrt(prior_variance_scale(self.cfg, self.ctx.beta, self.steps, self.ctx.num_envs))
+        return prior.std * math.sqrt(
+            prior_variance_scale(self.cfg, self.ctx.beta, self.steps, self.ctx.num_envs)
+        )
 
     def log_metrics(self) -> dict[str, float]:
         """Episodes finished since the last call, and the prior's spread."""

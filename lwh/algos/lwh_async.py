@@ -99,7 +99,8 @@ class AsyncLwHRunner:
     def _start(self) -> None:
         for rank in range(self.ctx.num_envs):
             args = (
-                rank, self.cfg, self.ctx, self.shared_flat, self.opt.state, self._counter, self._stop, self._reports,
+                rank, self.cfg, self.ctx, self.shared_flat, self.opt.state,
+                self._counter, self._stop, self._reports,
             )  # fmt: skip
             proc = self._ctx.Process(target=_worker, args=args, daemon=True)
             proc.start()
@@ -180,7 +181,11 @@ class AsyncLwHRunner:
 
     def state_dict(self) -> dict[str, Any]:
         """Parameters, optimizer and step counter (workers' envs restart on resume)."""
-        return {"net": self.net.state_dict(), "optimizer": self.opt.state_dict(), "global_steps": self.global_steps}
+        return {
+            "net": self.net.state_dict(),
+            "optimizer": self.opt.state_dict(),
+            "global_steps": self.global_steps,
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore a :meth:`state_dict` snapshot before the workers start."""

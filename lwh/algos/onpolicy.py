@@ -116,7 +116,11 @@ class EpisodeWindow:
 
     def state_dict(self) -> dict[str, Any]:
         """Running returns and the episodes not yet drained."""
-        return {"running": self.running.copy(), "returns": list(self.returns), "successes": list(self.successes)}
+        return {
+            "running": self.running.copy(),
+            "returns": list(self.returns),
+            "successes": list(self.successes),
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore a :meth:`state_dict`."""
@@ -146,7 +150,9 @@ class Collector:
         noise: np.random.Generator,
         first_env_seed: int,
     ):
-        self.env = UavNavVectorEnv(num_envs, preset=params, reward=reward, autoreset_mode=AutoresetMode.SAME_STEP)
+        self.env = UavNavVectorEnv(
+            num_envs, preset=params, reward=reward, autoreset_mode=AutoresetMode.SAME_STEP
+        )
         self.num_envs = num_envs
         self.prior, self.prior_scale, self.noise = prior, prior_scale, noise
         self.obs, _ = self.env.reset(seed=first_env_seed)
@@ -196,7 +202,14 @@ class Collector:
             return None if x is None else x[:t]
 
         return Rollout(
-            obs_buf[:t], act_buf[:t], cut(pmu_buf), cut(pvar_buf), rew_buf[:t], val_buf[:t], next_val, end_buf[:t]
+            obs_buf[:t],
+            act_buf[:t],
+            cut(pmu_buf),
+            cut(pvar_buf),
+            rew_buf[:t],
+            val_buf[:t],
+            next_val,
+            end_buf[:t],
         )
 
     def state_dict(self) -> dict[str, Any]:

@@ -184,7 +184,11 @@ class NaivePrior(RulePrior):
 
     def state_dict(self) -> dict[str, np.ndarray]:
         """Each env's current leg and tolerances."""
-        return {"east_leg": self.east_leg.copy(), "tol_ns_m": self.tol_ns_m.copy(), "tol_ew_m": self.tol_ew_m.copy()}
+        return {
+            "east_leg": self.east_leg.copy(),
+            "tol_ns_m": self.tol_ns_m.copy(),
+            "tol_ew_m": self.tol_ew_m.copy(),
+        }
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
         """Restore a :meth:`state_dict`."""

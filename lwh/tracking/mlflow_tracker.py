@@ -71,7 +71,9 @@ class MlflowTracker:
             return exp.experiment_id
         artifact_root.mkdir(parents=True, exist_ok=True)
         try:
-            return self.client.create_experiment(experiment, artifact_location=artifact_root.resolve().as_uri())
+            return self.client.create_experiment(
+                experiment, artifact_location=artifact_root.resolve().as_uri()
+            )
         except MlflowException:
             exp = self.client.get_experiment_by_name(experiment)
             if exp is None:
