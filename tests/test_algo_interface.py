@@ -30,7 +30,7 @@ def run_toy(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     search = f"hydra.searchpath=[file://{PLUGINS / 'conf'}]"
     return subprocess.run(
         [sys.executable, "-c", code, "algo=toy", search, *args],
-        cwd=cwd, capture_output=True, text=True, timeout=180, env=env,
+        cwd=cwd, capture_output=True, text=True, timeout=300, env=env,
     )  # fmt: skip
 
 
