@@ -3,8 +3,14 @@ a fixed set of tasks from their own seed stream, the same for every run."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import TYPE_CHECKING
+
 from lwh.envs.params import NavParams
 from lwh.rollout import BatchPolicy, EpisodeStats, run_episodes
+
+if TYPE_CHECKING:
+    from lwh.config import Settings
 
 #: Seed of the evaluation tasks: shared by all runs, algorithms and training seeds.
 EVAL_SEED = 20_240_601
@@ -30,3 +36,62 @@ def eval_metrics(stats: EpisodeStats) -> dict[str, float]:
         "eval/return": float(stats.returns.mean()),
         "eval/episode_length": float(stats.lengths.mean()),
     }
+
+
+def load_run_policy(run: str | Path) -> tuple[BatchPolicy, Settings, int]:
+    """The evaluation policy of a run's checkpoint (a run directory, checkpoint directory or
+    file), rebuilt through the algorithm registry from the run's ``config.yaml``.
+
+    Returns:
+        The policy, the run's settings, and the env steps the checkpoint was taken at.
+    """
+    from omegaconf import OmegaConf
+
+    from lwh.algos import ALGOS
+    from lwh.checkpoint import find_checkpoint, load_checkpoint
+    from lwh.config import validate
+
+    path = find_checkpoint(run)
+    state, _ = load_checkpoint(path)
+    config = path.parent.parent / "config.yaml"
+    if not config.is_file():
+        raise FileNotFoundError(f"no config.yaml beside {path.parent} (the run directory)")
+    s = validate(OmegaConf.load(config))
+    runner = ALGOS[s.algo_name].make(s.algo, s.context)
+    try:
+        runner.load_state_dict(state["runner"])
+        return runner.eval_policy(), s, runner.global_steps
+    finally:
+        runner.close()
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m lwh.evaluation RUN [--episodes N] [--seed S]``: one JSON line on stdout."""
+    import argparse
+    import json
+
+    parser = argparse.ArgumentParser(
+        prog="python -m lwh.evaluation",
+        description="Evaluate a run's checkpointed policy (mean action, no prior, no noise) on N tasks.",
+    )
+    parser.add_argument("run", help="run directory, checkpoint directory or checkpoint file")
+    parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=None, help="task seed (default: the run's eval.seed)")
+    args = parser.parse_args(argv)
+    from lwh.checkpoint import CheckpointError
+    from lwh.config import ConfigError
+
+    try:
+        policy, s, steps = load_run_policy(args.run)
+    except (FileNotFoundError, CheckpointError, ConfigError) as err:
+        raise SystemExit(f"error: {err}") from None
+    seed = s.eval_seed if args.seed is None else args.seed
+    stats = run_episodes(
+        policy, s.params, args.episodes, seed, reward=s.reward, num_envs=min(args.episodes, 500)
+    )
+    print(json.dumps({"run": str(args.run), "algo": s.algo_name, "prior": s.prior, "seed": s.seed,
+                      "steps": steps, "task_seed": seed, **stats.summary()}))  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

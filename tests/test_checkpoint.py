@@ -114,3 +114,19 @@ def test_resume_falls_back_to_the_previous_checkpoint(tmp_path):
 def test_find_checkpoint_in_a_run_dir(tmp_path: Path):
     save_checkpoint({"a": 1}, tmp_path / "run" / "checkpoints")
     assert find_checkpoint(tmp_path / "run") == tmp_path / "run" / "checkpoints" / "last.pt"
+
+
+def test_evaluating_a_checkpoint_reproduces_the_final_evaluation(tmp_path, capsys):
+    import json
+
+    from lwh.evaluation import main
+
+    cfg = make_cfg(*TINY, "tracking=none", "prior=naive", "eval.episodes=6")
+    final = train(cfg, run_dir=tmp_path / "run", launch_dir=tmp_path)
+    main([str(tmp_path / "run"), "--episodes", "6"])
+    out = json.loads(capsys.readouterr().out)
+    assert (out["episodes"], out["steps"], out["prior"]) == (6, 3200, "naive")
+    assert out["success_rate"] == final["eval/success_rate"]
+    assert out["mean_length"] == final["eval/episode_length"]
+    with pytest.raises(SystemExit, match="no checkpoint at"):
+        main([str(tmp_path / "nothing")])

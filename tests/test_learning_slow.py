@@ -10,7 +10,8 @@ from lwh.train import train
 
 @pytest.mark.slow
 def test_lwh_with_senavo_learns_to_navigate(tmp_path):
-    """Measured: seed 0 with SenAvo-Pri evaluates 0.83 at 3e6 steps (docs/results.md)."""
+    """Measured in the 1.4e7-step run of seed 0 with SenAvo-Pri (docs/results.md): 0.81 at 2e6
+    steps, 1.00 at 3e6."""
     cfg = make_cfg("train.total_steps=3000000", "eval.every=1000000", "tracking=none")
     result = train(cfg, run_dir=tmp_path / "run", launch_dir=tmp_path)
     assert result["eval/success_rate"] >= 0.5
