@@ -3,6 +3,7 @@
     python benchmarks/learning_results.py --experiment table1 [--tracking-uri sqlite:///mlflow.db]
         [--export docs/results/table1.csv] [--figure docs/figures/fig4.png]
     python benchmarks/learning_results.py --csv docs/results/table1.csv     # without the store
+    ... --final-episodes 1000     # also each run's final checkpoint on 1000 tasks (lwh.evaluation)
 
 Load (MLflow or an exported CSV -> one tidy row per evaluation) -> compute (per algorithm,
 prior, update and budget: final success per seed, mean curves) -> plot (one panel per
@@ -21,7 +22,7 @@ import pandas as pd
 PAPER_TABLE_I = {("lwh", "senavo"): 0.97, ("lwh", "naive"): 0.96, ("a3c", "none"): 0.00}
 #: Columns that identify a configuration (rows of the table, curves of the figure).
 CONFIG = ["algo", "prior", "update", "steps_per_rollout", "budget"]
-COLUMNS = ["run_id", *CONFIG, "seed", "step", "success", "wall_s", "git_commit"]
+COLUMNS = ["run_id", *CONFIG, "seed", "step", "success", "wall_s", "git_commit", "run_dir"]
 
 
 def _steps_per_rollout(params: dict[str, str]) -> str:
@@ -52,6 +53,7 @@ def load_mlflow(tracking_uri: str, experiments: list[str]) -> pd.DataFrame:
                 "seed": int(p["seed"]),
                 "wall_s": (run.info.end_time - run.info.start_time) / 1000.0,
                 "git_commit": run.data.tags.get("git.commit", "unknown")[:12],
+                "run_dir": run.data.tags.get("run_dir", ""),
             }
             for m in client.get_metric_history(run.info.run_id, "eval/success_rate"):
                 rows.append({**base, "step": int(m.step), "success": float(m.value)})
@@ -64,27 +66,53 @@ def load_csv(paths: list[Path]) -> pd.DataFrame:
     return frame[COLUMNS].sort_values([*CONFIG, "seed", "step"], ignore_index=True)
 
 
-def compute(frame: pd.DataFrame) -> pd.DataFrame:
-    """Per configuration: seeds, final and best success per seed, wall time.
+def evaluate_final(frame: pd.DataFrame, episodes: int) -> pd.DataFrame:
+    """The final policy of every run (its last checkpoint, from the ``run_dir`` tag) on
+    ``episodes`` tasks: one row per run with ``final_success`` and its 95% interval."""
+    from lwh.evaluation import load_run_policy
+    from lwh.rollout import run_episodes
 
-    Returns one row per configuration with array-valued columns ``final`` (S,), ``best`` (S,).
+    rows = []
+    for run_id, group in frame.groupby("run_id"):
+        policy, s, steps = load_run_policy(group["run_dir"].iloc[0])
+        stats = run_episodes(
+            policy, s.params, episodes, s.eval_seed, reward=s.reward, num_envs=min(episodes, 500)
+        )
+        low, high = stats.summary()["success_ci95"]
+        rows.append(
+            {"run_id": run_id, "final_episodes": episodes, "final_success": float(stats.success.mean()),
+             "final_low": low, "final_high": high, "final_steps": steps}
+        )  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def compute(frame: pd.DataFrame, finals: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Per configuration: seeds; per seed the final evaluation, the mean of the last five,
+    the best, the final policy on more tasks (``finals``, if given) and the wall time.
+
+    Returns one row per configuration with array-valued columns of shape (S,).
     """
+    final_of = {} if finals is None else dict(zip(finals["run_id"], finals["final_success"], strict=True))
     out = []
     for key, group in frame.groupby(CONFIG, sort=True):
-        per_run = group.sort_values("step").groupby("run_id")
         runs = sorted(
             (
-                (int(g["seed"].iloc[0]), g["success"].to_numpy(), float(g["wall_s"].iloc[0]))
-                for _, g in per_run
-            ),
+                int(g["seed"].iloc[0]),
+                g.sort_values("step")["success"].to_numpy(),
+                float(g["wall_s"].iloc[0]),
+                run_id,
+            )
+            for run_id, g in group.groupby("run_id")
         )
         out.append(
             {
                 **dict(zip(CONFIG, key, strict=True)),
-                "seeds": [s for s, _, _ in runs],
-                "final": np.array([c[-1] for _, c, _ in runs]),
-                "best": np.array([c.max() for _, c, _ in runs]),
-                "wall_s": np.array([w for _, _, w in runs]),
+                "seeds": [r[0] for r in runs],
+                "final": np.array([r[1][-1] for r in runs]),
+                "last5": np.array([r[1][-5:].mean() for r in runs]),
+                "best": np.array([r[1].max() for r in runs]),
+                "final_many": np.array([final_of.get(r[3], np.nan) for r in runs]),
+                "wall_s": np.array([r[2] for r in runs]),
             }
         )
     return pd.DataFrame(out)
@@ -103,15 +131,18 @@ def table(results: pd.DataFrame) -> str:
     """A markdown table of final success rates beside the paper's Table I."""
     lines = [
         "| algorithm | prior | update | optimizer steps per rollout | steps | seeds | final success, mean "
-        "| per seed | best during training (mean) | paper | wall time per run |",
-        "|---|---|---|---:|---:|---|---:|---|---:|---:|---:|",
+        "| per seed | final policy on more tasks, per seed | mean of the last 5 evaluations | best (mean) "
+        "| paper | wall time per run |",
+        "|---|---|---|---:|---:|---|---:|---|---|---:|---:|---:|---:|",
     ]
     for r in results.itertuples():
         paper = PAPER_TABLE_I.get((r.algo, r.prior)) if r.budget == 14_000_000 else None
         per_seed = ", ".join(f"{v:.2f}" for v in r.final)
+        many = ", ".join("" if np.isnan(v) else f"{v:.3f}" for v in r.final_many)
         lines.append(
             f"| {r.algo} | {r.prior} | {r.update} | {r.steps_per_rollout} | {r.budget:.1e} "
-            f"| {', '.join(map(str, r.seeds))} | {r.final.mean():.3f} | {per_seed} | {r.best.mean():.3f} "
+            f"| {', '.join(map(str, r.seeds))} | {r.final.mean():.3f} | {per_seed} | {many} "
+            f"| {r.last5.mean():.3f} | {r.best.mean():.3f} "
             f"| {'' if paper is None else f'{paper:.2f}'} | {r.wall_s.mean() / 60:.1f} min |"
         )
     return "\n".join(lines)
@@ -158,15 +189,30 @@ def main() -> None:
     parser.add_argument("--csv", nargs="+", type=Path, help="load exported rows instead of MLflow")
     parser.add_argument("--export", type=Path, help="write the tidy rows to this CSV")
     parser.add_argument("--figure", type=Path, help="save Fig. 4 here")
+    parser.add_argument(
+        "--final-episodes",
+        type=int,
+        default=0,
+        help="also evaluate each run's final checkpoint on this many tasks",
+    )
     args = parser.parse_args()
     frame = load_csv(args.csv) if args.csv else load_mlflow(args.tracking_uri, args.experiment)
     if frame.empty:
         raise SystemExit("no finished runs found")
+    finals = None
+    if args.final_episodes:
+        finals = evaluate_final(frame, args.final_episodes)
+    elif args.csv:
+        found = [p.with_name(p.stem + "_final.csv") for p in args.csv]
+        found = [p for p in found if p.is_file()]
+        finals = pd.concat([pd.read_csv(p) for p in found], ignore_index=True) if found else None
     if args.export:
         args.export.parent.mkdir(parents=True, exist_ok=True)
         frame.to_csv(args.export, index=False)
         print(f"rows: {args.export}")
-    print(table(compute(frame)))
+        if finals is not None:
+            finals.to_csv(args.export.with_name(args.export.stem + "_final.csv"), index=False)
+    print(table(compute(frame, finals)))
     if args.figure:
         fig, _ = plot(frame)
         fig.savefig(args.figure, dpi=110)
