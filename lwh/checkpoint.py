@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import os
 import pickle
+import re
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -35,13 +36,16 @@ class CheckpointError(ValueError):
 
 def _encode(value: Any) -> Any:
     if isinstance(value, np.ndarray):
-        return {_ARRAY: torch.from_numpy(np.ascontiguousarray(value).copy())}
+        if value.dtype.kind not in "biuf":
+            raise TypeError(f"checkpoints hold numeric arrays only, got dtype {value.dtype}")
+        return {_ARRAY: torch.from_numpy(np.array(value, order="C", copy=True))}
     if isinstance(value, np.generic):
         return value.item()
     if isinstance(value, dict):
         return {k: _encode(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return type(value)(_encode(v) for v in value)
+        # Plain lists and tuples only (a NamedTuple would need an allow-listed class to load).
+        return [_encode(v) for v in value] if isinstance(value, list) else tuple(_encode(v) for v in value)
     return value
 
 
@@ -50,8 +54,10 @@ def _decode(value: Any) -> Any:
         if set(value) == {_ARRAY}:
             return value[_ARRAY].numpy()
         return {k: _decode(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return type(value)(_decode(v) for v in value)
+    if isinstance(value, list):
+        return [_decode(v) for v in value]
+    if isinstance(value, tuple):
+        return tuple(_decode(v) for v in value)
     return value
 
 
@@ -98,9 +104,21 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
     """
     try:
         raw = torch.load(path, map_location="cpu", weights_only=True)
-    except (OSError, RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, ValueError) as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise CheckpointError(f"checkpoint {path} cannot be read ({first[:200]})") from None
+    except pickle.UnpicklingError as err:
+        # What weights_only refuses: code, or the first build's pickled numpy objects.
+        unsupported = re.search(r"Unsupported global: GLOBAL (\S+)", str(err))
+        what = f" (it needs {unsupported.group(1)})" if unsupported else ""
+        raise CheckpointError(
+            f"checkpoint {path} cannot be read: it is not a format-{FORMAT_VERSION} checkpoint of "
+            f"tensors, arrays and plain values{what}; files of the first build (format 1) or from "
+            "elsewhere are not loaded"
+        ) from None
+    except (OSError, RuntimeError, EOFError, zipfile.BadZipFile, ValueError) as err:
+        text = re.sub(r"\x1b\[[0-9;]*m", "", str(err)).strip()
+        first = text.splitlines()[0] if text else type(err).__name__
+        raise CheckpointError(
+            f"checkpoint {path} cannot be read: damaged or incomplete ({first[:200]})"
+        ) from None
     if not isinstance(raw, dict) or raw.get("format") != FORMAT_VERSION:
         found = raw.get("format", "none") if isinstance(raw, dict) else type(raw).__name__
         raise CheckpointError(

@@ -175,6 +175,8 @@ def validate(cfg: DictConfig) -> Settings:
     _at_least("eval.every", e.every, 1)
     _at_least("eval.episodes", e.episodes, 1)
     _at_least("eval.trajectories", e.trajectories, 0)
+    _at_least("eval.seed", e.seed, 0)
+    _at_least("tracking.flush_every_s", cfg.tracking.flush_every_s, 0.0)
     spec = ALGOS[a.name]
     try:
         fields = OmegaConf.to_container(a, resolve=True)

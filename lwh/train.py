@@ -210,12 +210,12 @@ def _train_loop(
     eval_seconds = 0.0
     while runner.global_steps < s.total_steps:
         if runner.global_steps >= next_eval:
-            t0 = time.perf_counter()
+            t0, at = time.perf_counter(), runner.global_steps  # the policy's step, taken first
             metrics = eval_metrics(
                 evaluate_policy(runner.eval_policy(), params, s.eval_episodes, s.eval_seed, s.reward)
             )
             eval_seconds += time.perf_counter() - t0
-            tracker.log_metrics(metrics, runner.global_steps)
+            tracker.log_metrics(metrics, at)
             last_eval = f"eval success {metrics['eval/success_rate']:.2f}"
             next_eval += s.eval_every
         losses.append(runner.iterate())
@@ -243,6 +243,9 @@ def _train_loop(
             next_ckpt += s.checkpoint_every
         progress.update(steps, last_eval)
     progress.close()
+    # Stop the runner first (async workers would go on updating the weights), so that the
+    # final evaluation, the final checkpoint and result.json all see the same policy.
+    runner.close()
 
     # Final evaluation, with trajectories kept and plotted.
     stats = evaluate_policy(

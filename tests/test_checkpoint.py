@@ -82,6 +82,19 @@ def test_other_format_is_named(tmp_path):
     torch.save({"runner": {}}, path)
     with pytest.raises(CheckpointError, match="has format none; this version reads format 2"):
         read_checkpoint(path)
+    # The first build pickled numpy arrays: refused by weights_only, and said so.
+    torch.save({"runner": {"obs": np.zeros(3)}}, path)
+    with pytest.raises(CheckpointError, match=r"not a format-2 checkpoint.*first build"):
+        read_checkpoint(path)
+
+
+def test_zero_dimensional_arrays_and_nested_tuples_round_trip(tmp_path):
+    save_checkpoint({"z": np.array(3.0), "t": (1, (2, np.zeros(2, np.int64)))}, tmp_path)
+    back = read_checkpoint(tmp_path / "last.pt")
+    assert back["z"].shape == () and back["z"] == 3.0
+    assert back["t"][0] == 1 and back["t"][1][1].dtype == np.int64
+    with pytest.raises(TypeError, match="numeric arrays only"):
+        save_checkpoint({"s": np.array(["a"])}, tmp_path)
 
 
 def test_resume_from_a_truncated_checkpoint(tmp_path):

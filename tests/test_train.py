@@ -99,6 +99,10 @@ def test_algorithm_defaults_have_one_source():
             r"num_envs \(16\) to be a multiple of algo.minibatches \(5\)",
         ),
         (["seed=-1"], r"seed=-1 must be >= 0"),
+        (["eval.seed=-3"], r"eval.seed=-3 must be >= 0"),
+        (["algo.minibatches=17"], r"algo.minibatches=17 must be <= train.num_envs \(16\)"),
+        (["algo.runner=async", "algo.minibatches=4"], r"algo.minibatches=4 applies to the sync runner"),
+        (["algo.value_coef=-1"], r"algo.value_coef=-1.0 must be >= 0.0"),
     ],
 )
 def test_bad_values_name_the_key(overrides, match):
@@ -231,6 +235,28 @@ def test_async_runner_trains_and_checkpoints(tmp_path):
     state = read_checkpoint(tmp_path / "run/checkpoints/last.pt")["runner"]
     assert state["global_steps"] >= 600
     assert float(state["optimizer"]["step"]) > 0  # the shared Adam stepped
+    # ... on the shared weights: they moved away from the initial ones.
+    from lwh.algos.actor_critic import ActorCritic
+    from lwh.algos.registry import seed_stream
+
+    initial = ActorCritic(22, rng=seed_stream(0, 0x1417)).flat
+    assert np.abs(state["net"]["flat"] - initial).max() > 1e-6
+
+
+def test_resume_with_naive_prior_continues_exactly(tmp_path):
+    # Naive-Pri carries per-env leg state: the runner's state_dict must include it.
+    args = [*TINY, "tracking=none", "prior=naive"]
+    train(make_cfg(*args, "train.total_steps=4800"), run_dir=tmp_path / "whole", launch_dir=tmp_path)
+    train(make_cfg(*args, "train.total_steps=2560"), run_dir=tmp_path / "part", launch_dir=tmp_path)
+    train(
+        make_cfg(*args, "train.total_steps=4800", f"train.resume_from={tmp_path / 'part'}"),
+        launch_dir=tmp_path,
+    )
+    whole = read_checkpoint(tmp_path / "whole/checkpoints/last.pt")["runner"]
+    part = read_checkpoint(tmp_path / "part/checkpoints/last.pt")["runner"]
+    np.testing.assert_array_equal(whole["net"]["flat"], part["net"]["flat"])
+    for key in ("east_leg", "tol_ns_m", "tol_ew_m"):
+        np.testing.assert_array_equal(whole["collector"]["prior"][key], part["collector"]["prior"][key])
 
 
 @pytest.mark.parametrize(

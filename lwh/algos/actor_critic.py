@@ -3,8 +3,8 @@ backward pass, and per-segment gradients as batched matrix products.
 
 Why not autograd: the learner takes one optimizer step per 20-sample worker segment (A3C's
 count), and at 20 samples a torch forward, backward and step is dominated by per-call
-overhead (about 1.4 ms here, against ~0.3 ms for the same arithmetic in numpy). The
-network is small and fixed, so its backward pass is a dozen lines; ``tests/test_actor_critic.py``
+overhead (about 1.4 ms here, against ~0.4 ms for the same arithmetic in numpy). The
+network is small and fixed, so its backward pass is a dozen lines; ``tests/test_learner.py``
 checks it against torch autograd.
 
 Layout: layer i holds ``W_i`` as an ``(in, out)`` view and ``b_i`` as an ``(out,)`` view of

@@ -81,7 +81,8 @@ class LwHConfig:
                 raise ValueError(
                     f"algo.{key}={getattr(self, key)!r} is not allowed; choose one of {sorted(allowed)}"
                 )
-        lows = {"lr": 0.0, "t_max": 1, "minibatches": 1, "max_grad_norm": 0.0, "entropy_coef": 0.0}
+        lows = {"lr": 0.0, "t_max": 1, "minibatches": 1}
+        lows |= {"max_grad_norm": 0.0, "entropy_coef": 0.0, "value_coef": 0.0}
         for key, low in lows.items():
             value = getattr(self, key)
             if value is not None and (value < low or (key == "lr" and value == low)):
@@ -101,6 +102,16 @@ def check(cfg: LwHConfig, ctx: RunContext) -> None:
         )
     if cfg.use_prior and not ctx.sigma_h > 0:
         raise ValueError(f"sigma_h={ctx.sigma_h!r} must be > 0")
+    if cfg.minibatches is not None and cfg.runner == "async":
+        raise ValueError(
+            f"algo.minibatches={cfg.minibatches} applies to the sync runner; each async worker "
+            "steps once per segment"
+        )
+    if cfg.minibatches is not None and cfg.minibatches > ctx.num_envs:
+        raise ValueError(
+            f"algo.minibatches={cfg.minibatches} must be <= train.num_envs ({ctx.num_envs}): "
+            "one step per worker segment at most"
+        )
     groups = num_groups(cfg, ctx.num_envs)
     if cfg.runner == "sync" and cfg.update == "a3c" and ctx.num_envs % groups:
         raise ValueError(
@@ -111,7 +122,7 @@ def check(cfg: LwHConfig, ctx: RunContext) -> None:
 
 def num_groups(cfg: LwHConfig, num_envs: int) -> int:
     """Optimizer steps per rollout: ``minibatches``, or J (A3C's count) when unset."""
-    return num_envs if cfg.minibatches is None else max(1, min(cfg.minibatches, num_envs))
+    return num_envs if cfg.minibatches is None else cfg.minibatches
 
 
 # --------------------------------------------------------------------- prior schedule

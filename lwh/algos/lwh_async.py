@@ -13,6 +13,7 @@ optimizer and the step counter, and restarts the workers' envs.
 from __future__ import annotations
 
 import math
+import os
 import queue
 import time
 from typing import Any
@@ -20,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 import torch.multiprocessing as mp
+from threadpoolctl import threadpool_limits
 
 from lwh.algos.actor_critic import ActorCritic
 from lwh.algos.adam import FlatAdam
@@ -44,6 +46,8 @@ def _worker(
     reports: Any,
 ) -> None:
     torch.set_num_threads(1)
+    threadpool_limits(1)  # spawned children do not inherit the parent's BLAS limit
+    parent = os.getppid()
     shared = shared_flat.numpy()
     opt = FlatAdam(shared_flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm, state=shared_state)
     local = ActorCritic(ctx.params.obs_dim, rng=np.random.default_rng(0))
@@ -59,7 +63,7 @@ def _worker(
         env_base_seed(ctx.seed) + rank,
     )
     window = collector.window
-    while not stop.is_set():
+    while not stop.is_set() and os.getppid() == parent:  # a parent killed with -9 leaves no stop
         np.copyto(local.flat, shared)  # pull the shared weights
         rollout = collector.collect(local, cfg.t_max, stop_at_episode_end=True)
         with counter.get_lock():
@@ -72,6 +76,8 @@ def _worker(
         if window.returns:
             reports.put(("episodes", window.returns, window.successes))
             window.returns, window.successes = [], []
+    if os.getppid() != parent:
+        reports.cancel_join_thread()  # nobody will read them: exit without flushing
 
 
 class AsyncLwHRunner:
@@ -108,13 +114,17 @@ class AsyncLwHRunner:
 
     def iterate(self) -> dict[str, float]:
         """Wait for about one synchronous rollout's worth of steps; the workers' mean losses."""
+        if self._stop.is_set():
+            raise RuntimeError("the async runner was closed")
         if not self._procs:
             self._start()
         target = self.global_steps + self.ctx.num_envs * self.cfg.t_max
         losses: list[dict[str, float]] = []
         while self.global_steps < target:
-            if not any(p.is_alive() for p in self._procs):
-                raise RuntimeError("all async workers died; see their output above")
+            failed = [(rank, p.exitcode) for rank, p in enumerate(self._procs) if p.exitcode not in (None, 0)]
+            if failed:
+                rank, code = failed[0]
+                raise RuntimeError(f"async worker {rank} exited with code {code}; see its output above")
             try:
                 self._handle(self._reports.get(timeout=0.05), losses)
             except queue.Empty:
@@ -160,11 +170,13 @@ class AsyncLwHRunner:
         return lambda obs, start: snapshot.forward(obs).mu
 
     def close(self) -> None:
-        """Stop the workers and wait for them to exit.
+        """Stop the workers and wait for them to exit (idempotent).
 
         A worker that has put reports on the queue exits only once they are read off the
         pipe, so the queue is drained while waiting; stragglers are terminated.
         """
+        if not self._procs:
+            return
         self._stop.set()
         deadline = time.monotonic() + CLOSE_TIMEOUT_S
         losses: list[dict[str, float]] = []
@@ -177,7 +189,6 @@ class AsyncLwHRunner:
                 proc.terminate()
                 proc.join(timeout=1.0)
         self._procs = []
-        self._reports.close()
 
     def state_dict(self) -> dict[str, Any]:
         """Parameters, optimizer and step counter (workers' envs restart on resume)."""

@@ -80,7 +80,10 @@ class Runner(Protocol):
         ...
 
     def close(self) -> None:
-        """Release workers and files; called once, also after an error."""
+        """Stop training and release workers and files. The loop calls it when the step
+        budget is reached (before the final evaluation and checkpoint), and again on the way
+        out, also after an error: it must be idempotent, and ``eval_policy`` and
+        ``state_dict`` must still work after it."""
         ...
 
 
