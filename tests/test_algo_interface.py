@@ -101,3 +101,43 @@ def test_async_run_exits_within_10_s_of_its_final_evaluation(tmp_path):
     assert proc.returncode == 0, "".join(lines)[-3000:]
     assert final_at is not None
     assert time.monotonic() - final_at < 10.0
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+def test_async_workers_exit_when_the_main_process_is_killed(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    log = tmp_path / "log.txt"
+    with open(log, "w") as out:
+        proc = subprocess.Popen(
+            [sys.executable, str(ROOT / "run.py"), "algo.runner=async", "train.num_envs=2",
+             "train.total_steps=100000000", "eval.episodes=2", "eval.every=100000000", "tracking=none"],
+            cwd=tmp_path, env=env, stdout=out, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+    # Wait until both workers train: two progress lines (10 s apart) after the first steps.
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and proc.poll() is None and log.read_text().count("/s, ETA") < 2:
+        time.sleep(0.2)
+    assert proc.poll() is None, log.read_text()[-2000:]
+    workers = [k for k in _children(proc.pid) if "spawn_main" in Path(f"/proc/{k}/cmdline").read_text()]
+    assert len(workers) == 2, workers
+    proc.kill()
+    proc.wait()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and any(Path(f"/proc/{w}").exists() for w in workers):
+        time.sleep(0.2)
+    alive = [w for w in workers if Path(f"/proc/{w}").exists()]
+    for w in alive:
+        os.kill(w, 9)
+    assert not alive, "async workers outlived their killed parent"

@@ -58,7 +58,7 @@ def _worker(
         1,
         prior,
         # decay_clock="worker": t = T / J from the shared counter, as the sync runner.
-        lambda k: prior_variance_scale(cfg, ctx.beta, counter.value + k, ctx.num_envs),
+        lambda k: prior_variance_scale(cfg, ctx.beta, counter.get_obj().value + k, ctx.num_envs),
         seed_stream(ctx.seed, 0xA5C, rank),
         env_base_seed(ctx.seed) + rank,
     )
@@ -66,8 +66,8 @@ def _worker(
     while not stop.is_set() and os.getppid() == parent:  # a parent killed with -9 leaves no stop
         np.copyto(local.flat, shared)  # pull the shared weights
         rollout = collector.collect(local, cfg.t_max, stop_at_episode_end=True)
-        with counter.get_lock():
-            counter.value += rollout.rewards.size
+        with counter.get_lock():  # only increments take the lock
+            counter.get_obj().value += rollout.rewards.size
         batch = segment_major(rollout, cfg)
         cache = local.forward_train(batch.obs)
         d_out, info = lwh_loss_grad(cache.out, batch, cfg)
@@ -100,7 +100,9 @@ class AsyncLwHRunner:
     @property
     def global_steps(self) -> int:
         """Env steps taken by all workers."""
-        return int(self._counter.value)
+        # Read without the lock: a main process killed while holding it would leave the
+        # workers blocked forever on their next increment.
+        return int(self._counter.get_obj().value)
 
     def _start(self) -> None:
         for rank in range(self.ctx.num_envs):
