@@ -20,6 +20,7 @@ from lwh.algos.actor_critic import ActorCritic, ForwardCache, heads_backward, sp
 from lwh.algos.adam import FlatAdam
 from lwh.algos.onpolicy import Collector, Rollout, env_base_seed, gaussian_product
 from lwh.algos.registry import RunContext, Runner, seed_stream
+from lwh.priors import prior_std
 from lwh.rollout import BatchPolicy
 
 LOG_2PI = math.log(2.0 * math.pi)
@@ -135,6 +136,14 @@ def prior_variance_scale(cfg: LwHConfig, beta: float, global_steps: int, num_wor
     t = global_steps / num_workers if cfg.decay_clock == "worker" else float(global_steps)
     factor = 1.0 + beta * max(t - 1.0, 0.0)
     return factor if cfg.decay_target == "variance" else factor * factor
+
+
+def decayed_prior_std(cfg: LwHConfig, ctx: RunContext, global_steps: int) -> float:
+    """The prior's standard deviation after ``global_steps`` (0 without a prior), as logged."""
+    if not cfg.use_prior:
+        return 0.0
+    scale = prior_variance_scale(cfg, ctx.beta, global_steps, ctx.num_envs)
+    return prior_std(ctx.sigma_h, ctx.sigma_is_variance) * math.sqrt(scale)
 
 
 # -------------------------------------------------------------------------- loss
@@ -280,18 +289,12 @@ class LwHRunner:
         self.steps += rollout.rewards.size
         return update(self.net, self.opt, segment_major(rollout, self.cfg), self.cfg, self.groups)
 
-    def prior_std(self) -> float:
-        """The prior's current standard deviation (0 without a prior)."""
-        prior = self.collector.prior
-        if prior is None:
-            return 0.0
-        return prior.std * math.sqrt(
-            prior_variance_scale(self.cfg, self.ctx.beta, self.steps, self.ctx.num_envs)
-        )
-
     def log_metrics(self) -> dict[str, float]:
         """Episodes finished since the last call, and the prior's spread."""
-        return {**self.collector.window.drain(), "train/prior_std": self.prior_std()}
+        return {
+            **self.collector.window.drain(),
+            "train/prior_std": decayed_prior_std(self.cfg, self.ctx, self.steps),
+        }
 
     def eval_policy(self) -> BatchPolicy:
         """The learned policy's mean action."""

@@ -25,10 +25,9 @@ from threadpoolctl import threadpool_limits
 
 from lwh.algos.actor_critic import ActorCritic
 from lwh.algos.adam import FlatAdam
-from lwh.algos.lwh import LwHConfig, lwh_loss_grad, prior_variance_scale, segment_major
+from lwh.algos.lwh import LwHConfig, decayed_prior_std, lwh_loss_grad, prior_variance_scale, segment_major
 from lwh.algos.onpolicy import Collector, env_base_seed
 from lwh.algos.registry import RunContext, seed_stream
-from lwh.priors import prior_std
 from lwh.rollout import BatchPolicy
 
 #: Seconds ``close`` waits for the workers to finish their segment and exit.
@@ -160,11 +159,7 @@ class AsyncLwHRunner:
                 "train/episodes": float(len(self._returns)),
             }
         self._returns, self._successes = [], []
-        std = 0.0
-        if self.cfg.use_prior:
-            scale = prior_variance_scale(self.cfg, self.ctx.beta, self.global_steps, self.ctx.num_envs)
-            std = prior_std(self.ctx.sigma_h, self.ctx.sigma_is_variance) * math.sqrt(scale)
-        return {**out, "train/prior_std": std}
+        return {**out, "train/prior_std": decayed_prior_std(self.cfg, self.ctx, self.global_steps)}
 
     def eval_policy(self) -> BatchPolicy:
         """The mean action of a snapshot of the shared weights (workers go on updating them)."""
