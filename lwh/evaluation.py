@@ -6,8 +6,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from lwh.envs.params import NavParams
-from lwh.rollout import BatchPolicy, EpisodeStats, run_episodes
+from lwh.rollout import BatchPolicy, EpisodeStats, run_episodes, run_episodes_grouped
 
 if TYPE_CHECKING:
     from lwh.config import Settings
@@ -26,6 +28,26 @@ def evaluate_policy(
 ) -> EpisodeStats:
     """Run ``episodes`` fixed tasks with ``policy`` (a runner's ``eval_policy()``)."""
     return run_episodes(policy, params, episodes, seed, reward=reward, num_envs=episodes, record=record)
+
+
+def evaluate_policies(
+    policies: list[BatchPolicy],
+    params: NavParams,
+    episodes: int = 100,
+    seed: int = EVAL_SEED,
+    reward: str = "sparse",
+    record: int = 0,
+) -> list[EpisodeStats]:
+    """:func:`evaluate_policy` of several policies (a population's members) in one vector
+    env: each meets the same tasks and gets the outcomes it would get alone."""
+    n = episodes
+
+    def joint(obs: np.ndarray, start: np.ndarray) -> np.ndarray:
+        return np.concatenate(
+            [p(obs[k * n : (k + 1) * n], start[k * n : (k + 1) * n]) for k, p in enumerate(policies)]
+        )
+
+    return run_episodes_grouped(joint, params, episodes, seed, len(policies), reward, n, record)
 
 
 def eval_metrics(stats: EpisodeStats) -> dict[str, float]:
@@ -57,10 +79,10 @@ def load_run_policy(run: str | Path) -> tuple[BatchPolicy, Settings, int]:
     if not config.is_file():
         raise FileNotFoundError(f"no config.yaml beside {path.parent} (the run directory)")
     s = validate(OmegaConf.load(config))
-    runner = ALGOS[s.algo_name].make(s.algo, s.context)
+    runner = ALGOS[s.algo_name].make(s.algo, [s.context])
     try:
-        runner.load_state_dict(state["runner"])
-        return runner.eval_policy(), s, runner.global_steps
+        runner.load_state_dict([state["runner"]])
+        return runner.eval_policy(0), s, runner.global_steps
     finally:
         runner.close()
 

@@ -85,52 +85,84 @@ def run_episodes(
         progress: called as ``progress(done, episodes, successes)`` after each step that
             finished an episode.
     """
+    return run_episodes_grouped(policy, params, episodes, seed, 1, reward, num_envs, record, progress)[0]
+
+
+def run_episodes_grouped(
+    policy: BatchPolicy,
+    params: NavParams,
+    episodes: int,
+    seed: int,
+    groups: int,
+    reward: str = "sparse",
+    num_envs: int = 64,
+    record: int = 0,
+    progress: Callable[[int, int, int], None] | None = None,
+) -> list[EpisodeStats]:
+    """:func:`run_episodes` for ``groups`` policies at once, in one vector env.
+
+    Group g owns envs ``g * n .. (g + 1) * n - 1`` (n = ``num_envs``), seeded as
+    :func:`run_episodes` seeds its n envs, so every group meets the same tasks in the same
+    order and its outcomes are those it would have alone. ``policy`` acts for all groups
+    at once: obs (G * n, D) in group order.
+
+    Returns:
+        One :class:`EpisodeStats` per group.
+    """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    num_envs = max(1, min(num_envs, episodes))
-    env = UavNavVectorEnv(num_envs, preset=params, reward=reward, autoreset_mode=AutoresetMode.SAME_STEP)
-    obs, info = env.reset(seed=seed)
-    episode_id = np.arange(num_envs)  # the episode index each env is running
-    ret = np.zeros(num_envs)
-    length = np.zeros(num_envs, dtype=np.int64)
-    out = {k: np.zeros(episodes, dtype=bool) for k in ("success", "crash", "lost", "timeout")}
-    returns = np.zeros(episodes)
-    lengths = np.zeros(episodes, dtype=np.int64)
-    paths: dict[int, list[tuple[float, float, float]]] = {
-        int(k): [(*info["position"][j], info["speed"][j])] for j, k in enumerate(episode_id) if k < record
+    if groups < 1:
+        raise ValueError(f"groups must be >= 1, got {groups}")
+    n = max(1, min(num_envs, episodes))
+    total = groups * n
+    env = UavNavVectorEnv(total, preset=params, reward=reward, autoreset_mode=AutoresetMode.SAME_STEP)
+    obs, info = env.reset(seed=[seed + i for _ in range(groups) for i in range(n)])
+    group = np.repeat(np.arange(groups), n)
+    episode_id = np.tile(np.arange(n), groups)  # the episode index each env is running
+    ret = np.zeros(total)
+    length = np.zeros(total, dtype=np.int64)
+    out = {k: np.zeros((groups, episodes), dtype=bool) for k in ("success", "crash", "lost", "timeout")}
+    returns = np.zeros((groups, episodes))
+    lengths = np.zeros((groups, episodes), dtype=np.int64)
+    paths: dict[tuple[int, int], list[tuple[float, float, float]]] = {
+        (int(group[j]), int(k)): [(*info["position"][j], info["speed"][j])]
+        for j, k in enumerate(episode_id)
+        if k < record
     }
-    start = np.ones(num_envs, dtype=bool)
+    start = np.ones(total, dtype=bool)
     done_count = 0
-    while done_count < episodes:
+    while done_count < groups * episodes:
         actions = policy(obs, start)
         obs, reward, terminated, truncated, info = env.step(actions)
         active = episode_id < episodes
         ret += reward
         length += 1
         for j in np.flatnonzero(active & (episode_id < record)):
-            paths[int(episode_id[j])].append((*info["position"][j], info["speed"][j]))
+            paths[int(group[j]), int(episode_id[j])].append((*info["position"][j], info["speed"][j]))
         start = terminated | truncated
         finished = np.flatnonzero(start & active)
         if finished.size:
-            ids = episode_id[finished]
-            out["success"][ids] = info["success"][finished]
-            out["crash"][ids] = info["crash"][finished]
-            out["lost"][ids] = info["lost"][finished]
-            out["timeout"][ids] = truncated[finished]
-            returns[ids] = ret[finished]
-            lengths[ids] = length[finished]
+            at = (group[finished], episode_id[finished])
+            out["success"][at] = info["success"][finished]
+            out["crash"][at] = info["crash"][finished]
+            out["lost"][at] = info["lost"][finished]
+            out["timeout"][at] = truncated[finished]
+            returns[at] = ret[finished]
+            lengths[at] = length[finished]
             done_count += finished.size
             if progress is not None:
-                progress(done_count, episodes, int(out["success"].sum()))
+                progress(done_count, groups * episodes, int(out["success"].sum()))
         restarted = np.flatnonzero(start)
         ret[restarted] = 0.0
         length[restarted] = 0
-        episode_id[restarted] += num_envs
+        episode_id[restarted] += n
         for j in restarted:
             k = int(episode_id[j])
             if k < record and k < episodes:
-                paths[k] = [(*env.batch.position[j], env.batch.speed[j])]
-    trajectories = [np.asarray(paths[k]) for k in sorted(paths) if k < episodes]
-    return EpisodeStats(
-        out["success"], out["crash"], out["lost"], out["timeout"], returns, lengths, trajectories
-    )
+                paths[int(group[j]), k] = [(*env.batch.position[j], env.batch.speed[j])]
+    stats = []
+    for g in range(groups):
+        kept = [np.asarray(paths[g, k]) for k in range(min(record, episodes)) if (g, k) in paths]
+        outcome = (out["success"][g], out["crash"][g], out["lost"][g], out["timeout"][g])
+        stats.append(EpisodeStats(*outcome, returns[g], lengths[g], kept))
+    return stats

@@ -1,12 +1,16 @@
-"""``train(cfg)``: one run from a composed config to a tracked, checkpointed result."""
+"""``train(cfg)``: one run from a composed config to a tracked, checkpointed result;
+``train_population(jobs)``: several runs, trained in populations (one code path: a single
+run is a population of one)."""
 
 from __future__ import annotations
 
 import json
 import logging
+import math
 import signal
 import subprocess
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +32,7 @@ from lwh.checkpoint import (
 from lwh.config import ConfigError, Settings, flatten, validate
 from lwh.envs.params import NavParams
 from lwh.envs.vector_env import UavNavVectorEnv
-from lwh.evaluation import eval_metrics, evaluate_policy
+from lwh.evaluation import eval_metrics, evaluate_policies
 from lwh.progress import ProgressLine
 from lwh.rollout import EpisodeStats
 from lwh.tracking import NullTracker, Tracker
@@ -93,26 +97,65 @@ def _check_resumable(saved: dict[str, Any], now: dict[str, Any]) -> None:
         raise ConfigError(f"cannot resume: the config differs from the checkpoint's ({shown})")
 
 
-def train(
-    cfg: DictConfig,
-    run_dir: Path | None = None,
-    launch_dir: Path | None = None,
-    overrides: list[str] | None = None,
-) -> dict[str, float]:
-    """Train one run: validate, (resume,) collect and update, evaluate, track, checkpoint.
+#: Config keys in which the members of one population may differ (besides where they resume).
+MEMBER_KEYS = ("seed", "sigma_h", "beta", "train.resume_from")
 
-    Args:
-        cfg: the composed config (conf/config.yaml).
-        run_dir: where checkpoints and files go (Hydra's output dir).
-        launch_dir: where the command was started (the default MLflow store lives there).
-        overrides: the command-line overrides, recorded as a tag.
 
-    Returns:
-        The final evaluation's metrics.
-    """
+def population_key(flat: dict[str, Any]) -> str:
+    """What runs must share to train as one population: their flattened config without
+    :data:`MEMBER_KEYS` (a stable string)."""
+    return json.dumps({k: v for k, v in flat.items() if k not in MEMBER_KEYS}, sort_keys=True, default=str)
+
+
+@dataclass
+class Job:
+    """One run to train: its composed config, its directory and its command-line overrides."""
+
+    cfg: DictConfig
+    run_dir: Path | None = None
+    overrides: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Outcome:
+    """How a run ended: ``FINISHED`` (with its final evaluation), ``FAILED`` or ``KILLED``."""
+
+    status: str
+    run_dir: Path | None
+    result: dict[str, float] | None = None
+    error: BaseException | None = None
+
+
+@dataclass
+class _Member:
+    """A run of a population as the loop drives it."""
+
+    job: Job
+    s: Settings
+    flat: dict[str, Any]
+    run_dir: Path
+    ckpt: dict[str, Any] | None
+    name: str = ""
+    tracker: Any = None
+    losses: list[dict[str, float]] = field(default_factory=list)
+    eval_seconds: float = 0.0
+    status: str = "FAILED"
+    error: BaseException | None = None
+    result: dict[str, float] | None = None
+
+    @property
+    def resume_point(self) -> tuple:
+        """Where it resumes (members of a population resume together)."""
+        if self.ckpt is None:
+            return ()
+        return (int(self.ckpt["runner"]["global_steps"]), tuple(self.ckpt["next"]))
+
+
+def _prepare(job: Job) -> _Member:
+    """Validate a job and find its checkpoint (ConfigError if it cannot run)."""
+    cfg = job.cfg
     s = validate(cfg)
-    run_dir = Path(run_dir or Path.cwd())
-    launch_dir = Path(launch_dir or Path.cwd())
+    run_dir = Path(job.run_dir or Path.cwd())
     flat = flatten(cfg)
     ckpt_state: dict[str, Any] | None = None
     if s.resume_from is not None:
@@ -132,7 +175,6 @@ def train(
         except CheckpointError as err:
             raise ConfigError(str(err)) from None
         _check_resumable(ckpt_state["config"], flat)
-
     if ckpt_state is not None and ckpt_state.get("finished"):
         done = ckpt_state["runner"]["global_steps"]
         if done >= s.total_steps:
@@ -140,150 +182,252 @@ def train(
                 f"the run in {run_dir} already finished at {done} steps; "
                 "raise train.total_steps to continue it"
             )
+    return _Member(job, s, flat, run_dir, ckpt_state, name=f"{s.algo_name}-{s.prior}-s{s.seed}")
+
+
+def train(
+    cfg: DictConfig,
+    run_dir: Path | None = None,
+    launch_dir: Path | None = None,
+    overrides: list[str] | None = None,
+) -> dict[str, float]:
+    """Train one run (a population of one): validate, (resume,) collect and update,
+    evaluate, track, checkpoint.
+
+    Args:
+        cfg: the composed config (conf/config.yaml).
+        run_dir: where checkpoints and files go (Hydra's output dir).
+        launch_dir: where the command was started (the default MLflow store lives there).
+        overrides: the command-line overrides, recorded as a tag.
+
+    Returns:
+        The final evaluation's metrics.
+
+    Raises:
+        ConfigError: a bad setting (nothing was written); the run's error if it failed;
+        KeyboardInterrupt if it was interrupted.
+    """
+    (outcome,) = train_population([Job(cfg, run_dir, list(overrides or []))], launch_dir)
+    if outcome.error is not None:
+        raise outcome.error
+    assert outcome.result is not None
+    return outcome.result
+
+
+def train_population(
+    jobs: list[Job], launch_dir: Path | None = None, label: str | None = None
+) -> list[Outcome]:
+    """Train several runs together, as populations: the runs that differ only in
+    ``seed``, ``sigma_h`` and ``beta`` (and resume at the same step) train in one process as
+    one population; others form populations of their own, trained one after another.
+
+    Each run is its own tracked run with the params, metrics, artifacts, checkpoint and
+    result file it would have alone. A run with a bad config fails alone, before anything
+    is written; a member whose update goes non-finite ends FAILED and the others go on.
+
+    Returns:
+        One :class:`Outcome` per job, in order. KeyboardInterrupt (Ctrl-C, SIGTERM) ends
+        the runs KILLED and is raised again.
+    """
+    launch_dir = Path(launch_dir or Path.cwd())
+    outcomes: list[Outcome | None] = [None] * len(jobs)
+    groups: dict[tuple, list[tuple[int, _Member]]] = {}
+    for i, job in enumerate(jobs):
+        try:
+            member = _prepare(job)
+        except ConfigError as err:
+            outcomes[i] = Outcome("FAILED", job.run_dir, error=err)
+            continue
+        spec = ALGOS[member.s.algo_name]
+        key: tuple = (population_key(member.flat), member.resume_point)
+        if not spec.can_share(member.s.algo):
+            key += (i,)
+        groups.setdefault(key, []).append((i, member))
+    for group in groups.values():
+        members = [m for _, m in group]
+        _run_population(members, launch_dir, label)
+        for i, m in group:
+            outcomes[i] = Outcome(m.status, m.run_dir, m.result, m.error)
+    return [o for o in outcomes if o is not None]
+
+
+def _run_population(members: list[_Member], launch_dir: Path, label: str | None) -> None:
+    """Train one population to its end; each member's status, result and error are set."""
+    s = members[0].s
     torch.set_num_threads(s.torch_threads)
     # numpy's BLAS (acting, evaluation) on tiny matrices: threads only contend.
     threadpool_limits(1, user_api="blas")
-    run_name = f"{s.algo_name}-{s.prior}-s{s.seed}"
-    tags = {
-        **git_tags(Path(__file__).resolve().parent),
-        "hydra.overrides": " ".join(overrides or []),
-        "run_dir": str(run_dir.resolve()),
-    }
-    resume_id = ckpt_state.get("run_id") if ckpt_state else None
-    tracker = make_tracker(s, launch_dir, run_name, tags, resume_id)
+    tags = git_tags(Path(__file__).resolve().parent)
     try:
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     except ValueError:  # not the main thread (some launchers): leave signals alone
         previous = None
-    status = "FAILED"
     runner: Runner | None = None
     try:
-        runner = ALGOS[s.algo_name].make(s.algo, s.context)
+        for k, m in enumerate(members):
+            member_tags = {
+                **tags,
+                "hydra.overrides": " ".join(m.job.overrides),
+                "run_dir": str(m.run_dir.resolve()),
+                "population": f"{k + 1}/{len(members)}",
+            }
+            resume_id = m.ckpt.get("run_id") if m.ckpt else None
+            m.tracker = _TimedTracker(make_tracker(m.s, launch_dir, m.name, member_tags, resume_id))
+        runner = ALGOS[s.algo_name].make(s.algo, [m.s.context for m in members])
         if not isinstance(runner, Runner):
             raise TypeError(f"algo={s.algo_name}: its factory returned {type(runner).__name__}, not a Runner")
-        result = _train_loop(s, cfg, flat, run_dir, tracker, ckpt_state, runner)
-        status = "FINISHED"
-        return result
-    except KeyboardInterrupt:
-        status = "KILLED"
+        _train_loop(members, runner, label)
+    except KeyboardInterrupt as err:
+        for m in members:
+            if m.status != "FINISHED" and m.error is None:
+                m.status, m.error = "KILLED", err
         raise
+    except Exception as err:
+        log.exception("population %s failed", ", ".join(m.name for m in members))
+        for m in members:
+            if m.status != "FINISHED" and m.error is None:
+                m.status, m.error = "FAILED", err
     finally:
         if runner is not None:
             runner.close()
-        tracker.close(status)
+        for m in members:
+            if m.tracker is not None:
+                if m.status == "FAILED" and m.error is not None:
+                    try:
+                        m.tracker.set_tags({"failure": str(m.error)[:5000]})
+                    except Exception:  # the tracker is what failed: still try to close it
+                        log.exception("could not tag %s", m.name)
+                m.tracker.close(m.status)
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
 
 
-def _train_loop(
-    s: Settings,
-    cfg: DictConfig,
-    flat: dict[str, Any],
-    run_dir: Path,
-    tracker: Tracker,
-    ckpt_state: dict[str, Any] | None,
-    runner: Runner,
-) -> dict[str, float]:
-    params = s.params
-    ckpt_dir = run_dir / "checkpoints"
-    next_log, next_eval, next_ckpt = 0, 0, s.checkpoint_every
-    losses: list[dict[str, float]] = []
-    if ckpt_state is not None:
-        runner.load_state_dict(ckpt_state["runner"])
-        next_log, next_eval, next_ckpt = ckpt_state["next"]
-        losses = ckpt_state["pending_losses"]
-        log.info("resumed from step %d", runner.global_steps)
-    else:
-        tracker.log_params(flat)
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-        tracker.log_artifact(run_dir / "config.yaml")
+def _save(m: _Member, runner: Runner, k: int, nxt: tuple, finished: bool = False) -> None:
+    """Member k's checkpoint, in its own run directory, as a run alone writes it."""
+    state = {
+        "runner": runner.state_dict(k),
+        "next": nxt,
+        "pending_losses": [] if finished else m.losses,
+        "config": m.flat,
+        "run_id": m.tracker.run_id,
+    }
+    if finished:
+        state["finished"] = True
+    save_checkpoint(state, m.run_dir / "checkpoints")
 
-    progress = ProgressLine(
-        f"{s.algo_name}/{s.prior} seed {s.seed}", total=s.total_steps, start=runner.global_steps
-    )
-    timed = _TimedTracker(tracker)
-    tracker = timed
+
+def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> None:
+    s = members[0].s
+    params = s.params
+    next_log, next_eval, next_ckpt = 0, 0, s.checkpoint_every
+    if members[0].ckpt is not None:
+        runner.load_state_dict([m.ckpt["runner"] for m in members])
+        next_log, next_eval, next_ckpt = members[0].ckpt["next"]
+        for m in members:
+            m.losses = m.ckpt["pending_losses"]
+        log.info("resumed %d run(s) from step %d", len(members), runner.global_steps)
+    else:
+        for m in members:
+            m.tracker.log_params(m.flat)
+            m.run_dir.mkdir(parents=True, exist_ok=True)
+            (m.run_dir / "config.yaml").write_text(OmegaConf.to_yaml(m.job.cfg, resolve=True))
+            m.tracker.log_artifact(m.run_dir / "config.yaml")
+
+    alive = list(members)  # runner member k is alive[k]
+    if label is None:
+        seeds = ",".join(str(m.s.seed) for m in members)
+        label = f"{s.algo_name}/{s.prior} seed{'s' if len(members) > 1 else ''} {seeds}"
+    progress = ProgressLine(label, total=s.total_steps, start=runner.global_steps)
     t_start = time.perf_counter()
     last_eval = ""
     t_window, steps_window = time.perf_counter(), runner.global_steps
-    eval_seconds = 0.0
-    while runner.global_steps < s.total_steps:
+    while alive and runner.global_steps < s.total_steps:
         if runner.global_steps >= next_eval:
             t0, at = time.perf_counter(), runner.global_steps  # the policy's step, taken first
-            metrics = eval_metrics(
-                evaluate_policy(runner.eval_policy(), params, s.eval_episodes, s.eval_seed, s.reward)
-            )
-            eval_seconds += time.perf_counter() - t0
-            tracker.log_metrics(metrics, at)
-            last_eval = f"eval success {metrics['eval/success_rate']:.2f}"
+            policies = [runner.eval_policy(k) for k in range(len(alive))]
+            stats = evaluate_policies(policies, params, s.eval_episodes, s.eval_seed, s.reward)
+            seconds = (time.perf_counter() - t0) / len(alive)
+            for m, st in zip(alive, stats, strict=True):
+                metrics = eval_metrics(st)
+                m.eval_seconds += seconds
+                m.tracker.log_metrics(metrics, at)
+            rates = [eval_metrics(st)["eval/success_rate"] for st in stats]
+            last_eval = "eval success " + " ".join(f"{r:.2f}" for r in rates)
             next_eval += s.eval_every
-        losses.append(runner.iterate())
+        out = runner.iterate()
         steps = runner.global_steps
+        bad = [k for k, x in enumerate(out) if not all(math.isfinite(v) for v in x.values())]
+        for k in bad:
+            m = alive[k]
+            shown = ", ".join(f"{key}={v}" for key, v in out[k].items())
+            m.status = "FAILED"
+            m.error = FloatingPointError(f"{m.name} ({m.run_dir}): non-finite loss at step {steps} ({shown})")
+            log.error("%s; it ends FAILED, the others go on", m.error)
+        if bad:
+            runner.remove(bad)
+            out = [x for k, x in enumerate(out) if k not in bad]
+            alive = [m for k, m in enumerate(alive) if k not in bad]
+            if not alive:
+                break
+        for m, x in zip(alive, out, strict=True):
+            m.losses.append(x)
         if steps >= next_log:
             elapsed = time.perf_counter() - t_window
-            metrics = {k: float(np.mean([x[k] for x in losses])) for k in losses[0]}
-            metrics.update(runner.log_metrics())
-            metrics["train/fps"] = (steps - steps_window) / max(elapsed, 1e-9)
-            tracker.log_metrics(metrics, steps)
-            losses, t_window, steps_window = [], time.perf_counter(), steps
+            fps = (steps - steps_window) / max(elapsed, 1e-9)
+            for m, extra in zip(alive, runner.log_metrics(), strict=True):
+                metrics = {k: float(np.mean([x[k] for x in m.losses])) for k in m.losses[0]}
+                metrics.update(extra)
+                metrics["train/fps"] = fps
+                m.tracker.log_metrics(metrics, steps)
+                m.losses = []
+            t_window, steps_window = time.perf_counter(), steps
             next_log += s.log_every
         if steps >= next_ckpt:
-            tracker.flush()
-            save_checkpoint(
-                {
-                    "runner": runner.state_dict(),
-                    "next": (next_log, next_eval, next_ckpt + s.checkpoint_every),
-                    "pending_losses": losses,
-                    "config": flat,
-                    "run_id": tracker.run_id,
-                },
-                ckpt_dir,
-            )
+            for k, m in enumerate(alive):
+                m.tracker.flush()
+                _save(m, runner, k, (next_log, next_eval, next_ckpt + s.checkpoint_every))
             next_ckpt += s.checkpoint_every
         progress.update(steps, last_eval)
     progress.close()
     # Stop the runner first (async workers would go on updating the weights), so that the
     # final evaluation, the final checkpoint and result.json all see the same policy.
     runner.close()
+    if not alive:
+        return
 
     # Final evaluation, with trajectories kept and plotted.
-    stats = evaluate_policy(
-        runner.eval_policy(), params, s.eval_episodes, s.eval_seed, s.reward, record=s.eval_trajectories
-    )
-    final = eval_metrics(stats)
-    tracker.log_metrics(final, runner.global_steps)
-    save_checkpoint(
-        {
-            "runner": runner.state_dict(),
-            "next": (next_log, next_eval, next_ckpt),
-            "pending_losses": [],
-            "config": flat,
-            "run_id": tracker.run_id,
-            "finished": True,
-        },
-        ckpt_dir,
-    )
-    tracker.log_artifact(ckpt_dir / CHECKPOINT_NAME, "checkpoints")
-    _save_final_artifacts(stats, params, s, run_dir, tracker)
-    wall = time.perf_counter() - t_start
-    timing = {
-        "wall_s": round(wall, 2),
-        "eval_s": round(eval_seconds, 2),
-        "tracking_s": round(timed.seconds, 2),
-        "steps": runner.global_steps,
-    }
-    (run_dir / "result.json").write_text(json.dumps({**final, **timing}, indent=2))
-    log.info(
-        "final %s; wall %.0f s, evaluation %.1f s (%.1f%%), tracking %.1f s (%.1f%%)",
-        json.dumps(final),
-        wall,
-        eval_seconds,
-        100 * eval_seconds / wall,
-        timed.seconds,
-        100 * timed.seconds / wall,
-    )
-    return final
+    t0 = time.perf_counter()
+    stats = evaluate_policies(
+        [runner.eval_policy(k) for k in range(len(alive))],
+        params, s.eval_episodes, s.eval_seed, s.reward, record=s.eval_trajectories,
+    )  # fmt: skip
+    seconds = (time.perf_counter() - t0) / len(alive)
+    for k, (m, st) in enumerate(zip(alive, stats, strict=True)):
+        final = eval_metrics(st)
+        m.eval_seconds += seconds
+        m.tracker.log_metrics(final, runner.global_steps)
+        _save(m, runner, k, (next_log, next_eval, next_ckpt), finished=True)
+        m.tracker.log_artifact(m.run_dir / "checkpoints" / CHECKPOINT_NAME, "checkpoints")
+        _save_final_artifacts(st, params, m.s, m.run_dir, m.tracker)
+        wall = time.perf_counter() - t_start
+        timing = {
+            "wall_s": round(wall, 2),
+            "eval_s": round(m.eval_seconds, 2),
+            "tracking_s": round(m.tracker.seconds, 2),
+            "steps": runner.global_steps,
+        }
+        (m.run_dir / "result.json").write_text(json.dumps({**final, **timing}, indent=2))
+        log.info(
+            "%s: final %s; wall %.0f s, evaluation %.1f s (%.1f%%), tracking %.1f s (%.1f%%)",
+            m.name,
+            json.dumps(final),
+            wall,
+            m.eval_seconds,
+            100 * m.eval_seconds / wall,
+            m.tracker.seconds,
+            100 * m.tracker.seconds / wall,
+        )
+        m.status, m.result = "FINISHED", final
 
 
 class _TimedTracker:

@@ -13,9 +13,11 @@ from lwh.algos.actor_critic import ActorCritic
 LOG_2PI = math.log(2.0 * math.pi)
 
 
-def torch_params(net: ActorCritic) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """Leaf tensors (W as (in, out), b) with gradients, copied from ``net``."""
-    return [(torch.tensor(W, requires_grad=True), torch.tensor(b, requires_grad=True)) for W, b in net.layers]
+def torch_params(net: ActorCritic, k: int = 0) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Leaf tensors (W as (in, out), b) with gradients, copied from member k of ``net``."""
+    return [
+        (torch.tensor(W[k], requires_grad=True), torch.tensor(b[k], requires_grad=True)) for W, b in net.layers
+    ]
 
 
 def torch_forward(layers, obs: torch.Tensor):

@@ -3,6 +3,7 @@ the async runner exits promptly."""
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -43,12 +44,15 @@ def test_lwh_and_a3c_are_registered_runners():
         spec = ALGOS[name]
         ctx = RunContext(make_params("paper"), "sparse", prior, 0.4, False, NaiveLegs(), 5e-5, 2, 0)
         spec.check(spec.defaults, ctx)
-        runner = spec.make(spec.defaults, ctx)
-        assert isinstance(runner, Runner)
+        runner = spec.make(spec.defaults, [ctx, dataclasses.replace(ctx, seed=1, sigma_h=0.3)])
+        assert isinstance(runner, Runner) and runner.members == 2
         metrics = runner.iterate()
-        assert runner.global_steps == 2 * 20 and set(metrics) == {"loss/policy", "loss/value", "loss/entropy"}
-        assert runner.eval_policy()(np.zeros((3, 22), np.float32), np.ones(3, bool)).shape == (3, 2)
+        assert runner.global_steps == 2 * 20 and len(metrics) == 2
+        assert set(metrics[1]) == {"loss/policy", "loss/value", "loss/entropy"}
+        assert runner.eval_policy(1)(np.zeros((3, 22), np.float32), np.ones(3, bool)).shape == (3, 2)
         runner.close()
+        with pytest.raises(ValueError, match="differ only in seed, sigma_h, beta; they differ in num_envs"):
+            spec.make(spec.defaults, [ctx, dataclasses.replace(ctx, num_envs=4)])
 
 
 def test_a_registered_toy_algorithm_runs_through_run_py(tmp_path):

@@ -60,8 +60,9 @@ def test_prior_variance_decay_schedule():
 def test_network_heads_ranges_size_and_torch_twin():
     net = ActorCritic(22, rng=np.random.default_rng(0))
     obs = np.random.default_rng(1).standard_normal((64, 22)).astype(np.float32) * 3
-    value, mu, var = net.forward(obs)
-    assert value.shape == (64,) and mu.shape == var.shape == (64, 2)
+    heads = net.forward(obs[None])
+    assert heads.value.shape == (1, 64) and heads.mu.shape == heads.var.shape == (1, 64, 2)
+    value, mu, var = (x[0] for x in heads)
     assert np.abs(mu).max() < 1.0 and var.min() > 1e-5 and var.max() <= 1.0 + 1e-5
     with torch.no_grad():
         tv, tm, ts = torch_forward(torch_params(net), torch.from_numpy(obs))
@@ -72,25 +73,26 @@ def test_network_heads_ranges_size_and_torch_twin():
         net.num_params == 22 * 256 + 256 + 256 * 256 + 256 + 256 * 128 + 128 + 128 * 128 + 128 + 128 * 5 + 5
     )
     # torch nn.Linear's initialisation: uniform within 1/sqrt(fan_in).
-    W1, b1 = net.layers[0]
+    W1 = net.layers[0][0][0]
     assert np.abs(W1).max() <= 1 / math.sqrt(22) and np.abs(W1).max() > 0.9 / math.sqrt(22)
 
 
-def _batch(rng: np.random.Generator, B: int, with_prior: bool = True) -> Batch:
+def _batch(rng: np.random.Generator, B: int, with_prior: bool = True, K: int = 1) -> Batch:
+    """A random batch of K members' B samples each, (K, B, ...)."""
     f32 = np.float32
     return Batch(
-        obs=(rng.standard_normal((B, 22)) * 2).astype(f32),
-        actions=rng.standard_normal((B, 2)).astype(f32),
-        prior_mu=(rng.random((B, 2)) - 0.5).astype(f32) if with_prior else None,
-        prior_var=rng.uniform(0.05, 0.5, (B, 2)).astype(f32) if with_prior else None,
-        advantages=rng.standard_normal(B).astype(f32),
-        returns=rng.standard_normal(B).astype(f32),
+        obs=(rng.standard_normal((K, B, 22)) * 2).astype(f32),
+        actions=rng.standard_normal((K, B, 2)).astype(f32),
+        prior_mu=(rng.random((K, B, 2)) - 0.5).astype(f32) if with_prior else None,
+        prior_var=rng.uniform(0.05, 0.5, (K, B, 2)).astype(f32) if with_prior else None,
+        advantages=rng.standard_normal((K, B)).astype(f32),
+        returns=rng.standard_normal((K, B)).astype(f32),
     )
 
 
-def _torch_batch(b: Batch, rows: slice = slice(None)) -> dict:
+def _torch_batch(b: Batch, rows: slice = slice(None), k: int = 0) -> dict:
     def t(x):
-        return None if x is None else torch.from_numpy(np.ascontiguousarray(x[rows]))
+        return None if x is None else torch.from_numpy(np.ascontiguousarray(x[k][rows]))
 
     return {
         "obs": t(b.obs), "actions": t(b.actions), "prior_mu": t(b.prior_mu), "prior_var": t(b.prior_var),
@@ -106,15 +108,16 @@ def test_loss_matches_the_released_formula_sample_by_sample():
     _, info = lwh_loss_grad(cache.out, b, LwHConfig())
     policy = value = 0.0
     for i in range(6):
-        v, mu, var = (x[0] for x in net.forward(b.obs[i : i + 1]))
-        pm, pv = b.prior_mu[i], b.prior_var[i]
+        v, mu, var = (x[0, 0] for x in net.forward(b.obs[:, i : i + 1]))
+        pm, pv = b.prior_mu[0, i], b.prior_var[0, i]
         mu_b, var_b = (var * pm + pv * mu) / (var + pv), var * pv / (var + pv)
-        logp = np.sum(-0.5 * ((b.actions[i] - mu_b) ** 2 / var_b + np.log(var_b) + math.log(2 * math.pi)))
+        logp = np.sum(-0.5 * ((b.actions[0, i] - mu_b) ** 2 / var_b + np.log(var_b) + math.log(2 * math.pi)))
         ent = np.sum(0.5 * (np.log(var) + math.log(2 * math.pi) + 1))
-        policy += -logp * b.advantages[i] - 0.01 * ent
-        value += 0.5 * (b.returns[i] - v) ** 2
-    assert info["loss/policy"] == pytest.approx(policy, rel=1e-5)
-    assert info["loss/value"] == pytest.approx(value, rel=1e-5)
+        policy += -logp * b.advantages[0, i] - 0.01 * ent
+        value += 0.5 * (b.returns[0, i] - v) ** 2
+    assert info["loss/policy"].shape == (1,)
+    assert info["loss/policy"][0] == pytest.approx(policy, rel=1e-5)
+    assert info["loss/value"][0] == pytest.approx(value, rel=1e-5)
 
 
 @pytest.mark.parametrize("logprob", ["behaviour", "learned"])
@@ -126,7 +129,7 @@ def test_gradient_equals_torch_autograd(logprob, with_prior):
     cfg = LwHConfig(logprob=logprob)
     cache = net.forward_train(b.obs)
     d_out, _ = lwh_loss_grad(cache.out, b, cfg)
-    grad = net.backward(cache, d_out, 1)[0]
+    grad = net.backward(cache, d_out, 1)[0, 0]
     layers = torch_params(net)
     tb = _torch_batch(b)
     args = (tb["obs"], tb["actions"], tb["prior_mu"], tb["prior_var"], tb["adv"], tb["returns"])
@@ -144,21 +147,21 @@ def test_batched_per_segment_gradients_equal_each_segment_alone():
     cache = net.forward_train(b.obs)
     d_out, _ = lwh_loss_grad(cache.out, b, LwHConfig())
     grads = net.backward(cache, d_out, J)
-    assert grads.shape == (J, net.num_params)
+    assert grads.shape == (J, 1, net.num_params)
     for g in range(J):
         layers = torch_params(net)
         tb = _torch_batch(b, slice(g * T, (g + 1) * T))
         torch_loss(
             layers, tb["obs"], tb["actions"], tb["prior_mu"], tb["prior_var"], tb["adv"], tb["returns"]
         ).backward()
-        np.testing.assert_allclose(grads[g], flat_grad(layers), atol=1e-5, rtol=1e-5)
+        np.testing.assert_allclose(grads[g, 0], flat_grad(layers), atol=1e-5, rtol=1e-5)
 
 
 def _torch_sequential(net: ActorCritic, b: Batch, T: int, lr: float) -> np.ndarray:
     """The first build's update: torch autograd, torch Adam (amsgrad), one step per segment."""
     layers = torch_params(net)
     opt = torch.optim.Adam([p for pair in layers for p in pair], lr=lr, amsgrad=True)
-    for g in range(b.obs.shape[0] // T):
+    for g in range(b.obs.shape[1] // T):
         tb = _torch_batch(b, slice(g * T, (g + 1) * T))
         opt.zero_grad()
         torch_loss(
@@ -175,7 +178,7 @@ def test_sequential_update_equals_torch_autograd_and_adam():
     expected = _torch_sequential(net, b, 20, lr=1e-3)
     cfg = LwHConfig(lr=1e-3)
     update(net, FlatAdam(net.flat, cfg.lr), b, cfg, groups=3)
-    np.testing.assert_allclose(net.flat, expected, atol=1e-5)
+    np.testing.assert_allclose(net.flat[0], expected, atol=1e-5)
 
 
 class _RecordingAdam(FlatAdam):
@@ -207,7 +210,7 @@ def test_a3c_update_applies_gradients_taken_at_the_collecting_weights():
     update(net, opt, b, cfg, groups=2)
     assert len(opt.seen) == 2 and opt.steps == 2
     for got, ref in zip(opt.seen, expected, strict=True):
-        np.testing.assert_allclose(got, ref, atol=1e-5, rtol=1e-5)
+        np.testing.assert_allclose(got[0], ref, atol=1e-5, rtol=1e-5)
     assert not np.array_equal(net.flat, start)
     # The sequential update takes the second gradient after the first step instead.
     seq = ActorCritic(22, flat=start.copy())
@@ -250,3 +253,30 @@ def test_config_switch_errors():
         LwHConfig(update="batched")
     with pytest.raises(ValueError, match=r"algo\.lr=0\.0 must be > 0"):
         LwHConfig(lr=0.0)
+
+
+@pytest.mark.parametrize("clip", [0.0, 5.0])
+@pytest.mark.parametrize("kind", ["sequential", "a3c"])
+def test_a_population_update_is_each_members_update_alone(kind, clip):
+    """K members in one stacked network and one fused Adam step as K networks alone, with
+    each member's gradient clipped by its own norm."""
+    rng = np.random.default_rng(11)
+    K, J, T = 3, 4, 20
+    b = _batch(rng, J * T, K=K)
+    cfg = LwHConfig(update=kind, lr=1e-3, max_grad_norm=clip)
+    pop = ActorCritic(22, rngs=[np.random.default_rng(100 + k) for k in range(K)])
+    opt = FlatAdam(pop.flat, cfg.lr, max_grad_norm=cfg.max_grad_norm)
+    for _ in range(2):
+        info = update(pop, opt, b, cfg, groups=J)
+    assert info["loss/policy"].shape == (K,)
+    for k in range(K):
+        alone = ActorCritic(22, rng=np.random.default_rng(100 + k))
+        alone_opt = FlatAdam(alone.flat, cfg.lr, max_grad_norm=cfg.max_grad_norm)
+        part = Batch(*(None if x is None else x[k : k + 1] for x in b))
+        for _ in range(2):
+            alone_info = update(alone, alone_opt, part, cfg, groups=J)
+        np.testing.assert_allclose(pop.flat[k], alone.flat[0], rtol=1e-6, atol=1e-7)
+        assert info["loss/value"][k] == pytest.approx(alone_info["loss/value"][0], rel=1e-6)
+        np.testing.assert_allclose(opt.state_dict(k)["exp_avg"], alone_opt.state_dict()["exp_avg"], atol=1e-9)
+    # Member views see the population's weights.
+    np.testing.assert_array_equal(pop.member(1).flat, pop.flat[1:2])

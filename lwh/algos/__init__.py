@@ -1,14 +1,35 @@
 """The algorithms, by ``algo.name``: each a module with a config dataclass and a runner.
 
-To add one: write its module (config dataclass, ``make(config, ctx) -> Runner``), its
+To add one: write its module (config dataclass, ``make(config, ctxs) -> Runner`` for a
+population of runs, or ``solo(make_one)`` around a single-run factory), its
 ``conf/algo/<name>.yaml`` (defaults: ``<name>_schema``), and register it below.
 """
 
 from lwh.algos import lwh
-from lwh.algos.registry import ALGOS, AlgoSpec, RunContext, Runner, register_algo
+from lwh.algos.registry import (
+    ALGOS,
+    AlgoSpec,
+    Lockstep,
+    RunContext,
+    Runner,
+    SoloRunner,
+    check_population,
+    register_algo,
+    solo,
+)
 
-register_algo("lwh", lwh.LwHConfig(), lwh.make_runner, lwh.check)
+register_algo("lwh", lwh.LwHConfig(), lwh.make_runner, lwh.check, lwh.shareable)
 # A3C: the same learner with no prior (pi_b = pi_theta).
-register_algo("a3c", lwh.LwHConfig(name="a3c", use_prior=False), lwh.make_runner, lwh.check)
+register_algo("a3c", lwh.LwHConfig(name="a3c", use_prior=False), lwh.make_runner, lwh.check, lwh.shareable)
 
-__all__ = ["ALGOS", "AlgoSpec", "RunContext", "Runner", "register_algo"]
+__all__ = [
+    "ALGOS",
+    "AlgoSpec",
+    "Lockstep",
+    "RunContext",
+    "Runner",
+    "SoloRunner",
+    "check_population",
+    "register_algo",
+    "solo",
+]

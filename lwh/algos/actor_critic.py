@@ -1,5 +1,6 @@
-"""The actor-critic network of Fig. 2 in numpy: one flat parameter vector, a hand-written
-backward pass, and per-segment gradients as batched matrix products.
+"""The actor-critic network of Fig. 2 in numpy, for K members (a population of runs) at
+once: one (K, P) parameter array, a hand-written backward pass, and per-segment gradients
+as batched matrix products.
 
 Why not autograd: the learner takes one optimizer step per 20-sample worker segment (A3C's
 count), and at 20 samples a torch forward, backward and step is dominated by per-call
@@ -7,8 +8,9 @@ overhead (about 1.4 ms here, against ~0.4 ms for the same arithmetic in numpy). 
 network is small and fixed, so its backward pass is a dozen lines; ``tests/test_learner.py``
 checks it against torch autograd.
 
-Layout: layer i holds ``W_i`` as an ``(in, out)`` view and ``b_i`` as an ``(out,)`` view of
-:attr:`ActorCritic.flat`; an optimizer that updates ``flat`` in place updates the network.
+Layout: layer i holds ``W_i`` as a ``(K, in, out)`` view and ``b_i`` as a ``(K, out)`` view
+of :attr:`ActorCritic.flat`, one row per member; an optimizer that updates ``flat`` in place
+updates the network.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ VAR_FLOOR = np.float32(1e-5)
 
 
 class Heads(NamedTuple):
-    """The three heads of a batch: value (B,), mean and variance (B, A)."""
+    """The three heads of a batch: value (..., B), mean and variance (..., B, A)."""
 
     value: np.ndarray
     mu: np.ndarray
@@ -37,9 +39,9 @@ class Heads(NamedTuple):
 class ForwardCache(NamedTuple):
     """What the backward pass needs: each layer's input and LeakyReLU slope, and the output."""
 
-    inputs: list[np.ndarray]  # layer i's input, (B, in_i)
-    positive: list[np.ndarray]  # where layers 0..L-2's pre-activation is > 0, (B, out_i) bool
-    out: np.ndarray  # (B, 1 + 2A): value | mean pre-activation | variance pre-activation
+    inputs: list[np.ndarray]  # layer i's input, (K, B, in_i)
+    positive: list[np.ndarray]  # where layers 0..L-2's pre-activation is > 0, (K, B, out_i) bool
+    out: np.ndarray  # (K, B, 1 + 2A): value | mean pre-activation | variance pre-activation
 
 
 def layer_sizes(obs_dim: int, act_dim: int = 2, hidden: tuple[int, ...] = HIDDEN) -> list[int]:
@@ -53,9 +55,9 @@ def num_params(sizes: list[int]) -> int:
 
 
 def split_heads(out: np.ndarray, act_dim: int = 2) -> Heads:
-    """value = out[:, 0]; mean = softsign; variance = 0.5 * (softsign + 1) + 1e-5 (Fig. 2)."""
-    squashed = out[:, 1:] / (1.0 + np.abs(out[:, 1:]))
-    return Heads(out[:, 0], squashed[:, :act_dim], 0.5 * (squashed[:, act_dim:] + 1.0) + VAR_FLOOR)
+    """value = out[..., 0]; mean = softsign; variance = 0.5 * (softsign + 1) + 1e-5 (Fig. 2)."""
+    squashed = out[..., 1:] / (1.0 + np.abs(out[..., 1:]))
+    return Heads(out[..., 0], squashed[..., :act_dim], 0.5 * (squashed[..., act_dim:] + 1.0) + VAR_FLOOR)
 
 
 def heads_backward(out: np.ndarray, d_value: np.ndarray, d_mu: np.ndarray, d_var: np.ndarray) -> np.ndarray:
@@ -63,26 +65,33 @@ def heads_backward(out: np.ndarray, d_value: np.ndarray, d_mu: np.ndarray, d_var
 
     softsign'(x) = 1 / (1 + |x|)^2; the variance head adds a factor 0.5.
     """
-    act_dim = d_mu.shape[1]
+    act_dim = d_mu.shape[-1]
     d_out = np.empty_like(out)
-    d_out[:, 0] = d_value
-    dsoft = 1.0 / np.square(1.0 + np.abs(out[:, 1:]))
-    d_out[:, 1 : 1 + act_dim] = d_mu * dsoft[:, :act_dim]
-    d_out[:, 1 + act_dim :] = 0.5 * d_var * dsoft[:, act_dim:]
+    d_out[..., 0] = d_value
+    dsoft = 1.0 / np.square(1.0 + np.abs(out[..., 1:]))
+    d_out[..., 1 : 1 + act_dim] = d_mu * dsoft[..., :act_dim]
+    d_out[..., 1 + act_dim :] = 0.5 * d_var * dsoft[..., act_dim:]
     return d_out
 
 
 class ActorCritic:
-    """Fig. 2 (released code): one trunk 256-256-128-128 with LeakyReLU(0.1) and three heads
-    (value; mean = softsign; variance = 0.5 * (softsign + 1) + 1e-5), in one float32 vector.
+    """Fig. 2 (released code) for K members at once: one trunk 256-256-128-128 with
+    LeakyReLU(0.1) and three heads (value; mean = softsign; variance = 0.5 * (softsign + 1)
+    + 1e-5), each member's weights one row of a (K, P) float32 array.
 
-    Initialisation is torch ``nn.Linear``'s: weights and biases uniform in +-1/sqrt(fan_in).
+    A population of runs trains K networks with the same shapes: every layer is one batched
+    matrix product over the members, ``(K, B, in) @ (K, in, out)``, so the per-call costs
+    (Python, dispatch) are paid once per population. A single run is K = 1.
+
+    Initialisation is torch ``nn.Linear``'s: weights and biases uniform in +-1/sqrt(fan_in),
+    member k's drawn from ``rngs[k]`` in layer order (what the same generator gives alone).
 
     Args:
         obs_dim: observation size.
-        rng: generator of the initial weights.
-        flat: an existing parameter vector to use in place (shared memory, say); its values
-            are kept and ``rng`` is ignored.
+        rng: generator of a single member's initial weights (K = 1).
+        rngs: one generator per member (K = len(rngs)).
+        flat: an existing parameter array to use in place (shared memory, say), (K, P) or
+            (P,) for one member; its values are kept and the generators are ignored.
     """
 
     def __init__(
@@ -92,19 +101,25 @@ class ActorCritic:
         hidden: tuple[int, ...] = HIDDEN,
         rng: np.random.Generator | None = None,
         flat: np.ndarray | None = None,
+        rngs: list[np.random.Generator] | None = None,
     ):
-        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, hidden
         self.sizes = layer_sizes(obs_dim, act_dim, hidden)
         self.num_params = num_params(self.sizes)
         if flat is None:
-            self.flat = np.zeros(self.num_params, dtype=np.float32)
+            rngs = rngs if rngs is not None else [rng if rng is not None else np.random.default_rng()]
+            self.flat = np.zeros((len(rngs), self.num_params), dtype=np.float32)
         else:
-            if flat.shape != (self.num_params,) or flat.dtype != np.float32:
+            if flat.dtype != np.float32 or flat.shape[-1:] != (self.num_params,) or flat.ndim > 2:
                 raise ValueError(
-                    f"flat must be float32 of shape ({self.num_params},), got {flat.dtype} {flat.shape}"
+                    f"flat must be float32 of shape (K, {self.num_params}) or ({self.num_params},), "
+                    f"got {flat.dtype} {flat.shape}"
                 )
-            self.flat = flat
-        # Offsets of each layer's (W, b) in the flat vector.
+            self.flat = flat.reshape(-1, self.num_params)
+            if not np.shares_memory(self.flat, flat):
+                raise ValueError("flat must be contiguous (it is used in place)")
+        self.members = self.flat.shape[0]
+        # Offsets of each layer's (W, b) in a member's row.
         self.slices: list[tuple[slice, slice]] = []
         offset = 0
         for n_in, n_out in itertools.pairwise(self.sizes):
@@ -112,85 +127,102 @@ class ActorCritic:
             b = slice(w.stop, w.stop + n_out)
             self.slices.append((w, b))
             offset = b.stop
+        K = self.members
         self.layers = [
-            (self.flat[w].reshape(n_in, n_out), self.flat[b])
+            (self.flat[:, w].reshape(K, n_in, n_out), self.flat[:, b])
             for (w, b), (n_in, n_out) in zip(self.slices, itertools.pairwise(self.sizes), strict=True)
         ]
         if flat is None:
-            rng = rng if rng is not None else np.random.default_rng()
-            for W, bias in self.layers:
-                bound = 1.0 / np.sqrt(W.shape[0])
-                W[:] = rng.uniform(-bound, bound, W.shape)
-                bias[:] = rng.uniform(-bound, bound, bias.shape)
-        self._grad_buffers: dict[int, np.ndarray] = {}
+            assert rngs is not None
+            for k, member_rng in enumerate(rngs):
+                for W, bias in self.layers:
+                    bound = 1.0 / np.sqrt(W.shape[1])
+                    W[k] = member_rng.uniform(-bound, bound, W.shape[1:])
+                    bias[k] = member_rng.uniform(-bound, bound, bias.shape[1:])
+        self._grad_buffers: dict[int, tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]] = {}
+
+    def member(self, k: int) -> ActorCritic:
+        """Member k alone (K = 1), a view of its row: it sees later updates."""
+        return ActorCritic(self.obs_dim, self.act_dim, self.hidden, flat=self.flat[k : k + 1])
 
     # ---------------------------------------------------------------------- forward
     def forward(self, obs: np.ndarray) -> Heads:
-        """Heads of a batch of observations (B, obs_dim), for acting and evaluation."""
+        """Heads of a batch of observations (K, B, obs_dim), for acting and evaluation."""
         z = obs
         for W, b in self.layers[:-1]:
-            z = z @ W
-            z += b
+            z = np.matmul(z, W)
+            z += b[:, None, :]
             z = np.maximum(z, SLOPE * z)  # LeakyReLU(0.1)
         W, b = self.layers[-1]
-        out = z @ W
-        out += b
+        out = np.matmul(z, W)
+        out += b[:, None, :]
         return split_heads(out, self.act_dim)
 
     def forward_train(self, obs: np.ndarray) -> ForwardCache:
-        """Forward pass that keeps what :meth:`backward` needs."""
+        """Forward pass of (K, B, obs_dim) that keeps what :meth:`backward` needs."""
         inputs, positive = [obs], []
         z = obs
         for W, b in self.layers[:-1]:
-            z = z @ W
-            z += b
+            z = np.matmul(z, W)
+            z += b[:, None, :]
             positive.append(z > 0.0)
             z = np.maximum(z, SLOPE * z)  # LeakyReLU(0.1)
             inputs.append(z)
         W, b = self.layers[-1]
-        out = z @ W
-        out += b
+        out = np.matmul(z, W)
+        out += b[:, None, :]
         return ForwardCache(inputs, positive, out)
 
     # --------------------------------------------------------------------- backward
-    def backward(self, cache: ForwardCache, d_out: np.ndarray, groups: int = 1) -> np.ndarray:
-        """Gradients of the loss with respect to :attr:`flat`, one row per group of samples.
+    def _buffers(self, groups: int) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+        """A (G, K, P) gradient buffer and, per layer, views of its (W, b) blocks."""
+        if groups not in self._grad_buffers:
+            G, K = groups, self.members
+            grads = np.empty((G, K, self.num_params), dtype=np.float32)
+            views = []
+            for (w, b), (n_in, n_out) in zip(self.slices, itertools.pairwise(self.sizes), strict=True):
+                gw = grads[:, :, w].reshape(G, K, n_in, n_out)
+                if not np.shares_memory(gw, grads):  # a copy would silently drop the gradients
+                    raise AssertionError("gradient view is a copy")
+                views.append((gw, grads[:, :, b]))
+            self._grad_buffers[groups] = (grads, views)
+        return self._grad_buffers[groups]
 
-        The batch is ``groups`` consecutive blocks of equal size (one worker segment each);
-        row g is the gradient of the loss summed over block g alone. Activations flow back
-        through the whole batch at once; only the weight gradients are kept per block, as
-        batched matrix products ``(G, in, R) @ (G, R, out)``.
+    def backward(self, cache: ForwardCache, d_out: np.ndarray, groups: int = 1) -> np.ndarray:
+        """Gradients of the loss with respect to :attr:`flat`, per group of samples and member.
+
+        Each member's batch is ``groups`` consecutive blocks of equal size (one worker
+        segment each); entry (g, k) is the gradient of member k's loss summed over its block
+        g alone. Activations flow back through the whole batch at once; only the weight
+        gradients are kept per block, as batched matrix products ``(in, R) @ (R, out)``.
 
         Args:
             cache: :meth:`forward_train` of the batch.
-            d_out: (B, 1 + 2A) gradient of the loss with respect to the network's output.
+            d_out: (K, B, 1 + 2A) gradient of the loss with respect to the network's output.
             groups: G, which must divide B.
 
         Returns:
-            (G, num_params) float32; a buffer reused by the next call with the same G.
+            (G, K, num_params) float32; a buffer reused by the next call with the same G.
         """
-        B = d_out.shape[0]
+        K, B = d_out.shape[:2]
         if B % groups:
             raise ValueError(f"{groups} groups do not divide a batch of {B}")
-        rows = B // groups
-        grads = self._grad_buffers.get(groups)
-        if grads is None:
-            grads = self._grad_buffers[groups] = np.empty((groups, self.num_params), dtype=np.float32)
+        if self.members != K:
+            raise ValueError(f"d_out has {K} members, the network {self.members}")
+        G, rows = groups, B // groups
+        grads, views = self._buffers(groups)
         d = d_out.astype(np.float32, copy=False)
         for i in range(len(self.layers) - 1, -1, -1):
-            (w_sl, b_sl), (W, _) = self.slices[i], self.layers[i]
-            n_in, n_out = W.shape
+            W = self.layers[i][0]
+            n_in, n_out = W.shape[1:]
+            gw, gb = views[i]
             z = cache.inputs[i]
-            d3 = d.reshape(groups, rows, n_out)
-            np.matmul(
-                z.reshape(groups, rows, n_in).transpose(0, 2, 1),
-                d3,
-                out=grads[:, w_sl].reshape(groups, n_in, n_out),
-            )
-            np.sum(d3, axis=1, out=grads[:, b_sl])
+            dg = d.reshape(K, G, rows, n_out).transpose(1, 0, 2, 3)  # (G, K, R, out)
+            np.matmul(z.reshape(K, G, rows, n_in).transpose(1, 0, 3, 2), dg, out=gw)
+            np.sum(dg, axis=2, out=gb)
             if i > 0:
                 # d @ W.T computed as (W @ d.T).T: the faster BLAS layout at small batches.
-                dz = (W @ d.T).T
+                dz = np.matmul(W, d.transpose(0, 2, 1)).transpose(0, 2, 1)
                 # LeakyReLU': 1 where the pre-activation was positive, 0.1 elsewhere
                 # (a masked copy is several times cheaper than np.where on these sizes).
                 d = dz * SLOPE
@@ -198,13 +230,13 @@ class ActorCritic:
         return grads
 
     # ------------------------------------------------------------------ state
-    def state_dict(self) -> dict[str, np.ndarray]:
-        """The parameter vector (a copy)."""
-        return {"flat": self.flat.copy()}
+    def state_dict(self, k: int = 0) -> dict[str, np.ndarray]:
+        """Member k's parameter vector (a copy): a single run's checkpoint entry."""
+        return {"flat": self.flat[k].copy()}
 
-    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
-        """Load a :meth:`state_dict` in place (views stay valid)."""
+    def load_state_dict(self, state: dict[str, np.ndarray], k: int = 0) -> None:
+        """Load a :meth:`state_dict` into member k in place (views stay valid)."""
         flat = np.asarray(state["flat"], dtype=np.float32)
-        if flat.shape != self.flat.shape:
-            raise ValueError(f"checkpoint has {flat.size} parameters, the network {self.flat.size}")
-        self.flat[:] = flat
+        if flat.shape != self.flat.shape[1:]:
+            raise ValueError(f"checkpoint has {flat.size} parameters, the network {self.flat.shape[1]}")
+        self.flat[k] = flat

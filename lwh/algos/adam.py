@@ -1,7 +1,8 @@
-"""Adam (amsgrad, as the released code) on a flat numpy parameter vector.
+"""Adam (amsgrad, as the released code) on the (K, P) parameter array of K members.
 
-The vector is shared with a torch tensor (no copy), and each step is torch's fused Adam
-kernel through its functional form: one call over all 121,733 parameters, about half the
+The array is shared with a torch tensor (no copy), and each step is torch's fused Adam
+kernel through its functional form: one call over all members' parameters (Adam is
+elementwise, so one fused step over K rows is K members' steps), about half the
 time of the same update written as numpy array operations, and without the per-step
 bookkeeping of ``torch.optim.Optimizer.step`` (hooks, profiler records), which at one step
 per 20 samples is a quarter of the cost.
@@ -19,14 +20,17 @@ BETA1, BETA2, EPS = 0.9, 0.999, 1e-8  # torch's defaults, as the released code
 
 
 class FlatAdam:
-    """Adam over one flat float32 vector, updated in place; the same arithmetic as
-    ``torch.optim.Adam(fused=True)``.
+    """Adam over K members' float32 parameter rows, updated in place; per member the same
+    arithmetic as ``torch.optim.Adam(fused=True)`` on its own vector.
+
+    All members step together (one step count). Gradient clipping is per member.
 
     Args:
-        flat: the parameters, updated in place (numpy views of them stay valid): an array,
-            or a tensor (a shared-memory one, for processes that step one optimizer).
+        flat: the parameters, (K, P) or (P,), updated in place (numpy views of them stay
+            valid): an array, or a tensor (a shared-memory one, for processes that step one
+            optimizer).
         lr, amsgrad: Adam's settings.
-        max_grad_norm: clip each gradient to this L2 norm first (0: no clipping).
+        max_grad_norm: clip each member's gradient to this L2 norm first (0: no clipping).
         state: existing moments to use in place (another process's shared ones); fresh
             zeros otherwise, in shared memory if ``shared``.
     """
@@ -40,7 +44,8 @@ class FlatAdam:
         state: dict[str, torch.Tensor] | None = None,
         shared: bool = False,
     ):
-        self.param = flat if isinstance(flat, torch.Tensor) else torch.from_numpy(flat)
+        param = flat if isinstance(flat, torch.Tensor) else torch.from_numpy(flat)
+        self.param = param.view(-1, param.shape[-1])
         self.lr, self.amsgrad, self.max_grad_norm = lr, amsgrad, max_grad_norm
         if state is None:
             state = {
@@ -55,11 +60,14 @@ class FlatAdam:
         self.state = state
 
     def step(self, grad: np.ndarray) -> None:
-        """One Adam step with ``grad`` (same shape as the parameters; may be scaled in place)."""
+        """One Adam step of every member with ``grad`` ((K, P) or (P,), C-contiguous; may be
+        scaled in place)."""
+        grad = grad.reshape(self.param.shape)
         if self.max_grad_norm > 0:
-            norm = float(np.sqrt(np.dot(grad, grad)))
-            if norm > self.max_grad_norm:
-                grad *= self.max_grad_norm / (norm + 1e-6)
+            for row in grad:  # row by row: the same sum as a member's vector alone
+                norm = float(np.sqrt(np.dot(row, row)))
+                if norm > self.max_grad_norm:
+                    row *= self.max_grad_norm / (norm + 1e-6)
         s = self.state
         with torch.no_grad():
             adam_step(
@@ -84,16 +92,22 @@ class FlatAdam:
         """Steps taken."""
         return int(self.state["step"])
 
-    def state_dict(self) -> dict[str, Any]:
-        """Moments and step count (tensors, copies)."""
-        return {k: v.clone() for k, v in self.state.items()}
+    def state_dict(self, k: int = 0) -> dict[str, Any]:
+        """Member k's moments and the step count (tensors, copies): what a single run's
+        optimizer holds."""
+        return {
+            key: v.clone() if key == "step" or v.numel() == 0 else v[k].clone()
+            for key, v in self.state.items()
+        }
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore a :meth:`state_dict` in place (shared moments stay shared)."""
+    def load_state_dict(self, state: dict[str, Any], k: int = 0) -> None:
+        """Restore a :meth:`state_dict` into member k in place (shared moments stay shared).
+        The step count is shared: every member of a population must bring the same one."""
         for key, tensor in self.state.items():
             saved = torch.as_tensor(state[key])
-            if saved.shape != tensor.shape:
+            target = tensor if key == "step" or tensor.numel() == 0 else tensor[k]
+            if saved.shape != target.shape:
                 raise ValueError(
-                    f"optimizer state {key!r} has shape {tuple(saved.shape)}, expected {tuple(tensor.shape)}"
+                    f"optimizer state {key!r} has shape {tuple(saved.shape)}, expected {tuple(target.shape)}"
                 )
-            tensor.copy_(saved)
+            target.copy_(saved)

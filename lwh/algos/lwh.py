@@ -3,8 +3,9 @@ no-prior special case.
 
 Reads top to bottom: config (Table II and the SPEC section 4 switches), prior schedule
 (eq. 25), loss and its gradient (eq. 19, released-code form), the two updates with A3C's
-optimizer-step count, the synchronous runner, and the factory. The network is
-``actor_critic.ActorCritic``; acting, the rollout record and GAE are ``onpolicy``'s.
+optimizer-step count, the synchronous runner (a population of K runs), and the factory.
+The network is ``actor_critic.ActorCritic``; acting, the rollout record and GAE are
+``onpolicy``'s. Every array carries the members on its first axis (after time).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 from lwh.algos.actor_critic import ActorCritic, ForwardCache, heads_backward, split_heads
 from lwh.algos.adam import FlatAdam
 from lwh.algos.onpolicy import Collector, Rollout, env_base_seed, gaussian_product
-from lwh.algos.registry import RunContext, Runner, seed_stream
+from lwh.algos.registry import RunContext, Runner, check_population, seed_stream
 from lwh.priors import prior_std
 from lwh.rollout import BatchPolicy
 
@@ -127,11 +128,14 @@ def num_groups(cfg: LwHConfig, num_envs: int) -> int:
 
 
 # --------------------------------------------------------------------- prior schedule
-def prior_variance_scale(cfg: LwHConfig, beta: float, global_steps: int, num_workers: int) -> float:
+def prior_variance_scale(
+    cfg: LwHConfig, beta: float | np.ndarray, global_steps: int, num_workers: int
+) -> float | np.ndarray:
     """Factor on the prior's variance after ``global_steps`` env steps (eq. 25, released code).
 
     The prior's variance (or standard deviation, ``decay_target="std"``) is multiplied by
-    ``1 + beta * (t - 1)``, t = steps of one worker (T / J) or all steps (T).
+    ``1 + beta * (t - 1)``, t = steps of one worker (T / J) or all steps (T). ``beta`` may
+    be an array (one rate per population member); the factor then is too.
     """
     t = global_steps / num_workers if cfg.decay_clock == "worker" else float(global_steps)
     factor = 1.0 + beta * max(t - 1.0, 0.0)
@@ -148,26 +152,27 @@ def decayed_prior_std(cfg: LwHConfig, ctx: RunContext, global_steps: int) -> flo
 
 # -------------------------------------------------------------------------- loss
 class Batch(NamedTuple):
-    """Samples flattened for the update, (B, ...): one worker segment after another."""
+    """Samples flattened for the update, (K, B, ...) per member: one worker segment after another."""
 
-    obs: np.ndarray  # (B, D)
-    actions: np.ndarray  # (B, A) unclipped samples
-    prior_mu: np.ndarray | None  # (B, A)
-    prior_var: np.ndarray | None  # (B, A)
-    advantages: np.ndarray  # (B,) GAE of pi_b
-    returns: np.ndarray  # (B,) value targets
+    obs: np.ndarray  # (K, B, D)
+    actions: np.ndarray  # (K, B, A) unclipped samples
+    prior_mu: np.ndarray | None  # (K, B, A)
+    prior_var: np.ndarray | None  # (K, B, A)
+    advantages: np.ndarray  # (K, B) GAE of pi_b
+    returns: np.ndarray  # (K, B) value targets
 
 
 def segment_major(rollout: Rollout, cfg: LwHConfig) -> Batch:
-    """The rollout as a :class:`Batch` whose env columns (worker segments) are contiguous,
-    with targets from the collecting values, as the A3C worker computes them."""
+    """The rollout as a :class:`Batch` whose env columns (worker segments) are contiguous
+    within each member, with targets from the collecting values, as the A3C worker computes
+    them."""
     adv, returns = rollout.targets(cfg.gamma, cfg.gae_lambda)
 
     def flat(x: np.ndarray | None) -> np.ndarray | None:
         if x is None:
             return None
-        x = x.swapaxes(0, 1)  # (N, T, ...)
-        return np.ascontiguousarray(x.reshape(x.shape[0] * x.shape[1], *x.shape[2:]))
+        x = np.moveaxis(x, 0, 2)  # (K, J, T, ...)
+        return np.ascontiguousarray(x.reshape(x.shape[0], x.shape[1] * x.shape[2], *x.shape[3:]))
 
     return Batch(
         flat(rollout.obs), flat(rollout.actions), flat(rollout.prior_mu), flat(rollout.prior_var), flat(adv),
@@ -175,19 +180,19 @@ def segment_major(rollout: Rollout, cfg: LwHConfig) -> Batch:
     )  # fmt: skip
 
 
-def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.ndarray, dict[str, float]]:
-    """The released code's loss over a batch and its gradient with respect to the network's
-    output (sums over samples, no means).
+def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The released code's loss over each member's batch and its gradient with respect to
+    the network's output (sums over samples, no means).
 
     ``policy = -sum(log pi_b(a|s) * A) - entropy_coef * sum(H(pi_theta))``,
     ``value = 0.5 * sum((R - V)^2)``, ``total = policy + value_coef * value``;
     pi_b = pi_theta * pi_h normalised (eq. 22-24), pi_b = pi_theta without a prior.
 
     Returns:
-        d total / d out, (B, 1 + 2A); and the ``loss/...`` metrics.
+        d total / d out, (K, B, 1 + 2A); and the ``loss/...`` metrics, (K,) each.
     """
     value, mu, var = split_heads(out)
-    a, adv = batch.actions, batch.advantages[:, None]
+    a, adv = batch.actions, batch.advantages[..., None]
     if batch.prior_mu is not None and batch.prior_var is not None:
         mu_h, var_h = batch.prior_mu, batch.prior_var
         mu_b, var_b = gaussian_product(mu, var, mu_h, var_h)
@@ -196,11 +201,12 @@ def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.nda
     use_b = cfg.logprob == "behaviour" and batch.prior_mu is not None
     m, v = (mu_b, var_b) if use_b else (mu, var)
     diff = a - m
-    logp = -0.5 * (diff * diff / v + np.log(v) + LOG_2PI)  # (B, A)
-    entropy = 0.5 * (np.log(var) + LOG_2PI + 1.0)  # (B, A) of pi_theta
+    logp = -0.5 * (diff * diff / v + np.log(v) + LOG_2PI)  # (K, B, A)
+    entropy = 0.5 * (np.log(var) + LOG_2PI + 1.0)  # (K, B, A) of pi_theta
     err = value - batch.returns
-    policy_loss = -float((logp.sum(1) * batch.advantages).sum()) - cfg.entropy_coef * float(entropy.sum())
-    value_loss = 0.5 * float((err * err).sum())
+    policy_loss = -(logp.sum(-1) * batch.advantages).sum(-1, dtype=np.float64)
+    policy_loss -= cfg.entropy_coef * entropy.sum((-2, -1), dtype=np.float64)
+    value_loss = 0.5 * (err * err).sum(-1, dtype=np.float64)
 
     # Gradients: d logp / d m = diff / v; d logp / d v = 0.5 (diff^2 / v^2 - 1 / v).
     d_m = -adv * diff / v
@@ -218,22 +224,28 @@ def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.nda
     info = {
         "loss/policy": policy_loss,
         "loss/value": value_loss,
-        "loss/entropy": float(entropy.sum(1).mean()),
+        "loss/entropy": entropy.sum(-1).mean(-1, dtype=np.float64),
     }
     return d_out, info
 
 
 # -------------------------------------------------------------------------- update
-def update(net: ActorCritic, opt: FlatAdam, batch: Batch, cfg: LwHConfig, groups: int) -> dict[str, float]:
-    """A3C's optimizer-step count: ``groups`` Adam steps on a batch of ``groups`` blocks of
-    worker segments (``groups = J``: one step per 20-sample segment).
+def update(
+    net: ActorCritic, opt: FlatAdam, batch: Batch, cfg: LwHConfig, groups: int
+) -> dict[str, np.ndarray]:
+    """A3C's optimizer-step count: ``groups`` Adam steps on each member's batch of
+    ``groups`` blocks of worker segments (``groups = J``: one step per 20-sample segment).
+    Each step is one fused Adam call over all members.
 
     ``sequential``: block g's gradient at the parameters step g - 1 left.
     ``a3c``: every block's gradient at the collecting parameters (one batched pass,
     per-block weight gradients as batched matrix products), applied one after another.
     With one block the two are the same computation.
+
+    Returns:
+        The ``loss/...`` metrics, (K,) each: per-step sums, averaged over the steps.
     """
-    n = batch.obs.shape[0]
+    n = batch.obs.shape[1]
     if cfg.update == "a3c":
         cache: ForwardCache = net.forward_train(batch.obs)
         d_out, info = lwh_loss_grad(cache.out, batch, cfg)
@@ -242,88 +254,139 @@ def update(net: ActorCritic, opt: FlatAdam, batch: Batch, cfg: LwHConfig, groups
         # Per-step sums, as the sequential update reports them.
         return {k: v if k == "loss/entropy" else v / groups for k, v in info.items()}
     segments = n // cfg.t_max
-    infos: list[dict[str, float]] = []
+    infos: list[dict[str, np.ndarray]] = []
     for lo, hi in itertools.pairwise(np.linspace(0, segments, groups + 1).astype(int) * cfg.t_max):
-        part = Batch(*(None if x is None else x[lo:hi] for x in batch))
+        part = Batch(*(None if x is None else x[:, lo:hi] for x in batch))
         cache = net.forward_train(part.obs)
         d_out, info = lwh_loss_grad(cache.out, part, cfg)
         opt.step(net.backward(cache, d_out, 1)[0])
         infos.append(info)
-    return {k: float(np.mean([i[k] for i in infos])) for k in infos[0]}
+    return {k: np.mean([i[k] for i in infos], axis=0) for k in infos[0]}
 
 
 # -------------------------------------------------------------------------- runner
 class LwHRunner:
-    """Synchronous runner: J envs in one vector env, batched acting, A3C's step count.
+    """Synchronous runner of a population of K runs: each member's J envs in one vector env
+    of K x J envs, batched acting, A3C's step count, one fused optimizer step for all.
 
-    Each iteration collects a t_max-step segment from all J envs with the behaviour policy,
-    then takes one Adam step per worker segment (``algo.minibatches`` to group them): a run
-    makes T / t_max optimizer steps on T samples, exactly as many as the paper's A3C.
+    Each iteration collects a t_max-step segment from all envs with each member's behaviour
+    policy, then takes one Adam step per worker segment (``algo.minibatches`` to group
+    them): a member makes T / t_max optimizer steps on T samples, exactly as many as the
+    paper's A3C. Members differ only in ``seed``, ``sigma_h`` and ``beta``; member k
+    follows the trajectory of its run alone (same tasks, noise, initial weights). K = 1 is
+    a single run.
     """
 
-    def __init__(self, cfg: LwHConfig, ctx: RunContext):
-        self.cfg, self.ctx = cfg, ctx
+    def __init__(self, cfg: LwHConfig, ctxs: list[RunContext]):
+        check_population(ctxs)
+        self.cfg, self.ctxs = cfg, list(ctxs)
+        ctx = ctxs[0]
+        self.num_envs = ctx.num_envs
         self.groups = num_groups(cfg, ctx.num_envs)
-        self.net = ActorCritic(ctx.params.obs_dim, rng=seed_stream(ctx.seed, 0x1417))
+        self.net = ActorCritic(ctx.params.obs_dim, rngs=[seed_stream(c.seed, 0x1417) for c in ctxs])
         self.opt = FlatAdam(self.net.flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm)
         self.steps = 0
+        self.betas = np.array([c.beta for c in ctxs])
         prior = ctx.make_prior() if cfg.use_prior else None
+        var0 = [prior_std(c.sigma_h, c.sigma_is_variance) ** 2 if cfg.use_prior else 0.0 for c in ctxs]
         self.collector = Collector(
             ctx.params,
             ctx.reward,
             ctx.num_envs,
             prior,
-            lambda k: prior_variance_scale(cfg, ctx.beta, self.steps + k, ctx.num_envs),
-            seed_stream(ctx.seed, 0xAC7),
-            env_base_seed(ctx.seed),
+            np.array(var0),
+            lambda k: prior_variance_scale(cfg, self.betas, self.steps + k, self.num_envs),
+            [seed_stream(c.seed, 0xAC7) for c in ctxs],
+            [env_base_seed(c.seed) for c in ctxs],
         )
 
     @property
+    def members(self) -> int:
+        """K."""
+        return len(self.ctxs)
+
+    @property
     def global_steps(self) -> int:
-        """Env steps over all envs."""
+        """Env steps of each member, over its J envs."""
         return self.steps
 
-    def iterate(self) -> dict[str, float]:
-        """Collect one segment from every env, then update."""
+    def iterate(self) -> list[dict[str, float]]:
+        """Collect one segment from every env, then update. A member whose update left
+        non-finite weights reports non-finite losses (the loop then ends it FAILED)."""
         rollout = self.collector.collect(self.net, self.cfg.t_max)
-        self.steps += rollout.rewards.size
-        return update(self.net, self.opt, segment_major(rollout, self.cfg), self.cfg, self.groups)
+        self.steps += rollout.rewards[:, 0].size
+        info = update(self.net, self.opt, segment_major(rollout, self.cfg), self.cfg, self.groups)
+        broken = ~np.isfinite(self.net.flat).all(axis=1)
+        out = [{k: float(v[m]) for k, v in info.items()} for m in range(self.members)]
+        for m in np.flatnonzero(broken):
+            out[m] = {k: math.nan for k in out[m]}
+        return out
 
-    def log_metrics(self) -> dict[str, float]:
-        """Episodes finished since the last call, and the prior's spread."""
+    def remove(self, members: list[int]) -> None:
+        """Go on without ``members`` (indices into the current members)."""
+        keep = [m for m in range(self.members) if m not in set(members)]
+        states = [self.opt.state_dict(m) for m in keep]
+        self.net = ActorCritic(self.net.obs_dim, flat=np.ascontiguousarray(self.net.flat[keep]))
+        self.opt = FlatAdam(self.net.flat, self.cfg.lr, self.cfg.amsgrad, self.cfg.max_grad_norm)
+        for m, state in enumerate(states):
+            self.opt.load_state_dict(state, m)
+        self.collector.keep(keep)
+        self.ctxs = [self.ctxs[m] for m in keep]
+        self.betas = self.betas[keep]
+
+    def log_metrics(self) -> list[dict[str, float]]:
+        """Each member's episodes finished since the last call, and its prior's spread."""
+        return [
+            {
+                **window.drain(),
+                "train/prior_std": decayed_prior_std(self.cfg, ctx, self.steps),
+            }
+            for window, ctx in zip(self.collector.windows, self.ctxs, strict=True)
+        ]
+
+    def eval_policy(self, k: int = 0) -> BatchPolicy:
+        """Member k's learned policy: its mean action."""
+        net = self.net.member(k)
+        return lambda obs, start: net.forward(obs[None]).mu[0]
+
+    def state_dict(self, k: int = 0) -> dict[str, Any]:
+        """Member k's network, optimizer, collector (envs, noise, prior, episodes) and step
+        count: exactly a single run's state."""
         return {
-            **self.collector.window.drain(),
-            "train/prior_std": decayed_prior_std(self.cfg, self.ctx, self.steps),
-        }
-
-    def eval_policy(self) -> BatchPolicy:
-        """The learned policy's mean action."""
-        return lambda obs, start: self.net.forward(obs).mu
-
-    def state_dict(self) -> dict[str, Any]:
-        """Network, optimizer, collector (envs, noise, prior, episodes) and the step count."""
-        return {
-            "net": self.net.state_dict(),
-            "optimizer": self.opt.state_dict(),
-            "collector": self.collector.state_dict(),
+            "net": self.net.state_dict(k),
+            "optimizer": self.opt.state_dict(k),
+            "collector": self.collector.state_dict(k),
             "global_steps": self.steps,
         }
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Continue from a :meth:`state_dict` exactly."""
-        self.net.load_state_dict(state["net"])
-        self.opt.load_state_dict(state["optimizer"])
-        self.collector.load_state_dict(state["collector"])
-        self.steps = int(state["global_steps"])
+    def load_state_dict(self, states: list[dict[str, Any]]) -> None:
+        """Continue every member from its :meth:`state_dict` exactly (all at the same step)."""
+        if len(states) != self.members:
+            raise ValueError(f"got {len(states)} member states for {self.members} members")
+        steps = {int(s["global_steps"]) for s in states}
+        if len(steps) > 1:
+            raise ValueError(f"members of a population must resume at one step, got {sorted(steps)}")
+        for m, state in enumerate(states):
+            self.net.load_state_dict(state["net"], m)
+            self.opt.load_state_dict(state["optimizer"], m)
+        self.collector.load_state_dict([s["collector"] for s in states])
+        self.steps = steps.pop()
 
     def close(self) -> None:
         """Nothing to release."""
 
 
-def make_runner(cfg: LwHConfig, ctx: RunContext) -> Runner:
-    """The synchronous runner, or the async one (``algo.runner=async``)."""
+def make_runner(cfg: LwHConfig, ctxs: list[RunContext]) -> Runner:
+    """The synchronous runner (any number of members), or the async one
+    (``algo.runner=async``, one member)."""
     if cfg.runner == "async":
         from lwh.algos.lwh_async import AsyncLwHRunner
+        from lwh.algos.registry import Lockstep
 
-        return AsyncLwHRunner(cfg, ctx)
-    return LwHRunner(cfg, ctx)
+        return Lockstep([AsyncLwHRunner(cfg, ctx) for ctx in ctxs])
+    return LwHRunner(cfg, ctxs)
+
+
+def shareable(cfg: LwHConfig) -> bool:
+    """Whether runs of this config can train as one population (the sync runner)."""
+    return cfg.runner == "sync"

@@ -28,6 +28,7 @@ from lwh.algos.adam import FlatAdam
 from lwh.algos.lwh import LwHConfig, decayed_prior_std, lwh_loss_grad, prior_variance_scale, segment_major
 from lwh.algos.onpolicy import Collector, env_base_seed
 from lwh.algos.registry import RunContext, seed_stream
+from lwh.priors import prior_std
 from lwh.rollout import BatchPolicy
 
 #: Seconds ``close`` waits for the workers to finish their segment and exit.
@@ -51,17 +52,19 @@ def _worker(
     opt = FlatAdam(shared_flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm, state=shared_state)
     local = ActorCritic(ctx.params.obs_dim, rng=np.random.default_rng(0))
     prior = ctx.make_prior() if cfg.use_prior else None
+    var0 = prior_std(ctx.sigma_h, ctx.sigma_is_variance) ** 2 if cfg.use_prior else 0.0
     collector = Collector(
         ctx.params,
         ctx.reward,
         1,
         prior,
+        np.array([var0]),
         # decay_clock="worker": t = T / J from the shared counter, as the sync runner.
-        lambda k: prior_variance_scale(cfg, ctx.beta, counter.get_obj().value + k, ctx.num_envs),
-        seed_stream(ctx.seed, 0xA5C, rank),
-        env_base_seed(ctx.seed) + rank,
+        lambda k: np.array([prior_variance_scale(cfg, ctx.beta, counter.get_obj().value + k, ctx.num_envs)]),
+        [seed_stream(ctx.seed, 0xA5C, rank)],
+        [env_base_seed(ctx.seed) + rank],
     )
-    window = collector.window
+    window = collector.windows[0]
     while not stop.is_set() and os.getppid() == parent:  # a parent killed with -9 leaves no stop
         np.copyto(local.flat, shared)  # pull the shared weights
         rollout = collector.collect(local, cfg.t_max, stop_at_episode_end=True)
@@ -71,7 +74,7 @@ def _worker(
         cache = local.forward_train(batch.obs)
         d_out, info = lwh_loss_grad(cache.out, batch, cfg)
         opt.step(local.backward(cache, d_out, 1)[0])  # the local gradient, on the shared weights
-        reports.put(("loss", info))
+        reports.put(("loss", {k: float(v[0]) for k, v in info.items()}))
         if window.returns:
             reports.put(("episodes", window.returns, window.successes))
             window.returns, window.successes = [], []
@@ -80,7 +83,8 @@ def _worker(
 
 
 class AsyncLwHRunner:
-    """J asynchronous A3C workers behind the :class:`~lwh.algos.registry.Runner` protocol."""
+    """J asynchronous A3C workers of one run (a :class:`~lwh.algos.registry.SoloRunner`;
+    ``Lockstep`` makes the population interface of it)."""
 
     def __init__(self, cfg: LwHConfig, ctx: RunContext):
         self.cfg, self.ctx = cfg, ctx
@@ -164,7 +168,7 @@ class AsyncLwHRunner:
     def eval_policy(self) -> BatchPolicy:
         """The mean action of a snapshot of the shared weights (workers go on updating them)."""
         snapshot = ActorCritic(self.ctx.params.obs_dim, flat=self.net.flat.copy())
-        return lambda obs, start: snapshot.forward(obs).mu
+        return lambda obs, start: snapshot.forward(obs[None]).mu[0]
 
     def close(self) -> None:
         """Stop the workers and wait for them to exit (idempotent).

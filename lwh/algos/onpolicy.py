@@ -2,8 +2,8 @@
 
 One acting function (the behaviour Gaussian of eq. 18, 22-24, sampled), one rollout
 record with its bootstrap values already resolved (truncation vs termination), one GAE.
-The synchronous runner collects J envs at once; each async worker collects its own env;
-both through :class:`Collector`.
+The synchronous runner collects the J envs of each of its K members at once (one vector
+env of K x J envs); each async worker collects its own env; both through :class:`Collector`.
 """
 
 from __future__ import annotations
@@ -48,15 +48,15 @@ def gae(
     """Generalised advantage estimates over a (T, N) segment.
 
     Args:
-        rewards, values: (T, N) r_t and V(s_t).
-        next_values: (T, N) the value to bootstrap from after step t: V(s_{t+1}) inside an
+        rewards, values: (T, ...) r_t and V(s_t).
+        next_values: (T, ...) the value to bootstrap from after step t: V(s_{t+1}) inside an
             episode, V(final observation) at a truncation, 0 at a true terminal. Bootstrap on
             truncation, not on termination: the two differ only here.
-        episode_end: (T, N) bool, True where an episode ended at step t (either way); the
+        episode_end: (T, ...) bool, True where an episode ended at step t (either way); the
             recursion does not cross it.
 
     Returns:
-        (T, N) advantages, float32; value targets are ``advantages + values``.
+        (T, ...) advantages, float32; value targets are ``advantages + values``.
     """
     deltas = (rewards + gamma * next_values - values).astype(np.float32)
     carry = (gamma * lam * ~episode_end).astype(np.float32)
@@ -69,16 +69,16 @@ def gae(
 
 
 class Rollout(NamedTuple):
-    """T steps of N envs, as collected (time-major, (T, N, ...))."""
+    """T steps of K members' J envs, as collected (time-major, (T, K, J, ...))."""
 
-    obs: np.ndarray  # (T, N, D)
-    actions: np.ndarray  # (T, N, A) the unclipped samples (log-probs are computed on these)
-    prior_mu: np.ndarray | None  # (T, N, A) the prior's mean, None without a prior
-    prior_var: np.ndarray | None  # (T, N, A) the prior's variance after decay
-    rewards: np.ndarray  # (T, N)
-    values: np.ndarray  # (T, N) V(s_t) of the collecting network
-    next_values: np.ndarray  # (T, N) bootstrap value after step t (see ``gae``)
-    episode_end: np.ndarray  # (T, N) bool
+    obs: np.ndarray  # (T, K, J, D)
+    actions: np.ndarray  # (T, K, J, A) the unclipped samples (log-probs are computed on these)
+    prior_mu: np.ndarray | None  # (T, K, J, A) the prior's mean, None without a prior
+    prior_var: np.ndarray | None  # (T, K, J, A) the prior's variance after decay
+    rewards: np.ndarray  # (T, K, J)
+    values: np.ndarray  # (T, K, J) V(s_t) of the collecting network
+    next_values: np.ndarray  # (T, K, J) bootstrap value after step t (see ``gae``)
+    episode_end: np.ndarray  # (T, K, J) bool
 
     def targets(self, gamma: float, lam: float) -> tuple[np.ndarray, np.ndarray]:
         """Advantages and value targets (Algorithm 1 l.14), from the collecting values."""
@@ -129,15 +129,45 @@ class EpisodeWindow:
         self.successes = [bool(x) for x in state["successes"]]
 
 
+def _env_rows(state: dict[str, Any], rows: slice | np.ndarray) -> dict[str, Any]:
+    """The part of a :meth:`NavBatch.state_dict` that belongs to envs ``rows``."""
+    out = {}
+    for key, value in state.items():
+        if key == "rngs":
+            out[key] = [value[i] for i in np.arange(len(value))[rows]]
+        else:
+            out[key] = value[rows]
+    return out
+
+
+def _concat_env_states(states: list[dict[str, Any]]) -> dict[str, Any]:
+    """Env states of consecutive blocks of envs joined into one."""
+    return {
+        key: [x for s in states for x in s[key]]
+        if key == "rngs"
+        else np.concatenate([s[key] for s in states])
+        for key in states[0]
+    }
+
+
 class Collector:
-    """Steps J envs with the behaviour policy pi_b ∝ pi_theta * pi_h and records rollouts.
+    """Steps K members' J envs each with their behaviour policies pi_b ∝ pi_theta * pi_h and
+    records rollouts.
+
+    Member k acts with row k of the network, its own action-noise generator, its own prior
+    spread and decay, and its own envs (env i seeded ``first_env_seeds[k] + i``): exactly
+    what a run of that member alone does.
 
     Args:
-        prior: the helper (None: pi_b = pi_theta, A3C).
-        prior_scale: ``prior_scale(k)``, the factor on the prior's variance (its decay,
-            eq. 25) after the run's steps so far plus ``k`` taken in the current rollout.
-        noise: the generator of the action noise.
-        first_env_seed: env i is seeded ``first_env_seed + i``.
+        num_envs: J, envs per member.
+        prior: the helper's rules over all K x J envs (None: pi_b = pi_theta, A3C); only its
+            mean is used, the spread is each member's.
+        prior_var: (K,) each member's prior variance before decay.
+        prior_scale: ``prior_scale(k)``, (K,) the factor on each member's prior variance
+            (its decay, eq. 25) after the run's steps so far plus ``k`` taken in the current
+            rollout (k counts the member's own env steps).
+        noises: each member's generator of action noise.
+        first_env_seeds: each member's first env seed.
     """
 
     def __init__(
@@ -146,55 +176,74 @@ class Collector:
         reward: str,
         num_envs: int,
         prior: RulePrior | None,
-        prior_scale: Callable[[int], float],
-        noise: np.random.Generator,
-        first_env_seed: int,
+        prior_var: np.ndarray,
+        prior_scale: Callable[[int], np.ndarray],
+        noises: list[np.random.Generator],
+        first_env_seeds: list[int],
     ):
-        self.env = UavNavVectorEnv(
-            num_envs, preset=params, reward=reward, autoreset_mode=AutoresetMode.SAME_STEP
+        self.params, self.reward = params, reward
+        self.members, self.num_envs = len(noises), num_envs
+        if len(first_env_seeds) != self.members or np.shape(prior_var) != (self.members,):
+            raise ValueError("need one env seed and one prior variance per member")
+        self.env = self._make_env(self.members)
+        self.prior, self.prior_scale, self.noises = prior, prior_scale, list(noises)
+        self.prior_var = np.asarray(prior_var, dtype=np.float64)
+        seeds = [base + i for base in first_env_seeds for i in range(num_envs)]
+        self.obs, _ = self.env.reset(seed=seeds)
+        self.episode_start = np.ones(self.members * num_envs, dtype=bool)
+        self.windows = [EpisodeWindow(num_envs) for _ in range(self.members)]
+
+    def _make_env(self, members: int) -> UavNavVectorEnv:
+        n = members * self.num_envs
+        return UavNavVectorEnv(
+            n, preset=self.params, reward=self.reward, autoreset_mode=AutoresetMode.SAME_STEP
         )
-        self.num_envs = num_envs
-        self.prior, self.prior_scale, self.noise = prior, prior_scale, noise
-        self.obs, _ = self.env.reset(seed=first_env_seed)
-        self.episode_start = np.ones(num_envs, dtype=bool)
-        self.window = EpisodeWindow(num_envs)
 
     def collect(self, net: ActorCritic, steps: int, stop_at_episode_end: bool = False) -> Rollout:
         """Run ``steps`` steps of every env (fewer if ``stop_at_episode_end`` and an episode
         of env 0 ends first: an A3C worker's segment). Acting uses ``net`` as it is now."""
-        n, obs_dim = self.num_envs, self.obs.shape[1]
-        obs_buf = np.empty((steps, n, obs_dim), dtype=np.float32)
-        act_buf = np.empty((steps, n, 2), dtype=np.float32)
+        K, J, obs_dim = self.members, self.num_envs, self.obs.shape[1]
+        obs_buf = np.empty((steps, K, J, obs_dim), dtype=np.float32)
+        act_buf = np.empty((steps, K, J, 2), dtype=np.float32)
         with_prior = self.prior is not None
-        pmu_buf = np.empty((steps, n, 2), dtype=np.float32) if with_prior else None
-        pvar_buf = np.empty((steps, n, 2), dtype=np.float32) if with_prior else None
-        rew_buf = np.empty((steps, n), dtype=np.float32)
-        val_buf = np.empty((steps + 1, n), dtype=np.float32)
-        boot = np.zeros((steps, n), dtype=np.float32)
-        end_buf = np.empty((steps, n), dtype=bool)
+        pmu_buf = np.empty((steps, K, J, 2), dtype=np.float32) if with_prior else None
+        pvar_buf = np.empty((steps, K, J, 2), dtype=np.float32) if with_prior else None
+        rew_buf = np.empty((steps, K, J), dtype=np.float32)
+        val_buf = np.empty((steps + 1, K, J), dtype=np.float32)
+        boot = np.zeros((steps, K, J), dtype=np.float32)
+        end_buf = np.empty((steps, K, J), dtype=bool)
+        noise = np.empty((K, J, 2), dtype=np.float32)
         t = 0
         while t < steps:
-            obs_buf[t] = self.obs
-            value, mu, var = net.forward(self.obs)
+            obs = self.obs.reshape(K, J, obs_dim)
+            obs_buf[t] = obs
+            value, mu, var = net.forward(obs)
             if self.prior is not None:
-                mu_h, std_h = self.prior(self.obs, self.episode_start)
-                pmu_buf[t], pvar_buf[t] = mu_h, std_h * std_h * self.prior_scale(t * n)
+                mu_h, _ = self.prior(self.obs, self.episode_start)
+                pmu_buf[t] = mu_h.reshape(K, J, 2)
+                pvar_buf[t] = (self.prior_var * self.prior_scale(t * J))[:, None, None]
                 mu, var = gaussian_product(mu, var, pmu_buf[t], pvar_buf[t])
             # Sample pi_b; log-probs use this unclipped sample, the env clips it.
-            action = mu + np.sqrt(var) * self.noise.standard_normal(mu.shape, dtype=np.float32)
+            for k, rng in enumerate(self.noises):
+                noise[k] = rng.standard_normal((J, 2), dtype=np.float32)
+            action = mu + np.sqrt(var) * noise
             act_buf[t], val_buf[t] = action, value
-            self.obs, reward, terminated, truncated, info = self.env.step(action)
+            self.obs, reward, terminated, truncated, info = self.env.step(action.reshape(K * J, 2))
             done = terminated | truncated
-            rew_buf[t], end_buf[t] = reward, done
+            rew_buf[t], end_buf[t] = reward.reshape(K, J), done.reshape(K, J)
             if truncated.any():
                 # Bootstrap on truncation (time limit), from the episode's final observation.
-                boot[t, truncated] = net.forward(info["final_obs"][truncated]).value
+                final = net.forward(info["final_obs"].reshape(K, J, obs_dim)).value
+                trunc = truncated.reshape(K, J)
+                boot[t][trunc] = final[trunc]
             self.episode_start = done
-            self.window.add(reward, done, info["success"])
+            for k, window in enumerate(self.windows):
+                rows = slice(k * J, (k + 1) * J)
+                window.add(reward[rows], done[rows], info["success"][rows])
             t += 1
             if stop_at_episode_end and done[0]:
                 break
-        val_buf[t] = net.forward(self.obs).value
+        val_buf[t] = net.forward(self.obs.reshape(K, J, obs_dim)).value
         # V(s_{t+1}) inside episodes; V(final obs) at truncations (boot); 0 at terminals.
         next_val = np.where(end_buf[:t], boot[:t], val_buf[1 : t + 1])
 
@@ -212,23 +261,50 @@ class Collector:
             end_buf[:t],
         )
 
-    def state_dict(self) -> dict[str, Any]:
-        """Envs, current observations, action noise, prior and episode window: exact."""
+    def state_dict(self, k: int = 0) -> dict[str, Any]:
+        """Member k's envs, observations, action noise, prior state and episode window
+        (exact): what a run of that member alone holds."""
+        rows = slice(k * self.num_envs, (k + 1) * self.num_envs)
+        prior = {}
+        if self.prior is not None:
+            prior = {key: v[rows].copy() for key, v in self.prior.state_dict().items() if v.size}
         return {
-            "env": self.env.batch.state_dict(),
-            "obs": self.obs.copy(),
-            "episode_start": self.episode_start.copy(),
-            "noise": self.noise.bit_generator.state,
-            "window": self.window.state_dict(),
-            "prior": self.prior.state_dict() if self.prior is not None else {},
+            "env": _env_rows(self.env.batch.state_dict(), rows),
+            "obs": self.obs[rows].copy(),
+            "episode_start": self.episode_start[rows].copy(),
+            "noise": self.noises[k].bit_generator.state,
+            "window": self.windows[k].state_dict(),
+            "prior": prior,
         }
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Continue from a :meth:`state_dict`."""
-        self.env.batch.load_state_dict(state["env"])
-        self.obs = np.array(state["obs"], dtype=np.float32)
-        self.episode_start = np.array(state["episode_start"], dtype=bool)
-        self.noise.bit_generator.state = state["noise"]
-        self.window.load_state_dict(state["window"])
+    def load_state_dict(self, states: list[dict[str, Any]]) -> None:
+        """Continue every member from its :meth:`state_dict` (one per member, in order)."""
+        if len(states) != self.members:
+            raise ValueError(f"got {len(states)} member states for {self.members} members")
+        self.env.batch.load_state_dict(_concat_env_states([s["env"] for s in states]))
+        self.obs = np.concatenate([np.asarray(s["obs"], dtype=np.float32) for s in states])
+        self.episode_start = np.concatenate([np.asarray(s["episode_start"], dtype=bool) for s in states])
+        for rng, s in zip(self.noises, states, strict=True):
+            rng.bit_generator.state = s["noise"]
+        for window, s in zip(self.windows, states, strict=True):
+            window.load_state_dict(s["window"])
         if self.prior is not None:
-            self.prior.load_state_dict(state["prior"])
+            saved = [s["prior"] for s in states]
+            if all(saved):
+                self.prior.load_state_dict(
+                    {key: np.concatenate([np.asarray(p[key]) for p in saved]) for key in saved[0]}
+                )
+            elif any(saved):
+                raise ValueError("some members' checkpoints hold prior state and some do not")
+
+    def keep(self, members: list[int]) -> None:
+        """Go on with only ``members`` (indices, in order): the others' envs are dropped."""
+        states = [self.state_dict(k) for k in members]
+        var, noises = self.prior_var[members], [self.noises[k] for k in members]
+        self.members = len(members)
+        self.env.close()
+        self.env = self._make_env(self.members)
+        self.env.reset(seed=0)  # every env is overwritten by the states below
+        self.noises, self.prior_var = noises, var
+        self.windows = [EpisodeWindow(self.num_envs) for _ in members]
+        self.load_state_dict(states)

@@ -20,6 +20,9 @@ class Tracker(Protocol):
     def log_artifact(self, path: Path, artifact_path: str | None = None) -> None:
         """Copy a file into the run's artifacts."""
 
+    def set_tags(self, tags: dict[str, str]) -> None:
+        """Record tags (a failure's message, say)."""
+
     def flush(self) -> None:
         """Write buffered metrics now."""
 
@@ -39,6 +42,9 @@ class NullTracker:
         """Ignore."""
 
     def log_artifact(self, path: Path, artifact_path: str | None = None) -> None:
+        """Ignore."""
+
+    def set_tags(self, tags: dict[str, str]) -> None:
         """Ignore."""
 
     def flush(self) -> None:

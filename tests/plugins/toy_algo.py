@@ -1,7 +1,8 @@
 """A second algorithm for the interface tests: a random policy with a learnable-free 'update'.
 
 It is registered the way a real one is (a config dataclass, a factory, a yaml naming
-``toy_schema``) and runs through ``run.py`` with no change to the training loop.
+``toy_schema``) and runs through ``run.py`` with no change to the training loop. It is
+written as a single-run runner and registered through ``solo``.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from lwh.algos import RunContext, register_algo
+from lwh.algos import RunContext, register_algo, solo
 from lwh.algos.onpolicy import EpisodeWindow, env_base_seed
 from lwh.envs.vector_env import UavNavVectorEnv
 
@@ -73,4 +74,5 @@ def check(cfg: ToyConfig, ctx: RunContext) -> None:
         raise ValueError(f"algo.throttle={cfg.throttle!r} must lie in [-1, 1]")
 
 
-register_algo("toy", ToyConfig(), ToyRunner, check)
+# Written for one run at a time: ``solo`` steps a population of them in lockstep.
+register_algo("toy", ToyConfig(), solo(ToyRunner), check)
