@@ -6,6 +6,8 @@ defaults:
   - reward: sparse
   - env: paper
   - tracking: mlflow
+  # -m: runs alike but for seed / sigma_h / beta train as populations (hydra/launcher=basic: one by one)
+  - override hydra/launcher: population
   - _self_
 
 seed: 0

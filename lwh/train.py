@@ -335,8 +335,11 @@ def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> No
 
     alive = list(members)  # runner member k is alive[k]
     if label is None:
-        seeds = ",".join(str(m.s.seed) for m in members)
-        label = f"{s.algo_name}/{s.prior} seed{'s' if len(members) > 1 else ''} {seeds}"
+        label = f"{s.algo_name}/{s.prior} seed {s.seed}"
+        if len(members) > 1:
+            varied = [k for k in ("seed", "sigma_h", "beta") if len({getattr(m.s, k) for m in members}) > 1]
+            shown = "; ".join(f"{k} " + ",".join(f"{getattr(m.s, k):g}" for m in members) for k in varied)
+            label = f"{s.algo_name}/{s.prior} x{len(members)} ({shown or 'identical'})"
     progress = ProgressLine(label, total=s.total_steps, start=runner.global_steps)
     t_start = time.perf_counter()
     last_eval = ""

@@ -16,7 +16,8 @@ LOG_2PI = math.log(2.0 * math.pi)
 def torch_params(net: ActorCritic, k: int = 0) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """Leaf tensors (W as (in, out), b) with gradients, copied from member k of ``net``."""
     return [
-        (torch.tensor(W[k], requires_grad=True), torch.tensor(b[k], requires_grad=True)) for W, b in net.layers
+        (torch.tensor(W[k], requires_grad=True), torch.tensor(b[k], requires_grad=True))
+        for W, b in net.layers
     ]
 
 

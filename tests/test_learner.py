@@ -129,7 +129,7 @@ def test_gradient_equals_torch_autograd(logprob, with_prior):
     cfg = LwHConfig(logprob=logprob)
     cache = net.forward_train(b.obs)
     d_out, _ = lwh_loss_grad(cache.out, b, cfg)
-    grad = net.backward(cache, d_out, 1)[0, 0]
+    grad = net.backward(cache, d_out, 1)[0, 0, : net.num_params]
     layers = torch_params(net)
     tb = _torch_batch(b)
     args = (tb["obs"], tb["actions"], tb["prior_mu"], tb["prior_var"], tb["adv"], tb["returns"])
@@ -147,14 +147,14 @@ def test_batched_per_segment_gradients_equal_each_segment_alone():
     cache = net.forward_train(b.obs)
     d_out, _ = lwh_loss_grad(cache.out, b, LwHConfig())
     grads = net.backward(cache, d_out, J)
-    assert grads.shape == (J, 1, net.num_params)
+    assert grads.shape == (J, 1, net.flat.shape[1]) and not grads[..., net.num_params :].any()
     for g in range(J):
         layers = torch_params(net)
         tb = _torch_batch(b, slice(g * T, (g + 1) * T))
         torch_loss(
             layers, tb["obs"], tb["actions"], tb["prior_mu"], tb["prior_var"], tb["adv"], tb["returns"]
         ).backward()
-        np.testing.assert_allclose(grads[g, 0], flat_grad(layers), atol=1e-5, rtol=1e-5)
+        np.testing.assert_allclose(grads[g, 0, : net.num_params], flat_grad(layers), atol=1e-5, rtol=1e-5)
 
 
 def _torch_sequential(net: ActorCritic, b: Batch, T: int, lr: float) -> np.ndarray:
@@ -178,7 +178,7 @@ def test_sequential_update_equals_torch_autograd_and_adam():
     expected = _torch_sequential(net, b, 20, lr=1e-3)
     cfg = LwHConfig(lr=1e-3)
     update(net, FlatAdam(net.flat, cfg.lr), b, cfg, groups=3)
-    np.testing.assert_allclose(net.flat[0], expected, atol=1e-5)
+    np.testing.assert_allclose(net.params[0], expected, atol=1e-5)
 
 
 class _RecordingAdam(FlatAdam):
@@ -210,7 +210,7 @@ def test_a3c_update_applies_gradients_taken_at_the_collecting_weights():
     update(net, opt, b, cfg, groups=2)
     assert len(opt.seen) == 2 and opt.steps == 2
     for got, ref in zip(opt.seen, expected, strict=True):
-        np.testing.assert_allclose(got[0], ref, atol=1e-5, rtol=1e-5)
+        np.testing.assert_allclose(got[0, : net.num_params], ref, atol=1e-5, rtol=1e-5)
     assert not np.array_equal(net.flat, start)
     # The sequential update takes the second gradient after the first step instead.
     seq = ActorCritic(22, flat=start.copy())
@@ -265,18 +265,19 @@ def test_a_population_update_is_each_members_update_alone(kind, clip):
     b = _batch(rng, J * T, K=K)
     cfg = LwHConfig(update=kind, lr=1e-3, max_grad_norm=clip)
     pop = ActorCritic(22, rngs=[np.random.default_rng(100 + k) for k in range(K)])
-    opt = FlatAdam(pop.flat, cfg.lr, max_grad_norm=cfg.max_grad_norm)
+    opt = FlatAdam(pop.flat, cfg.lr, max_grad_norm=cfg.max_grad_norm, size=pop.num_params)
     for _ in range(2):
         info = update(pop, opt, b, cfg, groups=J)
     assert info["loss/policy"].shape == (K,)
     for k in range(K):
         alone = ActorCritic(22, rng=np.random.default_rng(100 + k))
-        alone_opt = FlatAdam(alone.flat, cfg.lr, max_grad_norm=cfg.max_grad_norm)
+        alone_opt = FlatAdam(alone.flat, cfg.lr, max_grad_norm=cfg.max_grad_norm, size=alone.num_params)
         part = Batch(*(None if x is None else x[k : k + 1] for x in b))
         for _ in range(2):
             alone_info = update(alone, alone_opt, part, cfg, groups=J)
-        np.testing.assert_allclose(pop.flat[k], alone.flat[0], rtol=1e-6, atol=1e-7)
-        assert info["loss/value"][k] == pytest.approx(alone_info["loss/value"][0], rel=1e-6)
-        np.testing.assert_allclose(opt.state_dict(k)["exp_avg"], alone_opt.state_dict()["exp_avg"], atol=1e-9)
+        np.testing.assert_array_equal(pop.flat[k], alone.flat[0])
+        assert info["loss/value"][k] == alone_info["loss/value"][0]
+        assert opt.state_dict(k)["exp_avg"].shape == (pop.num_params,)
+        np.testing.assert_array_equal(opt.state_dict(k)["exp_avg"], alone_opt.state_dict()["exp_avg"])
     # Member views see the population's weights.
     np.testing.assert_array_equal(pop.member(1).flat, pop.flat[1:2])

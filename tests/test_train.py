@@ -239,7 +239,7 @@ def test_async_runner_trains_and_checkpoints(tmp_path):
     from lwh.algos.actor_critic import ActorCritic
     from lwh.algos.registry import seed_stream
 
-    initial = ActorCritic(22, rng=seed_stream(0, 0x1417)).flat
+    initial = ActorCritic(22, rng=seed_stream(0, 0x1417)).params[0]
     assert np.abs(state["net"]["flat"] - initial).max() > 1e-6
 
 

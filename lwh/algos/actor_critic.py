@@ -54,6 +54,14 @@ def num_params(sizes: list[int]) -> int:
     return sum(n_in * n_out + n_out for n_in, n_out in itertools.pairwise(sizes))
 
 
+def padded_size(num: int) -> int:
+    """A member's row width: ``num`` rounded up to a multiple of 64 floats. Vectorised
+    kernels (the fused Adam step) treat a remainder shorter than their vector width in a
+    scalar loop whose rounding differs; with every row a whole number of vectors, a
+    member's arithmetic is the same alone and in a population of any size."""
+    return -(-num // 64) * 64
+
+
 def split_heads(out: np.ndarray, act_dim: int = 2) -> Heads:
     """value = out[..., 0]; mean = softsign; variance = 0.5 * (softsign + 1) + 1e-5 (Fig. 2)."""
     squashed = out[..., 1:] / (1.0 + np.abs(out[..., 1:]))
@@ -86,12 +94,16 @@ class ActorCritic:
     Initialisation is torch ``nn.Linear``'s: weights and biases uniform in +-1/sqrt(fan_in),
     member k's drawn from ``rngs[k]`` in layer order (what the same generator gives alone).
 
+    Each row is :func:`padded_size` wide; the columns past the P parameters stay zero
+    (their gradient is zero). :attr:`params` is the (K, P) view of the parameters proper.
+
     Args:
         obs_dim: observation size.
         rng: generator of a single member's initial weights (K = 1).
         rngs: one generator per member (K = len(rngs)).
-        flat: an existing parameter array to use in place (shared memory, say), (K, P) or
-            (P,) for one member; its values are kept and the generators are ignored.
+        flat: an existing parameter array to use in place (shared memory, say), (K, R) or
+            (R,) for one member with R >= P; its values are kept and the generators are
+            ignored.
     """
 
     def __init__(
@@ -108,17 +120,18 @@ class ActorCritic:
         self.num_params = num_params(self.sizes)
         if flat is None:
             rngs = rngs if rngs is not None else [rng if rng is not None else np.random.default_rng()]
-            self.flat = np.zeros((len(rngs), self.num_params), dtype=np.float32)
+            self.flat = np.zeros((len(rngs), padded_size(self.num_params)), dtype=np.float32)
         else:
-            if flat.dtype != np.float32 or flat.shape[-1:] != (self.num_params,) or flat.ndim > 2:
+            if flat.dtype != np.float32 or flat.ndim not in (1, 2) or flat.shape[-1] < self.num_params:
                 raise ValueError(
-                    f"flat must be float32 of shape (K, {self.num_params}) or ({self.num_params},), "
+                    f"flat must be float32 of shape (K, R) or (R,) with R >= {self.num_params}, "
                     f"got {flat.dtype} {flat.shape}"
                 )
-            self.flat = flat.reshape(-1, self.num_params)
+            self.flat = flat.reshape(-1, flat.shape[-1])
             if not np.shares_memory(self.flat, flat):
                 raise ValueError("flat must be contiguous (it is used in place)")
         self.members = self.flat.shape[0]
+        self.params = self.flat[:, : self.num_params]
         # Offsets of each layer's (W, b) in a member's row.
         self.slices: list[tuple[slice, slice]] = []
         offset = 0
@@ -178,7 +191,7 @@ class ActorCritic:
         """A (G, K, P) gradient buffer and, per layer, views of its (W, b) blocks."""
         if groups not in self._grad_buffers:
             G, K = groups, self.members
-            grads = np.empty((G, K, self.num_params), dtype=np.float32)
+            grads = np.zeros((G, K, self.flat.shape[1]), dtype=np.float32)  # padding stays 0
             views = []
             for (w, b), (n_in, n_out) in zip(self.slices, itertools.pairwise(self.sizes), strict=True):
                 gw = grads[:, :, w].reshape(G, K, n_in, n_out)
@@ -202,7 +215,8 @@ class ActorCritic:
             groups: G, which must divide B.
 
         Returns:
-            (G, K, num_params) float32; a buffer reused by the next call with the same G.
+            (G, K, R) float32 (rows as wide as :attr:`flat`'s); a buffer reused by the next
+            call with the same G.
         """
         K, B = d_out.shape[:2]
         if B % groups:
@@ -231,12 +245,12 @@ class ActorCritic:
 
     # ------------------------------------------------------------------ state
     def state_dict(self, k: int = 0) -> dict[str, np.ndarray]:
-        """Member k's parameter vector (a copy): a single run's checkpoint entry."""
-        return {"flat": self.flat[k].copy()}
+        """Member k's parameter vector (a copy, P values): a single run's checkpoint entry."""
+        return {"flat": self.params[k].copy()}
 
     def load_state_dict(self, state: dict[str, np.ndarray], k: int = 0) -> None:
         """Load a :meth:`state_dict` into member k in place (views stay valid)."""
         flat = np.asarray(state["flat"], dtype=np.float32)
-        if flat.shape != self.flat.shape[1:]:
-            raise ValueError(f"checkpoint has {flat.size} parameters, the network {self.flat.shape[1]}")
-        self.flat[k] = flat
+        if flat.shape != (self.num_params,):
+            raise ValueError(f"checkpoint has {flat.size} parameters, the network {self.num_params}")
+        self.params[k] = flat

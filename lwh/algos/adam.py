@@ -33,6 +33,8 @@ class FlatAdam:
         max_grad_norm: clip each member's gradient to this L2 norm first (0: no clipping).
         state: existing moments to use in place (another process's shared ones); fresh
             zeros otherwise, in shared memory if ``shared``.
+        size: the parameters proper of a row (its first ``size`` values; the rest is
+            padding): what :meth:`state_dict` saves and :meth:`load_state_dict` restores.
     """
 
     def __init__(
@@ -43,9 +45,11 @@ class FlatAdam:
         max_grad_norm: float = 0.0,
         state: dict[str, torch.Tensor] | None = None,
         shared: bool = False,
+        size: int | None = None,
     ):
         param = flat if isinstance(flat, torch.Tensor) else torch.from_numpy(flat)
         self.param = param.view(-1, param.shape[-1])
+        self.size = self.param.shape[1] if size is None else size
         self.lr, self.amsgrad, self.max_grad_norm = lr, amsgrad, max_grad_norm
         if state is None:
             state = {
@@ -96,7 +100,7 @@ class FlatAdam:
         """Member k's moments and the step count (tensors, copies): what a single run's
         optimizer holds."""
         return {
-            key: v.clone() if key == "step" or v.numel() == 0 else v[k].clone()
+            key: v.clone() if key == "step" or v.numel() == 0 else v[k, : self.size].clone()
             for key, v in self.state.items()
         }
 
@@ -105,7 +109,7 @@ class FlatAdam:
         The step count is shared: every member of a population must bring the same one."""
         for key, tensor in self.state.items():
             saved = torch.as_tensor(state[key])
-            target = tensor if key == "step" or tensor.numel() == 0 else tensor[k]
+            target = tensor if key == "step" or tensor.numel() == 0 else tensor[k, : self.size]
             if saved.shape != target.shape:
                 raise ValueError(
                     f"optimizer state {key!r} has shape {tuple(saved.shape)}, expected {tuple(target.shape)}"

@@ -256,7 +256,9 @@ def update(
     segments = n // cfg.t_max
     infos: list[dict[str, np.ndarray]] = []
     for lo, hi in itertools.pairwise(np.linspace(0, segments, groups + 1).astype(int) * cfg.t_max):
-        part = Batch(*(None if x is None else x[:, lo:hi] for x in batch))
+        # Contiguous copies: each member's block then takes the BLAS path it takes alone,
+        # so a member's arithmetic does not depend on the population around it.
+        part = Batch(*(None if x is None else np.ascontiguousarray(x[:, lo:hi]) for x in batch))
         cache = net.forward_train(part.obs)
         d_out, info = lwh_loss_grad(cache.out, part, cfg)
         opt.step(net.backward(cache, d_out, 1)[0])
@@ -284,7 +286,7 @@ class LwHRunner:
         self.num_envs = ctx.num_envs
         self.groups = num_groups(cfg, ctx.num_envs)
         self.net = ActorCritic(ctx.params.obs_dim, rngs=[seed_stream(c.seed, 0x1417) for c in ctxs])
-        self.opt = FlatAdam(self.net.flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm)
+        self.opt = FlatAdam(self.net.flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm, size=self.net.num_params)
         self.steps = 0
         self.betas = np.array([c.beta for c in ctxs])
         prior = ctx.make_prior() if cfg.use_prior else None
@@ -316,7 +318,7 @@ class LwHRunner:
         rollout = self.collector.collect(self.net, self.cfg.t_max)
         self.steps += rollout.rewards[:, 0].size
         info = update(self.net, self.opt, segment_major(rollout, self.cfg), self.cfg, self.groups)
-        broken = ~np.isfinite(self.net.flat).all(axis=1)
+        broken = ~np.isfinite(self.net.params).all(axis=1)
         out = [{k: float(v[m]) for k, v in info.items()} for m in range(self.members)]
         for m in np.flatnonzero(broken):
             out[m] = {k: math.nan for k in out[m]}
@@ -327,7 +329,9 @@ class LwHRunner:
         keep = [m for m in range(self.members) if m not in set(members)]
         states = [self.opt.state_dict(m) for m in keep]
         self.net = ActorCritic(self.net.obs_dim, flat=np.ascontiguousarray(self.net.flat[keep]))
-        self.opt = FlatAdam(self.net.flat, self.cfg.lr, self.cfg.amsgrad, self.cfg.max_grad_norm)
+        self.opt = FlatAdam(
+            self.net.flat, self.cfg.lr, self.cfg.amsgrad, self.cfg.max_grad_norm, size=self.net.num_params
+        )
         for m, state in enumerate(states):
             self.opt.load_state_dict(state, m)
         self.collector.keep(keep)

@@ -91,7 +91,9 @@ class AsyncLwHRunner:
         init = ActorCritic(ctx.params.obs_dim, rng=seed_stream(ctx.seed, 0x1417))
         self.shared_flat = torch.from_numpy(init.flat.copy()).share_memory_()
         self.net = ActorCritic(ctx.params.obs_dim, flat=self.shared_flat.numpy())
-        self.opt = FlatAdam(self.shared_flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm, shared=True)
+        self.opt = FlatAdam(
+            self.shared_flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm, shared=True, size=self.net.num_params
+        )
         self._ctx = mp.get_context("spawn")
         self._counter = self._ctx.Value("q", 0)
         self._stop = self._ctx.Event()

@@ -24,6 +24,13 @@ def default_tracking_uri(launch_dir: Path) -> str:
     return f"sqlite:///{(launch_dir / 'mlflow.db').resolve()}"
 
 
+def prepare_store(tracking_uri: str, experiment: str, artifact_root: Path) -> None:
+    """Create the store (its tables) and the experiment now. Processes that open a new
+    sqlite store at the same moment race on its schema migration; a launcher calls this
+    once before it starts them."""
+    MlflowTracker._experiment_id(MlflowClient(tracking_uri=tracking_uri), experiment, artifact_root)
+
+
 class MlflowTracker:
     """One MLflow run.
 
@@ -59,23 +66,22 @@ class MlflowTracker:
             self.client.update_run(resume_run_id, status="RUNNING")
             self.client.set_tag(resume_run_id, "resumed", str(int(run.data.tags.get("resumed", "0")) + 1))
         else:
-            exp_id = self._experiment_id(experiment, artifact_root)
+            exp_id = self._experiment_id(self.client, experiment, artifact_root)
             run = self.client.create_run(exp_id, run_name=run_name, tags=tags)
             self.run_id = run.info.run_id
 
-    def _experiment_id(self, experiment: str, artifact_root: Path) -> str:
+    @staticmethod
+    def _experiment_id(client: MlflowClient, experiment: str, artifact_root: Path) -> str:
         """The experiment's id, creating it if needed. Runs started together (a launcher's
         processes) may race to create it: the loser reads the winner's."""
-        exp = self.client.get_experiment_by_name(experiment)
+        exp = client.get_experiment_by_name(experiment)
         if exp is not None:
             return exp.experiment_id
         artifact_root.mkdir(parents=True, exist_ok=True)
         try:
-            return self.client.create_experiment(
-                experiment, artifact_location=artifact_root.resolve().as_uri()
-            )
+            return client.create_experiment(experiment, artifact_location=artifact_root.resolve().as_uri())
         except MlflowException:
-            exp = self.client.get_experiment_by_name(experiment)
+            exp = client.get_experiment_by_name(experiment)
             if exp is None:
                 raise
             return exp.experiment_id

@@ -1,0 +1,1 @@
+"""lwh's Hydra launcher: ``hydra/launcher=population`` (the default of ``run.py -m``)."""

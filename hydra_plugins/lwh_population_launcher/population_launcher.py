@@ -1,0 +1,315 @@
+"""``hydra/launcher=population``: a multirun's jobs trained as populations.
+
+The jobs of a multirun that differ only in ``seed``, ``sigma_h`` and ``beta`` are grouped
+into populations of at most ``max_members`` runs, each trained in one process by
+``lwh.train.train_population``; the groups run in ``processes`` worker processes (default:
+one per core, one thread each). With fewer groups than processes, the largest groups are
+halved until every process has one. Jobs that cannot share (another algorithm, prior,
+reward, env or budget, or a config that does not validate) form groups of their own. Each
+job keeps the output directory, ``.hydra/`` files and log file it would get from the basic
+launcher. The multirun ends with a per-job summary; a failed job fails the multirun (after
+all groups ran).
+
+This launcher runs lwh training jobs (``run.py``'s task); ``hydra/launcher=basic`` runs any
+task one job after another.
+"""
+
+import concurrent.futures
+import copy
+import logging
+import multiprocessing
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from hydra.core.config_store import ConfigStore
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.utils import (
+    JobReturn,
+    JobStatus,
+    _save_config,
+    configure_log,
+    filter_overrides,
+    setup_globals,
+)
+from hydra.plugins.launcher import Launcher
+from hydra.types import HydraContext, TaskFunction
+from omegaconf import DictConfig, OmegaConf, open_dict, read_write
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class PopulationLauncherConf:
+    """``hydra.launcher.*``: the population launcher's settings."""
+
+    _target_: str = "hydra_plugins.lwh_population_launcher.population_launcher.PopulationLauncher"
+    #: Most runs in one population.
+    max_members: int = 16
+    #: Worker processes; null: the machine's cores.
+    processes: int | None = None
+
+
+ConfigStore.instance().store(
+    group="hydra/launcher", name="population", node=PopulationLauncherConf, provider="lwh"
+)
+
+
+@dataclass
+class _PreparedJob:
+    idx: int
+    overrides: list[str]
+    cfg: DictConfig  # the task's config (no hydra node)
+    hydra_cfg: DictConfig
+    output_dir: Path
+    log_name: str
+
+
+def available_cores() -> int:
+    """Cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def plan_groups(keys: list[str | None], max_members: int, processes: int) -> list[list[int]]:
+    """Job indices grouped into populations.
+
+    Jobs with the same key (None: cannot share) go together, at most ``max_members`` per
+    group, in job order; then, while there are fewer groups than ``processes``, the
+    largest group is halved.
+    """
+    if max_members < 1:
+        raise ValueError(f"hydra.launcher.max_members={max_members} must be >= 1")
+    if processes < 1:
+        raise ValueError(f"hydra.launcher.processes={processes} must be >= 1")
+    by_key: dict[str, list[int]] = {}
+    groups: list[list[int]] = []
+    for i, key in enumerate(keys):
+        if key is None:
+            groups.append([i])
+        else:
+            by_key.setdefault(key, []).append(i)
+    for members in by_key.values():
+        groups += [members[j : j + max_members] for j in range(0, len(members), max_members)]
+    while len(groups) < processes:
+        largest = max(groups, key=len, default=[])
+        if len(largest) < 2:
+            break
+        half = (len(largest) + 1) // 2
+        groups.remove(largest)
+        groups += [largest[:half], largest[half:]]
+    return sorted(groups, key=lambda g: g[0])
+
+
+def _sharing_key(cfg: DictConfig, launch_dir: Path, stores: set[tuple[str, str]]) -> str | None:
+    """The population key of a job (None: it trains alone, e.g. its config is bad). The
+    job's MLflow store and experiment are created here, once, before any process opens
+    them."""
+    from lwh.algos import ALGOS
+    from lwh.config import ConfigError, flatten, validate
+    from lwh.train import population_key
+
+    try:
+        s = validate(cfg)
+    except ConfigError:
+        return None
+    if s.tracking_backend == "mlflow":
+        from lwh.tracking.mlflow_tracker import default_tracking_uri, prepare_store
+
+        uri = s.tracking_uri or default_tracking_uri(launch_dir)
+        if (uri, s.experiment) not in stores:
+            prepare_store(uri, s.experiment, launch_dir / "mlruns")
+            stores.add((uri, s.experiment))
+    if not ALGOS[s.algo_name].can_share(s.algo):
+        return None
+    return population_key(flatten(cfg))
+
+
+def _train_group(
+    jobs: list[tuple[DictConfig, str, list[str], str]], launch_dir: str, in_worker: bool
+) -> list[tuple[str, float | None, BaseException | None]]:
+    """Train one group (in a worker process or here): (status, success rate, error) per job."""
+    from lwh.train import Job, train_population
+
+    if in_worker:
+        logging.basicConfig(
+            level=logging.INFO, format="[%(asctime)s][%(name)s][%(levelname)s] - %(message)s", force=True
+        )
+    root = logging.getLogger()
+    handlers = []
+    for _, run_dir, _, log_name in jobs:
+        Path(run_dir).mkdir(parents=True, exist_ok=True)
+        handler = logging.FileHandler(Path(run_dir) / log_name)
+        handler.setFormatter(logging.Formatter("[%(asctime)s][%(name)s][%(levelname)s] - %(message)s"))
+        root.addHandler(handler)
+        handlers.append(handler)
+    try:
+        outcomes = train_population(
+            [Job(cfg, Path(run_dir), overrides) for cfg, run_dir, overrides, _ in jobs], Path(launch_dir)
+        )
+    finally:
+        for handler in handlers:
+            root.removeHandler(handler)
+            handler.close()
+    results = []
+    for o in outcomes:
+        rate = o.result["eval/success_rate"] if o.result else None
+        error = o.error
+        if error is not None and not _picklable(error):
+            error = RuntimeError(f"{type(error).__name__}: {error}")
+        results.append((o.status, rate, error))
+    return results
+
+
+def _picklable(err: BaseException) -> bool:
+    import pickle
+
+    try:
+        pickle.loads(pickle.dumps(err))
+    except Exception:
+        return False
+    return True
+
+
+class PopulationLauncher(Launcher):
+    """Runs a multirun's jobs as populations (see the module's docstring)."""
+
+    def __init__(self, max_members: int = 16, processes: int | None = None) -> None:
+        self.max_members = max_members
+        self.processes = processes
+        self.config: DictConfig | None = None
+        self.task_function: TaskFunction | None = None
+        self.hydra_context: HydraContext | None = None
+
+    def setup(self, *, hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig) -> None:
+        """Keep what ``launch`` needs."""
+        self.config = config
+        self.hydra_context = hydra_context
+        self.task_function = task_function
+
+    def _prepare(self, idx: int, overrides: Sequence[str]) -> _PreparedJob:
+        """A job's config, output directory and ``.hydra/`` files, as Hydra's ``run_job``
+        makes them."""
+        assert self.hydra_context is not None and self.config is not None
+        config = self.hydra_context.config_loader.load_sweep_config(self.config, list(overrides))
+        with open_dict(config):
+            config.hydra.job.id = idx
+            config.hydra.job.num = idx
+        HydraConfig.instance().set_config(config)
+        output_dir = Path(str(config.hydra.sweep.dir)) / str(config.hydra.sweep.subdir)
+        with read_write(config.hydra.runtime), open_dict(config.hydra.runtime):
+            config.hydra.runtime.output_dir = str(output_dir.resolve())
+        HydraConfig.instance().set_config(config)
+        task_cfg = copy.deepcopy(config)
+        with read_write(task_cfg), open_dict(task_cfg):
+            del task_cfg["hydra"]
+        hydra_cfg = copy.deepcopy(HydraConfig.instance().cfg)
+        output_dir.mkdir(parents=True, exist_ok=True)
+        if config.hydra.output_subdir is not None:
+            hydra_output = output_dir / str(config.hydra.output_subdir)
+            _save_config(task_cfg, "config.yaml", hydra_output)
+            _save_config(hydra_cfg, "hydra.yaml", hydra_output)
+            _save_config(config.hydra.overrides.task, "overrides.yaml", hydra_output)
+        task_overrides = OmegaConf.to_container(config.hydra.overrides.task)
+        assert isinstance(task_overrides, list)
+        return _PreparedJob(
+            idx,
+            [str(o) for o in task_overrides],
+            task_cfg,
+            hydra_cfg,
+            output_dir,
+            f"{config.hydra.job.name}.log",
+        )
+
+    def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
+        """Train the jobs as populations; one JobReturn per job, in order."""
+        setup_globals()
+        assert self.config is not None
+        configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
+        Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
+        jobs = [self._prepare(initial_job_idx + i, o) for i, o in enumerate(job_overrides)]
+        processes = self.processes if self.processes is not None else available_cores()
+        launch_dir = os.getcwd()
+        stores: set[tuple[str, str]] = set()
+        keys = [_sharing_key(j.cfg, Path(launch_dir), stores) for j in jobs]
+        groups = plan_groups(keys, self.max_members, processes)
+        workers = min(processes, len(groups))
+        log.info(
+            "Launching %d jobs as %d population(s) (sizes %s) on %d process(es)",
+            len(jobs), len(groups), ",".join(str(len(g)) for g in groups), workers,
+        )  # fmt: skip
+        for group_no, group in enumerate(groups):
+            for i in group:
+                log.info(
+                    "\t#%d (population %d): %s",
+                    jobs[i].idx,
+                    group_no,
+                    " ".join(filter_overrides(jobs[i].overrides)),
+                )
+        payloads = [
+            [(jobs[i].cfg, str(jobs[i].output_dir), jobs[i].overrides, jobs[i].log_name) for i in g]
+            for g in groups
+        ]
+        results: dict[int, tuple[str, float | None, BaseException | None]] = {}
+        t0 = time.perf_counter()
+        if workers == 1:
+            for group, payload in zip(groups, payloads, strict=True):
+                for i, r in zip(group, _train_group(payload, launch_dir, in_worker=False), strict=True):
+                    results[i] = r
+        else:
+            context = multiprocessing.get_context("spawn")
+            with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+                futures = {
+                    pool.submit(_train_group, p, launch_dir, True): g
+                    for g, p in zip(groups, payloads, strict=True)
+                }
+                for future in concurrent.futures.as_completed(futures):
+                    group = futures[future]
+                    try:
+                        for i, r in zip(group, future.result(), strict=True):
+                            results[i] = r
+                    except Exception as err:  # the worker process itself died
+                        for i in group:
+                            results[i] = ("FAILED", None, RuntimeError(f"population worker failed: {err!r}"))
+        wall = time.perf_counter() - t0
+        returns = []
+        for i, job in enumerate(jobs):
+            status, rate, error = results[i]
+            ret = JobReturn(
+                overrides=job.overrides,
+                cfg=job.cfg,
+                hydra_cfg=job.hydra_cfg,
+                working_dir=launch_dir,
+                task_name=str(job.hydra_cfg.hydra.job.name),
+            )
+            if status == "FINISHED":
+                ret.status, ret.return_value = JobStatus.COMPLETED, rate
+            else:
+                ret.status = JobStatus.FAILED
+                ret.return_value = error if error is not None else RuntimeError(f"job ended {status}")
+            returns.append(ret)
+        self._summary(jobs, results, groups, wall)
+        return returns
+
+    @staticmethod
+    def _summary(jobs: list[_PreparedJob], results: dict, groups: list[list[int]], wall: float) -> None:
+        failed = sum(1 for s, _, _ in results.values() if s != "FINISHED")
+        lines = [
+            f"multirun summary: {len(jobs)} jobs, {len(groups)} population(s), {wall:.0f} s, {failed} failed"
+        ]
+        for i, job in enumerate(jobs):
+            status, rate, error = results[i]
+            what = (
+                f"success {rate:.2f}"
+                if rate is not None
+                else str(error).splitlines()[0][:160]
+                if error
+                else ""
+            )
+            args = " ".join(filter_overrides(job.overrides))
+            lines.append(f"  #{job.idx} {status:8s} {args}: {what}  [{job.output_dir}]")
+        log.info("\n".join(lines))
