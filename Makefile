@@ -33,8 +33,10 @@ format: setup
 	$(VENV)/bin/ruff format .
 	$(VENV)/bin/ruff check --fix .
 
+# LwH + SenAvo-Pri for 3e6 steps (about 3 minutes here); prints the final success, the run
+# directory and the MLflow UI command.
 demo: setup
-	$(PY) run.py algo=lwh prior=naive train.total_steps=300000 eval.every=100000
+	$(PY) -m lwh.demo
 
 bench: setup
 	$(PY) benchmarks/env_throughput.py

@@ -3,6 +3,8 @@ against the limit of this network and simulator measured in the same invocation.
 
     python benchmarks/train_throughput.py [--steps 2000000] [--landed 46f27b4] [--async]
     python benchmarks/train_throughput.py --breakdown     # ms per piece of an iteration
+    python benchmarks/train_throughput.py --populations 1,4,8,16 --machine 16 --sweep \
+        --steps 1000000 --skip-single                     # populations, whole machine, sweep
 
 Each row is a real ``run.py`` run (LwH + SenAvo-Pri, env=paper, J = 16, evaluation every
 500,000 steps on 100 tasks, MLflow into a temporary sqlite store), one after another, the
@@ -108,16 +110,16 @@ def breakdown(seconds: float = 2.0) -> list[tuple[str, float]]:
 
     ctx = RunContext(make_params("paper"), "sparse", "senavo", 0.4, False, NaiveLegs(), 5e-5, 16, 0)
     with threadpool_limits(1):
-        runner = LwHRunner(LwHConfig(), ctx)
+        runner = LwHRunner(LwHConfig(), [ctx])
         for _ in range(20):
             runner.iterate()
         net, cfg = runner.net, runner.cfg
         rollout = runner.collector.collect(net, cfg.t_max)
         batch = segment_major(rollout, cfg)
-        seg = type(batch)(*(None if x is None else x[: cfg.t_max] for x in batch))
+        seg = type(batch)(*(None if x is None else np.ascontiguousarray(x[:, : cfg.t_max]) for x in batch))
         cache = net.forward_train(seg.obs)
         d_out, _ = lwh_loss_grad(cache.out, seg, cfg)
-        grad = net.backward(cache, d_out, 1)[0].copy()
+        grad = net.backward(cache, d_out, 1)[0].copy()  # (1, R)
         a3c = LwHConfig(update="a3c")
         return [
             (
@@ -135,6 +137,81 @@ def breakdown(seconds: float = 2.0) -> list[tuple[str, float]]:
             ("sequential update, 16 steps", per_call(lambda: update(net, runner.opt, batch, cfg, 16))),
             ("a3c update, 16 steps", per_call(lambda: update(net, runner.opt, batch, a3c, 16))),
         ]
+
+
+def adam_floor(members: int = 8, seconds: float = 2.0) -> float:
+    """Seconds of the fused Adam step per member and step (A3C's count: one per 20 samples)."""
+    import torch
+
+    from lwh.algos.actor_critic import padded_size
+    from lwh.algos.adam import FlatAdam
+
+    torch.set_num_threads(1)
+    width = padded_size(121_733)
+    flat = np.zeros((members, width), dtype=np.float32)
+    grad = np.random.default_rng(0).standard_normal((members, width), dtype=np.float32)
+    opt = FlatAdam(flat, 1e-4, size=121_733)
+    for _ in range(10):
+        opt.step(grad)
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        opt.step(grad)
+        n += 1
+    return (time.perf_counter() - t0) / n / members
+
+
+def population_breakdown(members: int, seconds: float = 3.0) -> dict[str, float]:
+    """Microseconds per env step of collection and of the update of a population, in process."""
+    import dataclasses
+
+    from lwh.algos.lwh import LwHConfig, LwHRunner, segment_major, update
+    from lwh.algos.registry import RunContext
+    from lwh.envs import make_params
+    from lwh.priors import NaiveLegs
+
+    ctx = RunContext(make_params("paper"), "sparse", "senavo", 0.4, False, NaiveLegs(), 5e-5, 16, 0)
+    threadpool_limits(1)
+    runner = LwHRunner(LwHConfig(), [dataclasses.replace(ctx, seed=k) for k in range(members)])
+    for _ in range(10):
+        runner.iterate()
+    collect = upd = 0.0
+    n, t_end = 0, time.perf_counter() + seconds
+    while time.perf_counter() < t_end:
+        t0 = time.perf_counter()
+        rollout = runner.collector.collect(runner.net, 20)
+        t1 = time.perf_counter()
+        update(runner.net, runner.opt, segment_major(rollout, runner.cfg), runner.cfg, 16)
+        t2 = time.perf_counter()
+        collect, upd, n = collect + t1 - t0, upd + t2 - t1, n + 1
+    samples = n * 16 * 20 * members
+    return {"collect": collect / samples * 1e6, "update": upd / samples * 1e6}
+
+
+def _wait_rss(proc: subprocess.Popen) -> tuple[int, float]:
+    """Wait for a child; (exit code, its peak resident memory in MiB)."""
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    return proc.returncode, usage.ru_maxrss / 1024
+
+
+def run_multirun(code_root: Path, overrides: list[str], steps: int, work: Path, name: str) -> dict:
+    """One ``run.py -m`` multirun; its members' result.json, wall time and peak memory."""
+    sweep = work / name
+    args = [
+        sys.executable, str(code_root / "run.py"), "-m", "algo=lwh", "prior=senavo",
+        f"train.total_steps={steps}", f"hydra.sweep.dir={sweep}",
+        f"tracking.tracking_uri=sqlite:///{work / 'mlflow.db'}", "tracking.experiment=throughput",
+        "eval.trajectories=0", *overrides,
+    ]  # fmt: skip
+    t0 = time.perf_counter()
+    with open(work / f"{name}.log", "w") as log:
+        proc = subprocess.Popen(args, cwd=work, stdout=log, stderr=subprocess.STDOUT)
+        code, rss = _wait_rss(proc)
+    wall = time.perf_counter() - t0
+    if code != 0:
+        raise SystemExit(f"{name} failed:\n{(work / f'{name}.log').read_text()[-3000:]}")
+    results = [json.loads(p.read_text()) for p in sorted(sweep.glob("*/result.json"))]
+    return {"results": results, "wall": wall, "rss_mib": rss}
 
 
 def run_once(code_root: Path, overrides: list[str], steps: int, work: Path, name: str) -> dict:
@@ -162,6 +239,10 @@ def main() -> None:
     parser.add_argument("--landed-overrides", nargs="*", default=["algo.minibatches=16"])
     parser.add_argument("--async", dest="with_async", action="store_true", help="also the async runner")
     parser.add_argument("--breakdown", action="store_true", help="only the per-piece timings")
+    parser.add_argument("--skip-single", action="store_true", help="leave out the single-run rows")
+    parser.add_argument("--populations", default="", help="population sizes K to measure, e.g. 1,4,8,16")
+    parser.add_argument("--machine", type=int, default=0, help="runs of the whole-machine row (0: none)")
+    parser.add_argument("--sweep", action="store_true", help="the card's 4-run sweep: population vs basic")
     args = parser.parse_args()
     if args.breakdown:
         print("| piece | ms |\n|---|---:|")
@@ -181,6 +262,82 @@ def main() -> None:
         f"matmul {rate / 1e9:.1f} GFLOP/s; simulator {sim * 1e6:.2f} us/step at 256 envs; "
         f"{flop / 1e6:.3f} MFLOP/step -> limit {limit:,.0f} env-steps/s"
     )
+    if not args.skip_single:
+        single_rows(args, limit)
+    if args.populations or args.machine or args.sweep:
+        population_rows(args, limit)
+
+
+def population_rows(args: argparse.Namespace, limit: float) -> None:
+    """Populations of K on one core, the whole machine, and the card's sweep."""
+    floor = adam_floor()
+    print()
+    print(
+        f"Adam floor: {floor * 1e6:.0f} us per member step over 121,733 parameters "
+        f"(fused, K = 8) = {floor / 20 * 1e6:.2f} us per env step at A3C's count"
+    )
+    sizes = [int(k) for k in args.populations.split(",") if k]
+    with tempfile.TemporaryDirectory(prefix="lwh-population-") as tmp:
+        work = Path(tmp)
+        if sizes:
+            print()
+            print(f"Populations on one core, {args.steps:,} env steps per member, default update:")
+            print()
+            print("| K | env steps/s (all members) | share of limit | eval | tracking | peak memory | "
+                  "collection + update + Adam floor (in process) |")  # fmt: skip
+            print("|---:|---:|---:|---:|---:|---:|---|")
+            base_rss = None
+            for k in sizes:
+                seeds = ",".join(str(s) for s in range(k))
+                one_core = [f"seed={seeds}", "hydra.launcher.processes=1", f"hydra.launcher.max_members={k}"]
+                out = run_multirun(ROOT, one_core, args.steps, work, f"pop{k}")
+                res = out["results"]
+                wall = max(r["wall_s"] for r in res)
+                fps = sum(r["steps"] for r in res) / wall
+                ev = sum(r["eval_s"] for r in res) / wall
+                tr = sum(r["tracking_s"] for r in res) / wall
+                base_rss = out["rss_mib"] if base_rss is None else base_rss
+                parts = population_breakdown(k)
+                model = 1e6 / (parts["collect"] + parts["update"])
+                mem = f"{out['rss_mib']:,.0f} MiB"
+                if k > 1 and sizes[0] == 1:
+                    mem += f" ({(out['rss_mib'] - base_rss) / (k - 1):,.0f} MiB per extra member)"
+                print(
+                    f"| {k} | {fps:,.0f} | {fps / limit:.0%} | {ev:.1%} | {tr:.1%} | {mem} | "
+                    f"{parts['collect']:.1f} + {parts['update']:.1f} us/step (Adam {floor / 20 * 1e6:.1f} "
+                    f"of it) -> {model:,.0f}/s |",
+                    flush=True,
+                )
+        if args.machine:
+            seeds = ",".join(str(s) for s in range(args.machine))
+            out = run_multirun(ROOT, [f"seed={seeds}"], args.steps, work, "machine")
+            res = out["results"]
+            fps = sum(r["steps"] for r in res) / max(r["wall_s"] for r in res)
+            print()
+            print(
+                f"Whole machine: {args.machine} runs, default launcher ({os.cpu_count()} processes): "
+                f"{fps:,.0f} env steps/s aggregate over the training loops "
+                f"({fps / limit:.0%} of one core's limit), "
+                f"{sum(r['steps'] for r in res) / out['wall']:,.0f}/s over the command's wall time "
+                f"({out['wall']:.0f} s)",
+                flush=True,
+            )
+        if args.sweep:
+            card = ["prior=naive", "sigma_h=0.2,0.3,0.4,0.5"]
+            pop = run_multirun(ROOT, card, args.steps, work, "sweep_population")
+            basic = run_multirun(ROOT, [*card, "hydra/launcher=basic"], args.steps, work, "sweep_basic")
+            print()
+            print(f"The card's sweep (4 runs of {args.steps:,} steps), wall time of the command:")
+            print()
+            print("| launcher | wall time | env steps/s |\n|---|---:|---:|")
+            for label, out in (("population (default)", pop), ("basic", basic)):
+                total = sum(r["steps"] for r in out["results"])
+                print(f"| {label} | {out['wall']:.0f} s | {total / out['wall']:,.0f} |")
+            print(f"\nratio basic / population: {basic['wall'] / pop['wall']:.2f}", flush=True)
+
+
+def single_rows(args: argparse.Namespace, limit: float) -> None:
+    """Single runs of each update (and of a landed commit)."""
     print()
     print("| run | optimizer steps per 16 x 20 samples | env steps/s | share of limit | eval | tracking |")
     print("|---|---:|---:|---:|---:|---:|")

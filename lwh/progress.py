@@ -22,10 +22,13 @@ class ProgressLine:
         stream: TextIO | None = None,
         log_every_s: float = 10.0,
         start: float = 0.0,
+        runs: int = 1,
     ):
         """``start``: units already done before this line began (a resumed run); the rate
-        counts only what is done from here on."""
+        counts only what is done from here on. ``runs``: runs that each do ``done`` units
+        (a population); the line then shows their rate in all as well."""
         self.label, self.total, self.unit, self.start = label, total, unit, start
+        self.runs = runs
         self.stream = stream if stream is not None else sys.stderr
         self.live = bool(getattr(self.stream, "isatty", lambda: False)())
         self.log_every_s = log_every_s
@@ -41,7 +44,10 @@ class ProgressLine:
         left = max(self.total - done, 0.0)
         eta = left / rate if rate > 0 else (0.0 if left == 0 else float("inf"))
         eta_txt = f"{eta:,.0f}s" if eta != float("inf") else "?"
-        text = f"{self.label}: {done:,.0f}/{self.total:,.0f} {self.unit}, {rate:,.0f}/s, ETA {eta_txt}"
+        shown = (
+            f"{rate:,.0f}/s" if self.runs == 1 else f"{rate:,.0f}/s per run, {rate * self.runs:,.0f}/s in all"
+        )
+        text = f"{self.label}: {done:,.0f}/{self.total:,.0f} {self.unit}, {shown}, ETA {eta_txt}"
         return f"{text}, {extra}" if extra else text
 
     def update(self, done: float, extra: str = "") -> None:

@@ -340,7 +340,7 @@ def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> No
             varied = [k for k in ("seed", "sigma_h", "beta") if len({getattr(m.s, k) for m in members}) > 1]
             shown = "; ".join(f"{k} " + ",".join(f"{getattr(m.s, k):g}" for m in members) for k in varied)
             label = f"{s.algo_name}/{s.prior} x{len(members)} ({shown or 'identical'})"
-    progress = ProgressLine(label, total=s.total_steps, start=runner.global_steps)
+    progress = ProgressLine(label, total=s.total_steps, start=runner.global_steps, runs=len(alive))
     t_start = time.perf_counter()
     last_eval = ""
     t_window, steps_window = time.perf_counter(), runner.global_steps
@@ -370,6 +370,7 @@ def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> No
             runner.remove(bad)
             out = [x for k, x in enumerate(out) if k not in bad]
             alive = [m for k, m in enumerate(alive) if k not in bad]
+            progress.runs = len(alive)
             if not alive:
                 break
         for m, x in zip(alive, out, strict=True):

@@ -39,3 +39,11 @@ def test_eta_never_negative_and_rate_excludes_resumed_steps(monkeypatch):
     assert "800/1,000 steps, 20/s, ETA 10s" in line.format(800)
     # Overshooting the total (the last iteration's steps) gives ETA 0s, not -0s.
     assert line.format(1040).endswith("ETA 0s")
+
+
+def test_a_population_line_shows_the_rate_per_run_and_in_all(monkeypatch):
+    clock = {"t": 0.0}
+    monkeypatch.setattr("lwh.progress.time.perf_counter", lambda: clock["t"])
+    line = ProgressLine("pop", total=1000, stream=io.StringIO(), runs=3)
+    clock["t"] += 10.0
+    assert "500/1,000 steps, 50/s per run, 150/s in all, ETA 10s" in line.format(500)
