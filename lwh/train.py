@@ -235,7 +235,9 @@ def train_population(
     for i, job in enumerate(jobs):
         try:
             member = _prepare(job)
-        except ConfigError as err:
+        except Exception as err:  # a bad config, an unreadable checkpoint: this job alone fails
+            if not isinstance(err, ConfigError):
+                log.exception("job %d could not start", i)
             outcomes[i] = Outcome("FAILED", job.run_dir, error=err)
             continue
         spec = ALGOS[member.s.algo_name]
@@ -367,19 +369,21 @@ def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> No
             m.error = FloatingPointError(f"{m.name} ({m.run_dir}): non-finite loss at step {steps} ({shown})")
             log.error("%s; it ends FAILED, the others go on", m.error)
         if bad:
+            if len(bad) == len(alive):
+                alive = []
+                break
             runner.remove(bad)
             out = [x for k, x in enumerate(out) if k not in bad]
             alive = [m for k, m in enumerate(alive) if k not in bad]
             progress.runs = len(alive)
-            if not alive:
-                break
         for m, x in zip(alive, out, strict=True):
             m.losses.append(x)
         if steps >= next_log:
             elapsed = time.perf_counter() - t_window
             fps = (steps - steps_window) / max(elapsed, 1e-9)
             for m, extra in zip(alive, runner.log_metrics(), strict=True):
-                metrics = {k: float(np.mean([x[k] for x in m.losses])) for k in m.losses[0]}
+                keys = sorted({k for x in m.losses for k in x})  # an iteration may report none
+                metrics = {k: float(np.mean([x[k] for x in m.losses if k in x])) for k in keys}
                 metrics.update(extra)
                 metrics["train/fps"] = fps
                 m.tracker.log_metrics(metrics, steps)
@@ -407,31 +411,43 @@ def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> No
     )  # fmt: skip
     seconds = (time.perf_counter() - t0) / len(alive)
     for k, (m, st) in enumerate(zip(alive, stats, strict=True)):
-        final = eval_metrics(st)
-        m.eval_seconds += seconds
-        m.tracker.log_metrics(final, runner.global_steps)
-        _save(m, runner, k, (next_log, next_eval, next_ckpt), finished=True)
-        m.tracker.log_artifact(m.run_dir / "checkpoints" / CHECKPOINT_NAME, "checkpoints")
-        _save_final_artifacts(st, params, m.s, m.run_dir, m.tracker)
-        wall = time.perf_counter() - t_start
-        timing = {
-            "wall_s": round(wall, 2),
-            "eval_s": round(m.eval_seconds, 2),
-            "tracking_s": round(m.tracker.seconds, 2),
-            "steps": runner.global_steps,
-        }
-        (m.run_dir / "result.json").write_text(json.dumps({**final, **timing}, indent=2))
-        log.info(
-            "%s: final %s; wall %.0f s, evaluation %.1f s (%.1f%%), tracking %.1f s (%.1f%%)",
-            m.name,
-            json.dumps(final),
-            wall,
-            m.eval_seconds,
-            100 * m.eval_seconds / wall,
-            m.tracker.seconds,
-            100 * m.tracker.seconds / wall,
-        )
-        m.status, m.result = "FINISHED", final
+        try:
+            _finish(m, st, runner, k, (next_log, next_eval, next_ckpt), seconds, t_start)
+        except Exception as err:  # this member's files or tracker: the others still finish
+            log.exception("%s: the final evaluation's files could not be written", m.name)
+            m.status, m.error = "FAILED", err
+
+
+def _finish(
+    m: _Member, st: Any, runner: Runner, k: int, nxt: tuple, eval_seconds: float, t_start: float
+) -> None:
+    """Member k's final metrics, checkpoint, artifacts and result.json."""
+    params = m.s.params
+    final = eval_metrics(st)
+    m.eval_seconds += eval_seconds
+    m.tracker.log_metrics(final, runner.global_steps)
+    _save(m, runner, k, nxt, finished=True)
+    m.tracker.log_artifact(m.run_dir / "checkpoints" / CHECKPOINT_NAME, "checkpoints")
+    _save_final_artifacts(st, params, m.s, m.run_dir, m.tracker)
+    wall = time.perf_counter() - t_start
+    timing = {
+        "wall_s": round(wall, 2),
+        "eval_s": round(m.eval_seconds, 2),
+        "tracking_s": round(m.tracker.seconds, 2),
+        "steps": runner.global_steps,
+    }
+    (m.run_dir / "result.json").write_text(json.dumps({**final, **timing}, indent=2))
+    log.info(
+        "%s: final %s; wall %.0f s, evaluation %.1f s (%.1f%%), tracking %.1f s (%.1f%%)",
+        m.name,
+        json.dumps(final),
+        wall,
+        m.eval_seconds,
+        100 * m.eval_seconds / wall,
+        m.tracker.seconds,
+        100 * m.tracker.seconds / wall,
+    )
+    m.status, m.result = "FINISHED", final
 
 
 class _TimedTracker:

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -84,3 +86,24 @@ def test_the_basic_launcher_still_runs_jobs_one_by_one(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     assert "Launching 2 jobs locally" in out.stderr
     assert {r.data.tags["population"] for r in runs(tmp_path)} == {"1/1"}
+
+
+def test_ctrl_c_stops_every_group_and_ends_the_runs_killed(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    log = tmp_path / "log.txt"
+    with open(log, "w") as out:
+        proc = subprocess.Popen(
+            [sys.executable, str(ROOT / "run.py"), "-m", "seed=0,1,2", "hydra.launcher.processes=2",
+             "train.total_steps=100000000", "eval.episodes=2", "eval.every=100000000"],
+            cwd=tmp_path, env=env, stdout=out, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and proc.poll() is None and log.read_text().count("/s, ETA") < 2:
+        time.sleep(0.2)
+    assert proc.poll() is None, log.read_text()[-2000:]
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=90)
+    assert proc.returncode != 0
+    found = runs(tmp_path)
+    # Both groups were training (seeds 0, 1 | 2); none of their runs is left RUNNING.
+    assert len(found) == 3 and {r.info.status for r in found} == {"KILLED"}, log.read_text()[-3000:]

@@ -201,3 +201,36 @@ def test_runs_that_cannot_share_form_separate_populations(tmp_path, monkeypatch)
     assert [o.status for o in outcomes] == ["FINISHED"] * 4 + ["FAILED"]
     assert "eval.episodes=0 must be >= 1" in str(outcomes[4].error)
     assert sorted(sizes) == [("a3c", 1), ("lwh", 1), ("lwh", 2)]
+
+
+def test_a_member_whose_actions_overflow_is_flagged_and_the_others_are_unaffected():
+    ctxs = _ctxs("senavo", 4)[:2]
+    pop = LwHRunner(ALGOS["lwh"].defaults, ctxs)
+    alone = LwHRunner(ALGOS["lwh"].defaults, ctxs[:1])
+    pop.net.params[1] *= np.float32(1e30)  # finite weights whose outputs overflow
+    out = pop.iterate()
+    assert all(np.isnan(v) for v in out[1].values()) and all(np.isfinite(v) for v in out[0].values())
+    pop.remove([1])
+    assert pop.members == 1
+    for _ in range(3):
+        pop.iterate()
+    for _ in range(4):
+        alone.iterate()
+    np.testing.assert_array_equal(pop.net.flat[0], alone.net.flat[0])
+
+
+def test_a_single_run_that_goes_non_finite_ends_failed(tmp_path, monkeypatch):
+    import lwh.algos.lwh as lwh_module
+
+    original = lwh_module.lwh_loss_grad
+
+    def poisoned(out, batch, cfg):
+        d_out, info = original(out, batch, cfg)
+        d_out[:] = np.nan
+        return d_out, info
+
+    monkeypatch.setattr(lwh_module, "lwh_loss_grad", poisoned)
+    with pytest.raises(FloatingPointError, match=r"lwh-senavo-s0 .*non-finite loss at step 320"):
+        train(make_cfg(*TINY), tmp_path / "run", tmp_path)
+    (run,) = _client(tmp_path).search_runs([_client(tmp_path).get_experiment_by_name("lwh").experiment_id])
+    assert run.info.status == "FAILED" and "non-finite loss" in run.data.tags["failure"]

@@ -14,15 +14,18 @@ This launcher runs lwh training jobs (``run.py``'s task); ``hydra/launcher=basic
 task one job after another.
 """
 
-import concurrent.futures
+import contextlib
 import copy
 import logging
 import multiprocessing
+import multiprocessing.connection
 import os
+import signal
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
@@ -165,6 +168,61 @@ def _train_group(
     return results
 
 
+def _worker_main(payload: list, launch_dir: str, conn: Any) -> None:
+    """A worker process: train one group, send its outcomes, exit. Ctrl-C is the parent's
+    to handle (it stops the workers with SIGTERM, which ends their runs KILLED)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        conn.send(_train_group(payload, launch_dir, in_worker=True))
+    except KeyboardInterrupt:  # SIGTERM from the parent: the runs already ended KILLED
+        conn.send([("KILLED", None, RuntimeError("stopped by the launcher"))] * len(payload))
+    finally:
+        conn.close()
+
+
+def run_in_processes(
+    payloads: list[list], launch_dir: str, workers: int, groups: list[list[int]]
+) -> Iterator[tuple[list[int], list]]:
+    """Each group in a process of its own, at most ``workers`` at a time; yields (group,
+    outcomes) as they end. A process that dies fails its own jobs only. On Ctrl-C the
+    running processes are stopped (their runs end KILLED), the waiting groups never start,
+    and KeyboardInterrupt is raised again."""
+    context = multiprocessing.get_context("spawn")
+    pending = list(zip(groups, payloads, strict=True))
+    running: dict[Any, tuple[Any, Any, list[int]]] = {}  # sentinel -> (process, pipe, group)
+    try:
+        while pending or running:
+            while pending and len(running) < workers:
+                group, payload = pending.pop(0)
+                recv, send = context.Pipe(duplex=False)
+                proc = context.Process(target=_worker_main, args=(payload, launch_dir, send))
+                proc.start()
+                send.close()
+                running[proc.sentinel] = (proc, recv, group)
+            for sentinel in multiprocessing.connection.wait(list(running)):
+                proc, recv, group = running.pop(sentinel)
+                outcome = None
+                with contextlib.suppress(EOFError, OSError):
+                    if recv.poll():
+                        outcome = recv.recv()
+                recv.close()
+                proc.join()
+                if outcome is None:
+                    error = RuntimeError(f"its worker process exited with code {proc.exitcode}")
+                    outcome = [("FAILED", None, error)] * len(group)
+                yield group, outcome
+    except BaseException:
+        for proc, _, _ in running.values():
+            if proc.is_alive():
+                proc.terminate()  # SIGTERM: the run loop ends its runs KILLED
+        for proc, recv, _ in running.values():
+            proc.join(timeout=60)
+            if proc.is_alive():
+                proc.kill()
+            recv.close()
+        raise
+
+
 def _picklable(err: BaseException) -> bool:
     import pickle
 
@@ -251,7 +309,7 @@ class PopulationLauncher(Launcher):
                     " ".join(filter_overrides(jobs[i].overrides)),
                 )
         payloads = [
-            [(jobs[i].cfg, str(jobs[i].output_dir), jobs[i].overrides, jobs[i].log_name) for i in g]
+            [(jobs[i].cfg, str(jobs[i].output_dir.resolve()), jobs[i].overrides, jobs[i].log_name) for i in g]
             for g in groups
         ]
         results: dict[int, tuple[str, float | None, BaseException | None]] = {}
@@ -261,20 +319,9 @@ class PopulationLauncher(Launcher):
                 for i, r in zip(group, _train_group(payload, launch_dir, in_worker=False), strict=True):
                     results[i] = r
         else:
-            context = multiprocessing.get_context("spawn")
-            with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-                futures = {
-                    pool.submit(_train_group, p, launch_dir, True): g
-                    for g, p in zip(groups, payloads, strict=True)
-                }
-                for future in concurrent.futures.as_completed(futures):
-                    group = futures[future]
-                    try:
-                        for i, r in zip(group, future.result(), strict=True):
-                            results[i] = r
-                    except Exception as err:  # the worker process itself died
-                        for i in group:
-                            results[i] = ("FAILED", None, RuntimeError(f"population worker failed: {err!r}"))
+            for group, outcome in run_in_processes(payloads, launch_dir, workers, groups):
+                for i, r in zip(group, outcome, strict=True):
+                    results[i] = r
         wall = time.perf_counter() - t0
         returns = []
         for i, job in enumerate(jobs):

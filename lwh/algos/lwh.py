@@ -318,7 +318,7 @@ class LwHRunner:
         rollout = self.collector.collect(self.net, self.cfg.t_max)
         self.steps += rollout.rewards[:, 0].size
         info = update(self.net, self.opt, segment_major(rollout, self.cfg), self.cfg, self.groups)
-        broken = ~np.isfinite(self.net.params).all(axis=1)
+        broken = ~np.isfinite(self.net.params).all(axis=1) | self.collector.broken
         out = [{k: float(v[m]) for k, v in info.items()} for m in range(self.members)]
         for m in np.flatnonzero(broken):
             out[m] = {k: math.nan for k in out[m]}
@@ -377,7 +377,8 @@ class LwHRunner:
         self.steps = steps.pop()
 
     def close(self) -> None:
-        """Nothing to release."""
+        """Close the envs (idempotent; the state stays readable)."""
+        self.collector.env.close()
 
 
 def make_runner(cfg: LwHConfig, ctxs: list[RunContext]) -> Runner:

@@ -12,7 +12,6 @@ optimizer and the step counter, and restarts the workers' envs.
 
 from __future__ import annotations
 
-import math
 import os
 import queue
 import time
@@ -137,8 +136,8 @@ class AsyncLwHRunner:
             except queue.Empty:
                 continue
         self._drain(losses)
-        if not losses:
-            return {"loss/policy": math.nan, "loss/value": math.nan, "loss/entropy": math.nan}
+        if not losses:  # the counter moves before a worker's report arrives
+            return {}
         return {k: float(np.mean([x[k] for x in losses])) for k in losses[0]}
 
     def _handle(self, item: tuple, losses: list[dict[str, float]]) -> None:

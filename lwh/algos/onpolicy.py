@@ -192,6 +192,8 @@ class Collector:
         self.obs, _ = self.env.reset(seed=seeds)
         self.episode_start = np.ones(self.members * num_envs, dtype=bool)
         self.windows = [EpisodeWindow(num_envs) for _ in range(self.members)]
+        #: Members whose actions were not finite (set by ``collect``, cleared by the runner).
+        self.broken = np.zeros(self.members, dtype=bool)
 
     def _make_env(self, members: int) -> UavNavVectorEnv:
         n = members * self.num_envs
@@ -227,6 +229,12 @@ class Collector:
             for k, rng in enumerate(self.noises):
                 noise[k] = rng.standard_normal((J, 2), dtype=np.float32)
             action = mu + np.sqrt(var) * noise
+            finite = np.isfinite(action).all(axis=(1, 2))
+            if not finite.all():
+                # A member whose network overflowed: flag it (its runner fails it) and keep
+                # its envs stepping with zero actions, so the other members are unaffected.
+                self.broken |= ~finite
+                action[~finite] = 0.0
             act_buf[t], val_buf[t] = action, value
             self.obs, reward, terminated, truncated, info = self.env.step(action.reshape(K * J, 2))
             done = terminated | truncated
@@ -307,4 +315,5 @@ class Collector:
         self.env.reset(seed=0)  # every env is overwritten by the states below
         self.noises, self.prior_var = noises, var
         self.windows = [EpisodeWindow(self.num_envs) for _ in members]
+        self.broken = self.broken[members]
         self.load_state_dict(states)

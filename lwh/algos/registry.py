@@ -88,9 +88,10 @@ class Runner(Protocol):
         ...
 
     def iterate(self) -> list[dict[str, float]]:
-        """Collect and update once; each member's update metrics (``loss/...``), averaged by
-        the loop. A member whose update went non-finite (weights or loss) must report a
-        non-finite ``loss/...`` value: the loop then ends it FAILED and removes it."""
+        """Collect and update once; each member's update metrics (``loss/...``; an empty
+        dict when there are none this time), averaged by the loop. A member whose update
+        went non-finite (weights, loss or actions) must report a non-finite ``loss/...``
+        value: the loop then ends it FAILED and removes it."""
         ...
 
     def remove(self, members: list[int]) -> None:
