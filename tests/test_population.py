@@ -234,3 +234,26 @@ def test_a_single_run_that_goes_non_finite_ends_failed(tmp_path, monkeypatch):
         train(make_cfg(*TINY), tmp_path / "run", tmp_path)
     (run,) = _client(tmp_path).search_runs([_client(tmp_path).get_experiment_by_name("lwh").experiment_id])
     assert run.info.status == "FAILED" and "non-finite loss" in run.data.tags["failure"]
+
+
+def test_members_that_resume_at_different_steps_train_as_separate_populations(tmp_path, monkeypatch):
+    sizes = []
+    original = LwHRunner.__init__
+
+    def spy(self, cfg, ctxs):
+        sizes.append(len(ctxs))
+        original(self, cfg, ctxs)
+
+    two = MEMBERS[:2]
+    train_population(_jobs(tmp_path, "tracking=none", "train.total_steps=1600", members=two), tmp_path)
+    s, h, b = two[0]  # member 0 alone goes on to 3200
+    train(make_cfg(*TINY, f"seed={s}", f"sigma_h={h}", f"beta={b}", "tracking=none"), tmp_path / f"m{s}")
+    monkeypatch.setattr(LwHRunner, "__init__", spy)
+    outcomes = train_population(
+        _jobs(tmp_path, "tracking=none", "train.total_steps=4800", members=two), tmp_path
+    )
+    assert [o.status for o in outcomes] == ["FINISHED", "FINISHED"] and sizes == [1, 1]
+    steps = [
+        read_checkpoint(tmp_path / f"m{s}/checkpoints/last.pt")["runner"]["global_steps"] for s, _, _ in two
+    ]
+    assert steps == [4800, 4800]
