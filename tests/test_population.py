@@ -203,6 +203,8 @@ def test_runs_that_cannot_share_form_separate_populations(tmp_path, monkeypatch)
     assert sorted(sizes) == [("a3c", 1), ("lwh", 1), ("lwh", 2)]
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
 def test_a_member_whose_actions_overflow_is_flagged_and_the_others_are_unaffected():
     ctxs = _ctxs("senavo", 4)[:2]
     pop = LwHRunner(ALGOS["lwh"].defaults, ctxs)
