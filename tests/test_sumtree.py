@@ -1,0 +1,53 @@
+"""The sum tree against brute force, and sampling in proportion to priority (chi-square)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lwh.algos.sumtree import SumTree
+
+
+def test_sums_minimums_and_find_match_brute_force():
+    rng = np.random.default_rng(0)
+    tree = SumTree(37)  # not a power of two
+    prio = np.zeros(37)
+    held = np.zeros(37, dtype=bool)  # slots given a priority so far
+    for _ in range(20):
+        idx = rng.integers(0, 37, 9)
+        p = rng.uniform(0.0, 5.0, 9)
+        tree.update(idx, p)
+        for i, v in zip(idx, p, strict=True):
+            prio[i] = v  # the last value wins, as in the tree
+        held[idx] = True
+        assert tree.total == pytest.approx(prio.sum())
+        assert tree.min == prio[held].min()
+        mass = rng.uniform(0, tree.total, 50)
+        np.testing.assert_array_equal(tree.find(mass), np.searchsorted(np.cumsum(prio), mass, side="right"))
+    np.testing.assert_allclose(tree.get(np.arange(37)), prio)
+
+
+def test_samples_are_in_proportion_to_priority():
+    rng = np.random.default_rng(1)
+    prio = rng.uniform(0.1, 3.0, 50)
+    prio[[3, 17]] = 0.0  # never drawn
+    tree = SumTree(50)
+    tree.update(np.arange(50), prio)
+    draws = np.concatenate([tree.sample(256, rng) for _ in range(400)])
+    counts = np.bincount(draws, minlength=50)
+    assert counts[3] == counts[17] == 0
+    expected = prio / prio.sum() * draws.size
+    held = prio > 0
+    chi2 = float((((counts - expected) ** 2)[held] / expected[held]).sum())
+    # 48 categories: the 0.999 quantile of chi-square with 47 degrees of freedom is 82.72.
+    assert chi2 < 82.72, chi2
+
+
+def test_bad_updates_are_refused():
+    tree = SumTree(4)
+    with pytest.raises(IndexError, match=r"slot out of range \[0, 4\)"):
+        tree.update(np.array([4]), np.array([1.0]))
+    with pytest.raises(ValueError, match="finite and >= 0"):
+        tree.update(np.array([0]), np.array([np.nan]))
+    with pytest.raises(ValueError, match="all 0"):
+        tree.sample(4, np.random.default_rng(0))
