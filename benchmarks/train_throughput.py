@@ -164,6 +164,8 @@ def population_breakdown(members: int, seconds: float = 3.0) -> dict[str, float]
     """Microseconds per env step of collection and of the update of a population, in process."""
     import dataclasses
 
+    import torch
+
     from lwh.algos.lwh import LwHConfig, LwHRunner, segment_major, update
     from lwh.algos.registry import RunContext
     from lwh.envs import make_params
@@ -171,6 +173,7 @@ def population_breakdown(members: int, seconds: float = 3.0) -> dict[str, float]
 
     ctx = RunContext(make_params("paper"), "sparse", "senavo", 0.4, False, NaiveLegs(), 5e-5, 16, 0)
     threadpool_limits(1)
+    torch.set_num_threads(1)  # as the runs (train.torch_threads=1)
     runner = LwHRunner(LwHConfig(), [dataclasses.replace(ctx, seed=k) for k in range(members)])
     for _ in range(10):
         runner.iterate()
