@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mlflow.tracking import MlflowClient
+from running import start_training
 
 from lwh.algos import ALGOS, RunContext, Runner
 
@@ -121,19 +122,12 @@ def _children(pid: int) -> list[int]:
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
 def test_async_workers_exit_when_the_main_process_is_killed(tmp_path):
-    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    log = tmp_path / "log.txt"
-    with open(log, "w") as out:
-        proc = subprocess.Popen(
-            [sys.executable, str(ROOT / "run.py"), "algo.runner=async", "train.num_envs=2",
-             "train.total_steps=100000000", "eval.episodes=2", "eval.every=100000000", "tracking=none"],
-            cwd=tmp_path, env=env, stdout=out, stderr=subprocess.STDOUT,
-        )  # fmt: skip
     # Wait until both workers train: two progress lines (10 s apart) after the first steps.
-    deadline = time.monotonic() + 180
-    while time.monotonic() < deadline and proc.poll() is None and log.read_text().count("/s, ETA") < 2:
-        time.sleep(0.2)
-    assert proc.poll() is None, log.read_text()[-2000:]
+    proc, _ = start_training(
+        ["algo.runner=async", "train.num_envs=2", "train.total_steps=100000000", "eval.episodes=2",
+         "eval.every=100000000", "tracking=none"],
+        tmp_path,
+    )  # fmt: skip
     workers = [k for k in _children(proc.pid) if "spawn_main" in Path(f"/proc/{k}/cmdline").read_text()]
     assert len(workers) == 2, workers
     proc.kill()

@@ -7,11 +7,11 @@ import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 from mlflow.tracking import MlflowClient
+from running import start_training
 
 from hydra_plugins.lwh_population_launcher.population_launcher import plan_groups
 
@@ -89,18 +89,11 @@ def test_the_basic_launcher_still_runs_jobs_one_by_one(tmp_path):
 
 
 def test_ctrl_c_stops_every_group_and_ends_the_runs_killed(tmp_path):
-    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
-    log = tmp_path / "log.txt"
-    with open(log, "w") as out:
-        proc = subprocess.Popen(
-            [sys.executable, str(ROOT / "run.py"), "-m", "seed=0,1,2", "hydra.launcher.processes=2",
-             "train.total_steps=100000000", "eval.episodes=2", "eval.every=100000000"],
-            cwd=tmp_path, env=env, stdout=out, stderr=subprocess.STDOUT,
-        )  # fmt: skip
-    deadline = time.monotonic() + 180
-    while time.monotonic() < deadline and proc.poll() is None and log.read_text().count("/s, ETA") < 2:
-        time.sleep(0.2)
-    assert proc.poll() is None, log.read_text()[-2000:]
+    proc, log = start_training(
+        ["-m", "seed=0,1,2", "hydra.launcher.processes=2", "train.total_steps=100000000", "eval.episodes=2",
+         "eval.every=100000000"],
+        tmp_path,
+    )  # fmt: skip
     proc.send_signal(signal.SIGINT)
     proc.wait(timeout=90)
     assert proc.returncode != 0

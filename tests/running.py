@@ -1,0 +1,31 @@
+"""Start ``run.py`` in the background and wait until it trains (for signal and kill tests)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def start_training(args: list[str], cwd: Path, lines: int = 2) -> tuple[subprocess.Popen, Path]:
+    """``run.py *args`` with its output in ``cwd/log.txt``, once ``lines`` progress lines
+    (10 s apart) have appeared; asserts it is still running then."""
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    log = cwd / "log.txt"
+    with open(log, "w") as out:
+        proc = subprocess.Popen(
+            [sys.executable, str(ROOT / "run.py"), *args],
+            cwd=cwd,
+            env=env,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+        )
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline and proc.poll() is None and log.read_text().count(", ETA ") < lines:
+        time.sleep(0.2)
+    assert proc.poll() is None, log.read_text()[-2000:]
+    return proc, log
