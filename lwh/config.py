@@ -139,6 +139,8 @@ class Settings:
             beta=self.beta,
             num_envs=self.num_envs,
             seed=self.seed,
+            env_preset=self.env_preset,
+            env_overrides=tuple(sorted(self.env_overrides.items())),
         )
 
 

@@ -334,6 +334,10 @@ def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> No
             m.run_dir.mkdir(parents=True, exist_ok=True)
             (m.run_dir / "config.yaml").write_text(OmegaConf.to_yaml(m.job.cfg, resolve=True))
             m.tracker.log_artifact(m.run_dir / "config.yaml")
+        datasets = getattr(runner, "datasets", None)
+        for k, m in enumerate(members):
+            for ds in datasets(k) if datasets is not None else []:
+                m.tracker.log_dataset(**ds)
 
     alive = list(members)  # runner member k is alive[k]
     if label is None:

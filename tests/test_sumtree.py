@@ -51,3 +51,40 @@ def test_bad_updates_are_refused():
         tree.update(np.array([0]), np.array([np.nan]))
     with pytest.raises(ValueError, match="all 0"):
         tree.sample(4, np.random.default_rng(0))
+
+
+def test_several_trees_are_independent_trees():
+    rng = np.random.default_rng(2)
+    K, n = 3, 21
+    many = SumTree(n, trees=K)
+    ones = [SumTree(n) for _ in range(K)]
+    for _ in range(10):
+        idx = rng.integers(0, n, (K, 6))
+        p = rng.uniform(0.0, 2.0, (K, 6))
+        many.update(idx, p)
+        for k, tree in enumerate(ones):
+            tree.update(idx[k], p[k])
+    np.testing.assert_array_equal(many.total, [t.total for t in ones])
+    np.testing.assert_array_equal(many.min, [t.min for t in ones])
+    np.testing.assert_array_equal(
+        many.get(np.tile(np.arange(n), (K, 1))), [t.get(np.arange(n)) for t in ones]
+    )
+    # Tree k with its own generator draws what it draws alone.
+    drawn = many.sample(16, [np.random.default_rng(k) for k in range(K)])
+    for k, tree in enumerate(ones):
+        np.testing.assert_array_equal(drawn[k], tree.sample(16, np.random.default_rng(k)))
+    with pytest.raises(ValueError, match=r"must be \(3, B\)"):
+        many.update(np.arange(4), np.ones(4))
+
+
+def test_range_updates_match_index_updates():
+    rng = np.random.default_rng(3)
+    a, b = SumTree(50, trees=2), SumTree(50, trees=2)
+    for lo, hi in [(0, 50), (7, 8), (13, 29), (31, 50), (0, 1)]:
+        p = rng.uniform(0.0, 3.0, (2, hi - lo))
+        a.update_range(lo, hi, p)
+        b.update(np.tile(np.arange(lo, hi), (2, 1)), p)
+        np.testing.assert_allclose(a.sums, b.sums, rtol=1e-12)
+        np.testing.assert_array_equal(a.mins, b.mins)
+    with pytest.raises(IndexError, match=r"slots \[40, 51\)"):
+        a.update_range(40, 51, 1.0)

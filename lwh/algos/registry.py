@@ -32,6 +32,8 @@ class RunContext:
         sigma_h: the prior's spread (a standard deviation unless ``sigma_is_variance``).
         beta: the prior's decay rate (eq. 25), for algorithms that decay it.
         num_envs: J, envs (or workers) of the run.
+        env_preset, env_overrides: what ``params`` was made from (demonstration sets are
+            keyed by them).
     """
 
     params: NavParams
@@ -43,6 +45,8 @@ class RunContext:
     beta: float
     num_envs: int
     seed: int
+    env_preset: str = "paper"
+    env_overrides: tuple[tuple[str, Any], ...] = ()
 
     def make_prior(self) -> RulePrior | None:
         """A fresh prior of this run (None for ``prior=none``)."""

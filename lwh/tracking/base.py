@@ -23,6 +23,9 @@ class Tracker(Protocol):
     def set_tags(self, tags: dict[str, str]) -> None:
         """Record tags (a failure's message, say)."""
 
+    def log_dataset(self, name: str, digest: str, source: str, profile: dict[str, Any], context: str) -> None:
+        """Record a dataset the run used (demonstrations, say), by name and content digest."""
+
     def flush(self) -> None:
         """Write buffered metrics now."""
 
@@ -45,6 +48,9 @@ class NullTracker:
         """Ignore."""
 
     def set_tags(self, tags: dict[str, str]) -> None:
+        """Ignore."""
+
+    def log_dataset(self, name: str, digest: str, source: str, profile: dict[str, Any], context: str) -> None:
         """Ignore."""
 
     def flush(self) -> None:

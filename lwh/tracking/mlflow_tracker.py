@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from pathlib import Path
 from typing import Any
 
-from mlflow.entities import Metric, Param, RunTag
+from mlflow.entities import Dataset, DatasetInput, InputTag, Metric, Param, RunTag
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
@@ -95,6 +96,13 @@ class MlflowTracker:
     def set_tags(self, tags: dict[str, str]) -> None:
         """Write tags."""
         self.client.log_batch(self.run_id, tags=[RunTag(k, str(v)) for k, v in tags.items()])
+
+    def log_dataset(self, name: str, digest: str, source: str, profile: dict[str, Any], context: str) -> None:
+        """An MLflow input dataset (``Dataset`` with its digest, a local file as its source,
+        ``profile`` as JSON), tagged with its context (``mlflow.data.context``)."""
+        dataset = Dataset(name, digest, "local", json.dumps({"uri": source}), profile=json.dumps(profile))
+        tag = InputTag("mlflow.data.context", context)
+        self.client.log_inputs(self.run_id, datasets=[DatasetInput(dataset, tags=[tag])])
 
     def log_metrics(self, metrics: dict[str, float], step: int) -> None:
         """Buffer metrics at ``step``; flush when the buffer is old or full."""

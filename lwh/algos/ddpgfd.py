@@ -1,0 +1,506 @@
+"""DDPGfD (Vecerik et al. 2017; the paper's eq. 12-15; SPEC section 5), and plain DDPG as
+its no-demonstration case.
+
+DDPG (Lillicrap et al. 2016: actor mu_theta, critic Q_omega, Polyak-averaged target nets,
+Gaussian or Ornstein-Uhlenbeck exploration noise) with the prior's demonstrations in the
+replay memory for good; prioritized replay whose priority is
+``delta^2 + lambda_a ||grad_a Q||^2 + eps`` plus ``eps_D`` on demonstrations; a critic loss
+of the 1-step and n-step targets on the same sampled transitions (``L_1 + lambda_n L_n``),
+L2 regularisation, several updates per env step or fewer (``updates_per_step``), optional
+pre-training on the demonstrations. No behaviour-cloning loss (the paper's eq. 12-15 have
+none). Truncations bootstrap from the episode's final observation; true terminals never do.
+
+A population of K runs (members differ in seed, sigma_h and beta) keeps K networks in
+:class:`~lwh.algos.batched_mlp.BatchedMLP` rows, K replay memories on a leading axis and
+one vector env of K x J envs: each update is one batched pass for all members.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode
+
+from lwh.algos.batched_mlp import BatchedMLP, adam_load_member, adam_member_state
+from lwh.algos.onpolicy import EpisodeWindow, _concat_env_states, _env_rows, env_base_seed
+from lwh.algos.registry import RunContext, Runner, check_population, seed_stream
+from lwh.algos.replay import PrioritizedReplay, Sample
+from lwh.demos import DemoSpec, ensure
+from lwh.envs.vector_env import UavNavVectorEnv
+from lwh.rollout import BatchPolicy
+
+log = logging.getLogger(__name__)
+
+
+# ----------------------------------------------------------------------------- config
+@dataclass
+class DDPGfDConfig:
+    """DDPGfD's hyperparameters; the only place their defaults live (``conf/algo/ddpgfd.yaml``
+    and ``ddpg.yaml`` name this schema).
+
+    The paper publishes none of them (its Sec. IV names DDPGfD only); each default below is
+    marked with where it comes from: [V17] Vecerik et al. 2017, [L16] Lillicrap et al. 2016
+    (DDPG), [S16] Schaul et al. 2016 (prioritized replay), [SPEC] SPEC section 5's common
+    choices, [here] chosen here (and why).
+
+    Attributes:
+        use_demos: False gives plain DDPG (no demonstrations; ``algo=ddpg``).
+        demo_transitions: demonstration transitions from the prior [SPEC: 1e6, ~1500 episodes].
+        hidden: widths of the actor's and the critic's hidden layers [here: 256-256, the
+            common DDPG/TD3 size; the critic takes (obs, action) at its input].
+        actor_lr, critic_lr: Adam step sizes [SPEC, L16: 1e-4 and 1e-3].
+        tau: Polyak rate of the target nets [SPEC: 1e-3..5e-3; here 5e-3].
+        gamma: discount [here: 0.99, LwH's].
+        batch_size: transitions per update and member [SPEC: 64-256; L16: 64].
+        n_step: n of the n-step return [V17, SPEC: 10].
+        lambda_n: weight of the n-step loss [SPEC: 1].
+        l2: L2 regularisation of both networks, as Adam's weight decay [SPEC: 1e-5].
+        lambda_a: weight of ||grad_a Q||^2 in the priority [V17 names it lambda_3; here 1].
+        priority_eps: eps added to every priority [here: 1e-3].
+        demo_bonus: eps_D added to a demonstration's priority [SPEC: 1].
+        per_alpha: priority exponent [SPEC: 0.4]; 0 samples uniformly.
+        per_beta: importance-sampling exponent at the start, annealed linearly to 1 over
+            ``per_beta_steps`` env steps [SPEC: 0.6 -> 1]; 0 turns the weights off.
+        per_beta_steps: env steps of that annealing [here: 1.4e7, the paper's T_max].
+        buffer_size: agent transitions kept (FIFO), besides the demonstrations, which are
+            never evicted [here: 1e6].
+        updates_per_step: gradient updates per env step, over all envs (the update-to-data
+            ratio) [here: 1/16, one update per step of the 16 envs; see docs/benchmarks.md].
+        learning_starts: agent env steps taken with uniformly random actions before the
+            first update [here: 1e4].
+        pretrain_updates: updates on the demonstrations alone before the first env step
+            [V17: optional; here 0].
+        noise: ``gaussian`` or ``ou`` exploration noise on the actor's action [L16: OU;
+            here gaussian, the later standard (Fujimoto et al. 2018)].
+        noise_std: its standard deviation [here: 0.1]; ``ou_theta``: OU's mean reversion.
+    """
+
+    name: str = "ddpgfd"
+    use_demos: bool = True
+    demo_transitions: int = 1_000_000
+    hidden: list[int] = field(default_factory=lambda: [256, 256])
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-3
+    tau: float = 0.005
+    gamma: float = 0.99
+    batch_size: int = 64
+    n_step: int = 10
+    lambda_n: float = 1.0
+    l2: float = 1e-5
+    lambda_a: float = 1.0
+    priority_eps: float = 1e-3
+    demo_bonus: float = 1.0
+    per_alpha: float = 0.4
+    per_beta: float = 0.6
+    per_beta_steps: int = 14_000_000
+    buffer_size: int = 1_000_000
+    updates_per_step: float = 0.0625
+    learning_starts: int = 10_000
+    pretrain_updates: int = 0
+    noise: str = "gaussian"
+    noise_std: float = 0.1
+    ou_theta: float = 0.15
+
+    def __post_init__(self) -> None:
+        if self.noise not in ("gaussian", "ou"):
+            raise ValueError(f"algo.noise={self.noise!r} is not allowed; choose one of ['gaussian', 'ou']")
+        positive = ("actor_lr", "critic_lr", "tau", "updates_per_step")
+        for key in positive:
+            if not getattr(self, key) > 0:
+                raise ValueError(f"algo.{key}={getattr(self, key)!r} must be > 0")
+        at_least = {"demo_transitions": 1, "batch_size": 1, "n_step": 1, "buffer_size": 1}
+        at_least |= {"learning_starts": 0, "pretrain_updates": 0, "per_beta_steps": 1}
+        for key in ("lambda_n", "l2", "lambda_a", "priority_eps", "demo_bonus", "per_alpha", "noise_std"):
+            at_least[key] = 0
+        for key, low in at_least.items():
+            if getattr(self, key) < low:
+                raise ValueError(f"algo.{key}={getattr(self, key)!r} must be >= {low}")
+        for key in ("gamma", "tau", "per_beta", "ou_theta"):
+            if not 0.0 <= getattr(self, key) <= 1.0:
+                raise ValueError(f"algo.{key}={getattr(self, key)!r} must lie in [0, 1]")
+        if not self.hidden or min(self.hidden) < 1:
+            raise ValueError(f"algo.hidden={list(self.hidden)!r} must be a non-empty list of widths >= 1")
+
+
+def check(cfg: DDPGfDConfig, ctx: RunContext) -> None:
+    """Settings that cannot work together (raised before anything is written)."""
+    if cfg.use_demos and ctx.prior == "none":
+        raise ValueError(
+            f"algo={cfg.name} learns from demonstrations and prior=none gives none; set "
+            "prior=senavo or prior=naive (the demonstrator), or use algo=ddpg for DDPG without them"
+        )
+    if not cfg.use_demos and ctx.prior != "none":
+        raise ValueError(
+            f"algo={cfg.name} learns without demonstrations; drop prior={ctx.prior} (it would be ignored)"
+        )
+    if cfg.use_demos and not ctx.sigma_h > 0:
+        raise ValueError(f"sigma_h={ctx.sigma_h!r} must be > 0")
+    if cfg.buffer_size < ctx.num_envs:
+        raise ValueError(
+            f"algo.buffer_size={cfg.buffer_size} must hold a step of train.num_envs ({ctx.num_envs})"
+        )
+
+
+def demo_spec(cfg: DDPGfDConfig, ctx: RunContext) -> DemoSpec:
+    """The demonstration set of a run: its prior, sigma_h, env and seed."""
+    return DemoSpec(
+        prior=ctx.prior,
+        sigma_h=ctx.sigma_h,
+        sigma_is_variance=ctx.sigma_is_variance,
+        naive_legs=ctx.naive_legs,
+        env_preset=ctx.env_preset,
+        env_overrides=ctx.env_overrides,
+        reward=ctx.reward,
+        seed=ctx.seed,
+        transitions=cfg.demo_transitions,
+    )
+
+
+# -------------------------------------------------------------------------- update
+class Nets:
+    """Actor, critic, their targets and optimizers, for K members."""
+
+    def __init__(self, cfg: DDPGfDConfig, obs_dim: int, act_dim: int, rngs: list[np.random.Generator]):
+        self.cfg = cfg
+        self.actor = BatchedMLP([obs_dim, *cfg.hidden, act_dim], rngs, out="tanh", last_init=3e-3)
+        self.critic = BatchedMLP([obs_dim + act_dim, *cfg.hidden, 1], rngs, last_init=3e-3)
+        self.actor_target, self.critic_target = self.actor.copy(), self.critic.copy()
+        self.actor_opt = torch.optim.Adam(self.actor.params, lr=cfg.actor_lr, weight_decay=cfg.l2, fused=True)
+        self.critic_opt = torch.optim.Adam(
+            self.critic.params, lr=cfg.critic_lr, weight_decay=cfg.l2, fused=True
+        )
+
+    def q(self, critic: BatchedMLP, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Q(s, a), (K, B)."""
+        return critic(torch.cat([obs, action], dim=-1))[..., 0]
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """The actors' actions for (K, B, obs_dim) observations."""
+        with torch.no_grad():
+            return self.actor(torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))).numpy()
+
+    def state_dict(self, k: int) -> dict[str, Any]:
+        """Member k's weights, targets and optimizer moments."""
+        return {
+            "actor": self.actor.member_state(k),
+            "critic": self.critic.member_state(k),
+            "actor_target": self.actor_target.member_state(k),
+            "critic_target": self.critic_target.member_state(k),
+            "actor_opt": adam_member_state(self.actor_opt, self.actor.params, k),
+            "critic_opt": adam_member_state(self.critic_opt, self.critic.params, k),
+        }
+
+    def load_state_dict(self, state: dict[str, Any], k: int) -> None:
+        """Load :meth:`state_dict` into member k."""
+        for key in ("actor", "critic", "actor_target", "critic_target"):
+            getattr(self, key).load_member(state[key], k)
+        adam_load_member(self.actor_opt, self.actor.params, state["actor_opt"], k)
+        adam_load_member(self.critic_opt, self.critic.params, state["critic_opt"], k)
+
+
+def ddpgfd_update(nets: Nets, batch: Sample, cfg: DDPGfDConfig) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """One update of every member on its batch: critic (1-step + lambda_n n-step, importance
+    weighted), then actor (-Q(s, mu(s)) on the same states), then the targets.
+
+    Returns:
+        The ``loss/...`` metrics, (K,) each, and the new priorities (before the exponent),
+        (K, B): ``delta^2 + lambda_a ||grad_a Q(s, mu(s))||^2 + eps (+ eps_D for demos)``.
+    """
+    t = {f: torch.from_numpy(np.ascontiguousarray(getattr(batch, f))) for f in batch._fields if f != "index"}
+    obs, action, B = t["obs"], t["action"], batch.obs.shape[1]
+    with torch.no_grad():
+        # The 1-step and n-step bootstraps in one pass of the targets.
+        boot_obs = torch.cat([t["next_obs"], t["nstep_obs"]], dim=1)
+        boot = nets.q(nets.critic_target, boot_obs, nets.actor_target(boot_obs))
+        y1 = t["reward"] + cfg.gamma * (~t["terminated"]).float() * boot[:, :B]
+        yn = t["nstep_return"] + t["nstep_discount"] * boot[:, B:]
+    q = nets.q(nets.critic, obs, action)
+    err1, errn = y1 - q, yn - q
+    w = t["weight"]
+    loss_1 = (w * err1 * err1).mean(dim=1)
+    loss_n = (w * errn * errn).mean(dim=1)
+    nets.critic_opt.zero_grad(set_to_none=False)
+    (loss_1 + cfg.lambda_n * loss_n).sum().backward()
+    nets.critic_opt.step()
+
+    mu = nets.actor(obs)
+    q_pi = nets.q(nets.critic, obs, mu)
+    actor_loss = -q_pi.mean(dim=1)
+    grads = torch.autograd.grad(actor_loss.sum(), [*nets.actor.params, mu])
+    for p, g in zip(nets.actor.params, grads[:-1], strict=True):
+        p.grad = g
+    nets.actor_opt.step()
+    with torch.no_grad():
+        grad_a = grads[-1] * -B  # d Q(s, mu(s)) / d a, per sample
+        for target, online in ((nets.actor_target, nets.actor), (nets.critic_target, nets.critic)):
+            torch._foreach_lerp_(target.params, [p.detach() for p in online.params], cfg.tau)
+        delta = err1.detach()
+        prio = delta * delta + cfg.lambda_a * (grad_a * grad_a).sum(-1) + cfg.priority_eps
+        prio = prio.double().numpy() + cfg.demo_bonus * batch.demo
+    info = {
+        "loss/critic_1step": loss_1.detach().double().numpy(),
+        "loss/critic_nstep": loss_n.detach().double().numpy(),
+        "loss/actor": actor_loss.detach().double().numpy(),
+        "loss/q": q.detach().mean(dim=1).double().numpy(),
+        "loss/demo_share": batch.demo.mean(axis=1).astype(np.float64),
+    }
+    return info, prio
+
+
+# -------------------------------------------------------------------------- runner
+class DDPGfDRunner:
+    """A population of K DDPGfD (or DDPG) runs: one vector env of K x J envs, K replay
+    memories, one batched update for all members.
+
+    Each vector step adds J transitions per member and earns ``J * updates_per_step``
+    updates (the fractional part carries over). Member k follows the trajectory of its run
+    alone: its own env seeds, noise, sampling generator, demonstrations and initial weights.
+    """
+
+    def __init__(self, cfg: DDPGfDConfig, ctxs: list[RunContext]):
+        check_population(ctxs)
+        self.cfg, self.ctxs = cfg, list(ctxs)
+        ctx = ctxs[0]
+        self.J, self.obs_dim, self.act_dim = ctx.num_envs, ctx.params.obs_dim, 2
+        self.demo_info: list[dict[str, Any]] = []
+        demos = None
+        stride = 1
+        if cfg.use_demos:
+            demos = []
+            for c in ctxs:
+                spec = demo_spec(cfg, c)
+                t0 = time.perf_counter()
+                d, path = ensure(spec, log=log)
+                log.info(
+                    "demonstrations of %s (seed %d): %s, %.1f s",
+                    c.prior,
+                    c.seed,
+                    path,
+                    time.perf_counter() - t0,
+                )
+                demos.append(d.arrays)
+                stride = spec.num_envs
+                self.demo_info.append({"path": str(path), "digest": d.digest, "spec": spec, **d.summary()})
+        self.memory = PrioritizedReplay(
+            len(ctxs), self.obs_dim, self.act_dim, cfg.buffer_size, self.J, demos, stride, cfg.per_alpha
+        )
+        self.nets = Nets(cfg, self.obs_dim, self.act_dim, [seed_stream(c.seed, 0xDD9) for c in ctxs])
+        self.noise_rngs = [seed_stream(c.seed, 0xAC7) for c in ctxs]
+        self.sample_rngs = [seed_stream(c.seed, 0x5A3) for c in ctxs]
+        self.env = self._make_env(len(ctxs))
+        seeds = [env_base_seed(c.seed) + i for c in ctxs for i in range(self.J)]
+        self.obs, _ = self.env.reset(seed=seeds)
+        self.ou = np.zeros((len(ctxs), self.J, self.act_dim), np.float32)
+        self.windows = [EpisodeWindow(self.J) for _ in ctxs]
+        self.steps = 0
+        self.updates = 0
+        self.credit = 0.0
+        self.pretrained = cfg.pretrain_updates == 0
+        self.broken = np.zeros(len(ctxs), dtype=bool)
+
+    def _make_env(self, members: int) -> UavNavVectorEnv:
+        ctx = self.ctxs[0]
+        return UavNavVectorEnv(
+            members * self.J, preset=ctx.params, reward=ctx.reward, autoreset_mode=AutoresetMode.SAME_STEP
+        )
+
+    @property
+    def members(self) -> int:
+        """K."""
+        return len(self.ctxs)
+
+    @property
+    def global_steps(self) -> int:
+        """Env steps of each member, over its J envs."""
+        return self.steps
+
+    def _beta(self) -> float:
+        cfg = self.cfg
+        if cfg.per_beta == 0:
+            return 0.0
+        return min(1.0, cfg.per_beta + (1.0 - cfg.per_beta) * self.steps / cfg.per_beta_steps)
+
+    def _update(self) -> dict[str, np.ndarray]:
+        cfg = self.cfg
+        batch = self.memory.sample(cfg.batch_size, self.sample_rngs, cfg.n_step, cfg.gamma, self._beta())
+        info, prio = ddpgfd_update(self.nets, batch, cfg)
+        finite = np.isfinite(prio).all(axis=1) & np.isfinite(info["loss/actor"])
+        prio = np.where(finite[:, None], prio, 1.0)  # a broken member must not break the tree
+        self.memory.update_priorities(batch.index, prio)
+        self.broken |= ~finite
+        self.updates += 1
+        return info
+
+    def _explore(self, obs: np.ndarray) -> np.ndarray:
+        J, A = self.J, self.act_dim
+        if self.steps < self.cfg.learning_starts:
+            return np.stack([rng.uniform(-1.0, 1.0, (J, A)).astype(np.float32) for rng in self.noise_rngs])
+        action = self.nets.act(obs)
+        noise = np.stack([rng.standard_normal((J, A), dtype=np.float32) for rng in self.noise_rngs])
+        if self.cfg.noise == "ou":
+            # dx = theta (0 - x) + sigma dW: a mean-reverting walk per env (dt = 1).
+            self.ou += -self.cfg.ou_theta * self.ou + self.cfg.noise_std * noise
+            noise = self.ou
+        else:
+            noise = self.cfg.noise_std * noise
+        action = action + noise
+        bad = ~np.isfinite(action).all(axis=(1, 2))
+        if bad.any():
+            self.broken |= bad
+            action[bad] = 0.0
+        return np.clip(action, -1.0, 1.0)
+
+    def iterate(self) -> list[dict[str, float]]:
+        """One step of every env, then the updates it earned."""
+        cfg, K, J = self.cfg, self.members, self.J
+        infos: list[dict[str, np.ndarray]] = []
+        if not self.pretrained:
+            for _ in range(cfg.pretrain_updates):
+                infos.append(self._update())
+            self.pretrained = True
+        obs = self.obs.reshape(K, J, self.obs_dim)
+        action = self._explore(obs)
+        self.obs, reward, terminated, truncated, info = self.env.step(action.reshape(K * J, self.act_dim))
+        done = terminated | truncated
+        nxt = self.obs.copy()
+        if done.any():
+            nxt[done] = info["final_obs"][done]
+            if cfg.noise == "ou":
+                self.ou.reshape(K * J, -1)[done] = 0.0
+        self.memory.add(
+            obs, action, reward.reshape(K, J), nxt.reshape(K, J, self.obs_dim),
+            terminated.reshape(K, J), done.reshape(K, J),
+        )  # fmt: skip
+        for k, window in enumerate(self.windows):
+            rows = slice(k * J, (k + 1) * J)
+            window.add(reward[rows], done[rows], info["success"][rows])
+        self.steps += J
+        if self.steps > cfg.learning_starts:
+            self.credit += J * cfg.updates_per_step
+            while self.credit >= 1.0:
+                self.credit -= 1.0
+                infos.append(self._update())
+        if not infos:
+            out: list[dict[str, float]] = [{} for _ in range(K)]
+        else:
+            out = [{key: float(np.mean([i[key][m] for i in infos])) for key in infos[0]} for m in range(K)]
+        # Non-finite weights show as non-finite losses or priorities (both set ``broken``).
+        for m in np.flatnonzero(self.broken):
+            out[m] = {"loss/critic_1step": math.nan}
+        return out
+
+    def remove(self, members: list[int]) -> None:
+        """Go on without ``members``; the others keep their state exactly."""
+        keep = [m for m in range(self.members) if m not in set(members)]
+        states = [self.state_dict(m) for m in keep]
+        self.ctxs = [self.ctxs[m] for m in keep]
+        self.demo_info = [self.demo_info[m] for m in keep] if self.demo_info else []
+        self.memory.keep(keep)
+        self.nets = Nets(self.cfg, self.obs_dim, self.act_dim, [np.random.default_rng(0) for _ in keep])
+        self.noise_rngs = [self.noise_rngs[m] for m in keep]
+        self.sample_rngs = [self.sample_rngs[m] for m in keep]
+        self.env.close()
+        self.env = self._make_env(len(keep))
+        self.env.reset(seed=0)  # overwritten below
+        self.windows = [EpisodeWindow(self.J) for _ in keep]
+        self.broken = self.broken[keep]
+        self.ou = self.ou[keep]
+        self._load(states, memory=False)
+
+    def datasets(self, k: int) -> list[dict[str, Any]]:
+        """Member k's demonstration set, as the loop records it (an MLflow input dataset)."""
+        if not self.demo_info:
+            return []
+        info = self.demo_info[k]
+        spec: DemoSpec = info["spec"]
+        profile = {key: info[key] for key in ("transitions", "episodes_ended", "success_rate_of_ended")}
+        return [
+            {
+                "name": f"demos-{spec.prior}-{spec.env_preset}-s{spec.seed}",
+                "digest": info["digest"][:36],
+                "source": info["path"],
+                "profile": {**profile, "spec": spec.as_dict()},
+                "context": "demonstrations",
+            }
+        ]
+
+    def log_metrics(self) -> list[dict[str, float]]:
+        """Each member's episodes since the last call and the update count."""
+        return [{**w.drain(), "train/updates": float(self.updates)} for w in self.windows]
+
+    def eval_policy(self, k: int = 0) -> BatchPolicy:
+        """Member k's actor (no noise)."""
+        actor = self.nets.actor
+
+        def policy(obs: np.ndarray, start: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))[None]
+                return actor(x, member=k)[0].numpy()
+
+        return policy
+
+    def state_dict(self, k: int = 0) -> dict[str, Any]:
+        """Member k's networks, replay memory (its own transitions and every priority; the
+        demonstrations are identified by their digest), env, noise and counters."""
+        rows = slice(k * self.J, (k + 1) * self.J)
+        return {
+            "nets": self.nets.state_dict(k),
+            "memory": self.memory.state_dict(k),
+            "demo_digest": self.demo_info[k]["digest"] if self.demo_info else "",
+            "env": _env_rows(self.env.batch.state_dict(), rows),
+            "obs": self.obs[rows].copy(),
+            "ou": self.ou[k].copy(),
+            "noise": self.noise_rngs[k].bit_generator.state,
+            "sampling": self.sample_rngs[k].bit_generator.state,
+            "window": self.windows[k].state_dict(),
+            "global_steps": self.steps,
+            "updates": self.updates,
+            "credit": self.credit,
+            "pretrained": self.pretrained,
+        }
+
+    def load_state_dict(self, states: list[dict[str, Any]]) -> None:
+        """Continue every member from its :meth:`state_dict` (all at the same step)."""
+        self._load(states, memory=True)
+
+    def _load(self, states: list[dict[str, Any]], memory: bool) -> None:
+        if len(states) != self.members:
+            raise ValueError(f"got {len(states)} member states for {self.members} members")
+        steps = {int(s["global_steps"]) for s in states}
+        if len(steps) > 1:
+            raise ValueError(f"members of a population must resume at one step, got {sorted(steps)}")
+        for k, s in enumerate(states):
+            mine = self.demo_info[k]["digest"] if self.demo_info else ""
+            if s["demo_digest"] != mine:
+                raise ValueError(
+                    f"the checkpoint was trained on demonstrations {s['demo_digest'][:12] or '(none)'}, "
+                    f"this run has {mine[:12] or '(none)'}"
+                )
+            self.nets.load_state_dict(s["nets"], k)
+            self.noise_rngs[k].bit_generator.state = s["noise"]
+            self.sample_rngs[k].bit_generator.state = s["sampling"]
+            self.windows[k].load_state_dict(s["window"])
+            self.ou[k] = s["ou"]
+        if memory:
+            self.memory.load_state_dict([s["memory"] for s in states])
+        self.env.batch.load_state_dict(_concat_env_states([s["env"] for s in states]))
+        self.obs = np.concatenate([np.asarray(s["obs"], dtype=np.float32) for s in states])
+        self.steps = steps.pop()
+        self.updates = int(states[0]["updates"])
+        self.credit = float(states[0]["credit"])
+        self.pretrained = bool(states[0]["pretrained"])
+
+    def close(self) -> None:
+        """Close the envs (idempotent; the state stays readable)."""
+        self.env.close()
+
+
+def make_runner(cfg: DDPGfDConfig, ctxs: list[RunContext]) -> Runner:
+    """The population runner."""
+    return DDPGfDRunner(cfg, ctxs)
