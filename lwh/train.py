@@ -139,6 +139,7 @@ class _Member:
     tracker: Any = None
     losses: list[dict[str, float]] = field(default_factory=list)
     eval_seconds: float = 0.0
+    best_success: float = -math.inf  # the best evaluation so far (POfD's Table I entry)
     status: str = "FAILED"
     error: BaseException | None = None
     result: dict[str, float] | None = None
@@ -312,6 +313,7 @@ def _save(m: _Member, runner: Runner, k: int, nxt: tuple, finished: bool = False
         "pending_losses": [] if finished else m.losses,
         "config": m.flat,
         "run_id": m.tracker.run_id,
+        "best_success": m.best_success,
     }
     if finished:
         state["finished"] = True
@@ -327,6 +329,7 @@ def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> No
         next_log, next_eval, next_ckpt = members[0].ckpt["next"]
         for m in members:
             m.losses = m.ckpt["pending_losses"]
+            m.best_success = float(m.ckpt.get("best_success", -math.inf))
         log.info("resumed %d run(s) from step %d", len(members), runner.global_steps)
     else:
         for m in members:
@@ -358,6 +361,8 @@ def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> No
             seconds = (time.perf_counter() - t0) / len(alive)
             for m, st in zip(alive, stats, strict=True):
                 metrics = eval_metrics(st)
+                m.best_success = max(m.best_success, metrics["eval/success_rate"])
+                metrics["eval/best_success_rate"] = m.best_success
                 m.eval_seconds += seconds
                 m.tracker.log_metrics(metrics, at)
             rates = [eval_metrics(st)["eval/success_rate"] for st in stats]
@@ -428,6 +433,8 @@ def _finish(
     """Member k's final metrics, checkpoint, artifacts and result.json."""
     params = m.s.params
     final = eval_metrics(st)
+    m.best_success = max(m.best_success, final["eval/success_rate"])
+    final["eval/best_success_rate"] = m.best_success
     m.eval_seconds += eval_seconds
     m.tracker.log_metrics(final, runner.global_steps)
     _save(m, runner, k, nxt, finished=True)

@@ -7,9 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from lwh.envs import Scenario, make_params
 
+# One torch thread, as training runs (train.torch_threads=1): results are then reproducible
+# to the bit, and a busy second core does not stall OpenMP barriers.
+torch.set_num_threads(1)
 os.environ.setdefault("LWH_EXPERIMENTS", str(Path(__file__).resolve().parents[1] / "experiments"))
 
 

@@ -5,7 +5,7 @@ population of runs, or ``solo(make_one)`` around a single-run factory), its
 ``conf/algo/<name>.yaml`` (defaults: ``<name>_schema``), and register it below.
 """
 
-from lwh.algos import ddpgfd, lwh
+from lwh.algos import ddpgfd, lwh, pofd
 from lwh.algos.registry import (
     ALGOS,
     AlgoSpec,
@@ -21,6 +21,7 @@ from lwh.algos.registry import (
 register_algo("lwh", lwh.LwHConfig(), lwh.make_runner, lwh.check, lwh.shareable)
 # A3C: the same learner with no prior (pi_b = pi_theta).
 register_algo("a3c", lwh.LwHConfig(name="a3c", use_prior=False), lwh.make_runner, lwh.check, lwh.shareable)
+register_algo("pofd", pofd.POfDConfig(), pofd.make_runner, pofd.check, lwh.shareable)
 register_algo("ddpgfd", ddpgfd.DDPGfDConfig(), ddpgfd.make_runner, ddpgfd.check)
 # DDPG: DDPGfD without demonstrations.
 register_algo("ddpg", ddpgfd.DDPGfDConfig(name="ddpg", use_demos=False), ddpgfd.make_runner, ddpgfd.check)

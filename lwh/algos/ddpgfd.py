@@ -17,9 +17,7 @@ one vector env of K x J envs: each update is one batched pass for all members.
 
 from __future__ import annotations
 
-import logging
 import math
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,14 +26,12 @@ import torch
 from gymnasium.vector import AutoresetMode
 
 from lwh.algos.batched_mlp import BatchedMLP, adam_load_member, adam_member_state
+from lwh.algos.demo_source import check_digest, load_run_demos
 from lwh.algos.onpolicy import EpisodeWindow, _concat_env_states, _env_rows, env_base_seed
 from lwh.algos.registry import RunContext, Runner, check_population, seed_stream
 from lwh.algos.replay import PrioritizedReplay, Sample
-from lwh.demos import DemoSpec, ensure
 from lwh.envs.vector_env import UavNavVectorEnv
 from lwh.rollout import BatchPolicy
-
-log = logging.getLogger(__name__)
 
 
 # ----------------------------------------------------------------------------- config
@@ -147,21 +143,6 @@ def check(cfg: DDPGfDConfig, ctx: RunContext) -> None:
         )
 
 
-def demo_spec(cfg: DDPGfDConfig, ctx: RunContext) -> DemoSpec:
-    """The demonstration set of a run: its prior, sigma_h, env and seed."""
-    return DemoSpec(
-        prior=ctx.prior,
-        sigma_h=ctx.sigma_h,
-        sigma_is_variance=ctx.sigma_is_variance,
-        naive_legs=ctx.naive_legs,
-        env_preset=ctx.env_preset,
-        env_overrides=ctx.env_overrides,
-        reward=ctx.reward,
-        seed=ctx.seed,
-        transitions=cfg.demo_transitions,
-    )
-
-
 # -------------------------------------------------------------------------- update
 class Nets:
     """Actor, critic, their targets and optimizers, for K members."""
@@ -268,28 +249,12 @@ class DDPGfDRunner:
         self.cfg, self.ctxs = cfg, list(ctxs)
         ctx = ctxs[0]
         self.J, self.obs_dim, self.act_dim = ctx.num_envs, ctx.params.obs_dim, 2
-        self.demo_info: list[dict[str, Any]] = []
-        demos = None
-        stride = 1
-        if cfg.use_demos:
-            demos = []
-            for c in ctxs:
-                spec = demo_spec(cfg, c)
-                t0 = time.perf_counter()
-                d, path = ensure(spec, log=log)
-                log.info(
-                    "demonstrations of %s (seed %d): %s, %.1f s",
-                    c.prior,
-                    c.seed,
-                    path,
-                    time.perf_counter() - t0,
-                )
-                demos.append(d.arrays)
-                stride = spec.num_envs
-                self.demo_info.append({"path": str(path), "digest": d.digest, "spec": spec, **d.summary()})
+        self.demos = load_run_demos(ctxs, cfg.demo_transitions) if cfg.use_demos else []
+        stride = self.demos[0].spec.num_envs if self.demos else 1
         self.memory = PrioritizedReplay(
-            len(ctxs), self.obs_dim, self.act_dim, cfg.buffer_size, self.J, demos, stride, cfg.per_alpha
-        )
+            len(ctxs), self.obs_dim, self.act_dim, cfg.buffer_size, self.J,
+            [d.arrays for d in self.demos] or None, stride, cfg.per_alpha,
+        )  # fmt: skip
         self.nets = Nets(cfg, self.obs_dim, self.act_dim, [seed_stream(c.seed, 0xDD9) for c in ctxs])
         self.noise_rngs = [seed_stream(c.seed, 0xAC7) for c in ctxs]
         self.sample_rngs = [seed_stream(c.seed, 0x5A3) for c in ctxs]
@@ -400,7 +365,7 @@ class DDPGfDRunner:
         keep = [m for m in range(self.members) if m not in set(members)]
         states = [self.state_dict(m) for m in keep]
         self.ctxs = [self.ctxs[m] for m in keep]
-        self.demo_info = [self.demo_info[m] for m in keep] if self.demo_info else []
+        self.demos = [self.demos[m] for m in keep] if self.demos else []
         self.memory.keep(keep)
         self.nets = Nets(self.cfg, self.obs_dim, self.act_dim, [np.random.default_rng(0) for _ in keep])
         self.noise_rngs = [self.noise_rngs[m] for m in keep]
@@ -415,20 +380,7 @@ class DDPGfDRunner:
 
     def datasets(self, k: int) -> list[dict[str, Any]]:
         """Member k's demonstration set, as the loop records it (an MLflow input dataset)."""
-        if not self.demo_info:
-            return []
-        info = self.demo_info[k]
-        spec: DemoSpec = info["spec"]
-        profile = {key: info[key] for key in ("transitions", "episodes_ended", "success_rate_of_ended")}
-        return [
-            {
-                "name": f"demos-{spec.prior}-{spec.env_preset}-s{spec.seed}",
-                "digest": info["digest"][:36],
-                "source": info["path"],
-                "profile": {**profile, "spec": spec.as_dict()},
-                "context": "demonstrations",
-            }
-        ]
+        return [self.demos[k].dataset()] if self.demos else []
 
     def log_metrics(self) -> list[dict[str, float]]:
         """Each member's episodes since the last call and the update count."""
@@ -452,7 +404,7 @@ class DDPGfDRunner:
         return {
             "nets": self.nets.state_dict(k),
             "memory": self.memory.state_dict(k),
-            "demo_digest": self.demo_info[k]["digest"] if self.demo_info else "",
+            "demo_digest": self.demos[k].digest if self.demos else "",
             "env": _env_rows(self.env.batch.state_dict(), rows),
             "obs": self.obs[rows].copy(),
             "ou": self.ou[k].copy(),
@@ -476,12 +428,7 @@ class DDPGfDRunner:
         if len(steps) > 1:
             raise ValueError(f"members of a population must resume at one step, got {sorted(steps)}")
         for k, s in enumerate(states):
-            mine = self.demo_info[k]["digest"] if self.demo_info else ""
-            if s["demo_digest"] != mine:
-                raise ValueError(
-                    f"the checkpoint was trained on demonstrations {s['demo_digest'][:12] or '(none)'}, "
-                    f"this run has {mine[:12] or '(none)'}"
-                )
+            check_digest(s["demo_digest"], self.demos[k] if self.demos else None)
             self.nets.load_state_dict(s["nets"], k)
             self.noise_rngs[k].bit_generator.state = s["noise"]
             self.sample_rngs[k].bit_generator.state = s["sampling"]
