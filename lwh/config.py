@@ -15,9 +15,13 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 from lwh.algos import ALGOS, RunContext
+from lwh.envs.gym_task import GymTask
 from lwh.envs.params import PRESETS, NavParams, make_params
 from lwh.envs.rewards import REWARD_SCHEMES
-from lwh.priors import PRIORS, NaiveLegs
+from lwh.priors import GYM_PRIORS, PRIORS, NaiveLegs
+
+#: ``env=gym``: a gymnasium task (``env.id``) instead of a simulator preset.
+GYM = "gym"
 
 
 class ConfigError(ValueError):
@@ -42,6 +46,7 @@ class RewardSchema:
 class EnvSchema:
     preset: str = "paper"
     overrides: dict[str, Any] = field(default_factory=dict)
+    id: str | None = None  # env=gym: a gymnasium env id
 
 
 @dataclass
@@ -105,6 +110,7 @@ class Settings:
     reward: str
     env_preset: str
     env_overrides: dict[str, Any]
+    env_id: str | None
     seed: int
     total_steps: int
     num_envs: int
@@ -122,9 +128,14 @@ class Settings:
     flush_every_s: float
 
     @property
-    def params(self) -> NavParams:
-        """The simulator parameters."""
-        return make_params(self.env_preset, **self.env_overrides)
+    def params(self) -> NavParams | None:
+        """The simulator parameters (None on a gymnasium task)."""
+        return None if self.env_preset == GYM else make_params(self.env_preset, **self.env_overrides)
+
+    @property
+    def task(self) -> GymTask | None:
+        """The gymnasium task (``env=gym``), else None."""
+        return GymTask(self.env_id) if self.env_preset == GYM and self.env_id else None
 
     @property
     def context(self) -> RunContext:
@@ -140,7 +151,10 @@ class Settings:
             num_envs=self.num_envs,
             seed=self.seed,
             env_preset=self.env_preset,
-            env_overrides=tuple(sorted(self.env_overrides.items())),
+            env_overrides=(("id", self.env_id),)
+            if self.env_preset == GYM
+            else tuple(sorted(self.env_overrides.items())),
+            task=self.task,
         )
 
 
@@ -162,9 +176,11 @@ def validate(cfg: DictConfig) -> Settings:
     """
     a, p, t, e = cfg.algo, cfg.prior, cfg.train, cfg.eval
     _choice("algo.name", a.name, list(ALGOS))
-    _choice("prior", p.name, [*PRIORS, "none"])
-    _choice("reward", cfg.reward.name, list(REWARD_SCHEMES))
-    _choice("env", cfg.env.preset, list(PRESETS))
+    _choice("env", cfg.env.preset, [*PRESETS, GYM])
+    gym_task = cfg.env.preset == GYM
+    _choice("prior", p.name, [*(GYM_PRIORS if gym_task else PRIORS), "none"])
+    if not gym_task:
+        _choice("reward", cfg.reward.name, list(REWARD_SCHEMES))
     _choice("tracking", cfg.tracking.backend, ["mlflow", "none"])
     _at_least("seed", cfg.seed, 0)
     _at_least("sigma_h", cfg.sigma_h, 0.0, strict=p.name != "none")
@@ -188,7 +204,18 @@ def validate(cfg: DictConfig) -> Settings:
             first_leg=p.first_leg, reset_each_episode=p.reset_each_episode, map_size_m=p.map_size_m
         )
         overrides = OmegaConf.to_container(cfg.env.overrides, resolve=True)
-        make_params(cfg.env.preset, **overrides)
+        if gym_task:
+            if overrides:
+                raise ValueError(f"env.overrides={overrides} apply to the UAV simulator, not env=gym")
+            task = GymTask(cfg.env.id)
+            if p.name != "none" and GYM_PRIORS[p.name].task != task.id:
+                raise ValueError(
+                    f"prior={p.name} is written for {GYM_PRIORS[p.name].task}, not env.id={task.id}"
+                )
+        else:
+            if cfg.env.id is not None:
+                raise ValueError(f"env.id={cfg.env.id!r} applies to env=gym, not env={cfg.env.preset}")
+            make_params(cfg.env.preset, **overrides)
     except TypeError as err:
         raise ConfigError(f"algo={a.name}: {err}") from None
     except ValueError as err:
@@ -204,6 +231,7 @@ def validate(cfg: DictConfig) -> Settings:
         reward=cfg.reward.name,
         env_preset=cfg.env.preset,
         env_overrides=overrides,
+        env_id=cfg.env.id,
         seed=cfg.seed,
         total_steps=t.total_steps,
         num_envs=t.num_envs,

@@ -29,9 +29,10 @@ from typing import Any
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
+from lwh.envs.gym_task import GymTask
 from lwh.envs.params import PRESETS, make_params
 from lwh.envs.vector_env import UavNavVectorEnv
-from lwh.priors import PRIORS, NaiveLegs, make_prior
+from lwh.priors import GYM_PRIORS, PRIORS, NaiveLegs, make_gym_prior, make_prior
 
 #: Bumped when the file layout changes (older files are then regenerated).
 FORMAT = 1
@@ -64,21 +65,49 @@ class DemoSpec:
     num_envs: int = 64
 
     def __post_init__(self) -> None:
-        if self.prior not in PRIORS:
-            raise ValueError(f"prior={self.prior!r} has no demonstrations; choose one of {sorted(PRIORS)}")
+        if self.prior not in PRIORS and self.prior not in GYM_PRIORS:
+            choices = sorted([*PRIORS, *GYM_PRIORS])
+            raise ValueError(f"prior={self.prior!r} has no demonstrations; choose one of {choices}")
         if self.transitions < 1:
             raise ValueError(f"transitions={self.transitions!r} must be >= 1")
         if self.num_envs < 1:
             raise ValueError(f"num_envs={self.num_envs!r} must be >= 1")
-        if self.env_preset not in PRESETS:
-            raise ValueError(f"env={self.env_preset!r} is not a preset; choose one of {sorted(PRESETS)}")
+        if self.env_preset not in PRESETS and self.env_preset != "gym":
+            raise ValueError(
+                f"env={self.env_preset!r} is not a preset; choose one of {sorted([*PRESETS, 'gym'])}"
+            )
+        if self.env_preset == "gym" and "id" not in dict(self.env_overrides):
+            raise ValueError("demonstrations on env=gym need the task's id in env_overrides")
+
+    @property
+    def task(self) -> GymTask | None:
+        """The gymnasium task (env_preset ``gym``), else None."""
+        return GymTask(dict(self.env_overrides)["id"]) if self.env_preset == "gym" else None
+
+    def make_env_and_prior(self) -> tuple[Any, Any, int, int]:
+        """A vector env of ``num_envs`` envs, the prior, and the observation and action sizes."""
+        task = self.task
+        if task is not None:
+            prior = make_gym_prior(self.prior, task.id, self.sigma_h, self.sigma_is_variance)
+            return task.make_vector(self.num_envs), prior, task.obs_dim, task.act_dim
+        params = make_params(self.env_preset, **dict(self.env_overrides))
+        prior = make_prior(self.prior, params, self.sigma_h, self.sigma_is_variance, self.naive_legs)
+        env = UavNavVectorEnv(
+            self.num_envs, preset=params, reward=self.reward, autoreset_mode=AutoresetMode.SAME_STEP
+        )
+        return env, prior, params.obs_dim, 2
 
     def as_dict(self) -> dict[str, Any]:
         """The spec as plain values (stored in the file and hashed into its name)."""
         out = dataclasses.asdict(self)
         out["env_overrides"] = {k: v for k, v in self.env_overrides}
         out["format"] = FORMAT
-        out["obs_dim"] = make_params(self.env_preset, **dict(self.env_overrides)).obs_dim
+        task = self.task
+        out["obs_dim"] = (
+            task.obs_dim
+            if task is not None
+            else make_params(self.env_preset, **dict(self.env_overrides)).obs_dim
+        )
         return out
 
     def key(self) -> str:
@@ -135,18 +164,16 @@ def _digest(arrays: dict[str, np.ndarray]) -> str:
 def generate(spec: DemoSpec) -> Demos:
     """Run the prior (mean plus its Gaussian noise, as the behaviour of Sec. IV-B) for
     ``spec.transitions`` env steps over ``spec.num_envs`` envs."""
-    params = make_params(spec.env_preset, **dict(spec.env_overrides))
-    prior = make_prior(spec.prior, params, spec.sigma_h, spec.sigma_is_variance, spec.naive_legs)
+    env, prior, obs_dim, act_dim = spec.make_env_and_prior()
     n = spec.num_envs
-    env = UavNavVectorEnv(n, preset=params, reward=spec.reward, autoreset_mode=AutoresetMode.SAME_STEP)
     rng = np.random.default_rng(np.random.SeedSequence([spec.seed, 0xDE30]))
     obs, _ = env.reset(seed=int(np.random.SeedSequence([spec.seed, 0xDE31]).generate_state(1)[0]))
     steps = -(-spec.transitions // n)
     out = {
-        "obs": np.empty((steps, n, params.obs_dim), np.float32),
-        "action": np.empty((steps, n, 2), np.float32),
+        "obs": np.empty((steps, n, obs_dim), np.float32),
+        "action": np.empty((steps, n, act_dim), np.float32),
         "reward": np.empty((steps, n), np.float32),
-        "next_obs": np.empty((steps, n, params.obs_dim), np.float32),
+        "next_obs": np.empty((steps, n, obs_dim), np.float32),
         "terminated": np.empty((steps, n), bool),
         "truncated": np.empty((steps, n), bool),
         "episode": np.empty((steps, n), np.int64),

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from lwh.envs.gym_task import GymTask
 from lwh.envs.params import NavParams
 from lwh.rollout import BatchPolicy, EpisodeStats, run_episodes, run_episodes_grouped
 
@@ -48,6 +49,51 @@ def evaluate_policies(
         )
 
     return run_episodes_grouped(joint, params, episodes, seed, len(policies), reward, n, record)
+
+
+def evaluate_gym_policies(
+    policies: list[BatchPolicy], task: GymTask, episodes: int = 100, seed: int = EVAL_SEED
+) -> list[EpisodeStats]:
+    """Each policy's first episode in each of ``episodes`` envs of a gymnasium task (env i
+    seeded ``seed + i`` for every policy), all policies in one vector env. Success: the task
+    terminated the episode itself; timeout: it was truncated."""
+    G, n = len(policies), episodes
+    env = task.make_vector(G * n)
+    try:
+        obs, _ = env.reset(seed=[seed + i for _ in range(G) for i in range(n)])
+        start = np.ones(G * n, dtype=bool)
+        running = np.ones(G * n, dtype=bool)
+        ret = np.zeros(G * n)
+        length = np.zeros(G * n, dtype=np.int64)
+        success = np.zeros(G * n, dtype=bool)
+        timeout = np.zeros(G * n, dtype=bool)
+        while running.any():
+            actions = np.concatenate(
+                [p(obs[k * n : (k + 1) * n], start[k * n : (k + 1) * n]) for k, p in enumerate(policies)]
+            )
+            obs, reward, terminated, truncated, _ = env.step(actions)
+            ret += np.where(running, reward, 0.0)
+            length += running
+            ended = running & (terminated | truncated)
+            success[ended], timeout[ended] = terminated[ended], truncated[ended] & ~terminated[ended]
+            running &= ~ended
+            start = terminated | truncated
+    finally:
+        env.close()
+    none = np.zeros(n, dtype=bool)
+    return [
+        EpisodeStats(success[g * n : (g + 1) * n], none, none, timeout[g * n : (g + 1) * n],
+                     ret[g * n : (g + 1) * n], length[g * n : (g + 1) * n])
+        for g in range(G)
+    ]  # fmt: skip
+
+
+def evaluate_run_policies(policies: list[BatchPolicy], s: Settings, record: int = 0) -> list[EpisodeStats]:
+    """The policies of a population's members on their run's evaluation tasks (UAV or gym)."""
+    if s.task is not None:
+        return evaluate_gym_policies(policies, s.task, s.eval_episodes, s.eval_seed)
+    assert s.params is not None
+    return evaluate_policies(policies, s.params, s.eval_episodes, s.eval_seed, s.reward, record=record)
 
 
 def eval_metrics(stats: EpisodeStats) -> dict[str, float]:

@@ -32,7 +32,7 @@ from lwh.checkpoint import (
 from lwh.config import ConfigError, Settings, flatten, validate
 from lwh.envs.params import NavParams
 from lwh.envs.vector_env import UavNavVectorEnv
-from lwh.evaluation import eval_metrics, evaluate_policies
+from lwh.evaluation import eval_metrics, evaluate_run_policies
 from lwh.progress import ProgressLine
 from lwh.rollout import EpisodeStats
 from lwh.tracking import NullTracker, Tracker
@@ -322,7 +322,6 @@ def _save(m: _Member, runner: Runner, k: int, nxt: tuple, finished: bool = False
 
 def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> None:
     s = members[0].s
-    params = s.params
     next_log, next_eval, next_ckpt = 0, 0, s.checkpoint_every
     if members[0].ckpt is not None:
         runner.load_state_dict([m.ckpt["runner"] for m in members])
@@ -357,7 +356,7 @@ def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> No
         if runner.global_steps >= next_eval:
             t0, at = time.perf_counter(), runner.global_steps  # the policy's step, taken first
             policies = [runner.eval_policy(k) for k in range(len(alive))]
-            stats = evaluate_policies(policies, params, s.eval_episodes, s.eval_seed, s.reward)
+            stats = evaluate_run_policies(policies, s)
             seconds = (time.perf_counter() - t0) / len(alive)
             for m, st in zip(alive, stats, strict=True):
                 metrics = eval_metrics(st)
@@ -414,10 +413,9 @@ def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> No
 
     # Final evaluation, with trajectories kept and plotted.
     t0 = time.perf_counter()
-    stats = evaluate_policies(
-        [runner.eval_policy(k) for k in range(len(alive))],
-        params, s.eval_episodes, s.eval_seed, s.reward, record=s.eval_trajectories,
-    )  # fmt: skip
+    stats = evaluate_run_policies(
+        [runner.eval_policy(k) for k in range(len(alive))], s, record=s.eval_trajectories
+    )
     seconds = (time.perf_counter() - t0) / len(alive)
     for k, (m, st) in enumerate(zip(alive, stats, strict=True)):
         try:
@@ -439,7 +437,8 @@ def _finish(
     m.tracker.log_metrics(final, runner.global_steps)
     _save(m, runner, k, nxt, finished=True)
     m.tracker.log_artifact(m.run_dir / "checkpoints" / CHECKPOINT_NAME, "checkpoints")
-    _save_final_artifacts(st, params, m.s, m.run_dir, m.tracker)
+    if params is not None:  # trajectories and their plot: the UAV simulator's
+        _save_final_artifacts(st, params, m.s, m.run_dir, m.tracker)
     wall = time.perf_counter() - t_start
     timing = {
         "wall_s": round(wall, 2),

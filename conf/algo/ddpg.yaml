@@ -1,4 +1,5 @@
-# DDPG (Lillicrap et al. 2016): DDPGfD with no demonstrations; defaults in lwh/algos/ddpgfd.py.
+# DDPG (Lillicrap et al. 2016): DDPGfD with no demonstrations, 1-step loss, no L2, uniform
+# replay; defaults in lwh/algos/ddpgfd.py (plain_ddpg).
 defaults:
   - ddpg_schema
   - override /prior@_global_.prior: none

@@ -23,8 +23,8 @@ register_algo("lwh", lwh.LwHConfig(), lwh.make_runner, lwh.check, lwh.shareable)
 register_algo("a3c", lwh.LwHConfig(name="a3c", use_prior=False), lwh.make_runner, lwh.check, lwh.shareable)
 register_algo("pofd", pofd.POfDConfig(), pofd.make_runner, pofd.check, lwh.shareable)
 register_algo("ddpgfd", ddpgfd.DDPGfDConfig(), ddpgfd.make_runner, ddpgfd.check)
-# DDPG: DDPGfD without demonstrations.
-register_algo("ddpg", ddpgfd.DDPGfDConfig(name="ddpg", use_demos=False), ddpgfd.make_runner, ddpgfd.check)
+# DDPG (Lillicrap et al. 2016): DDPGfD without demonstrations, 1-step loss, no L2, uniform replay.
+register_algo("ddpg", ddpgfd.plain_ddpg(), ddpgfd.make_runner, ddpgfd.check)
 
 __all__ = [
     "ALGOS",

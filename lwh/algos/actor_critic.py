@@ -62,8 +62,11 @@ def padded_size(num: int) -> int:
     return -(-num // 64) * 64
 
 
-def split_heads(out: np.ndarray, act_dim: int = 2) -> Heads:
-    """value = out[..., 0]; mean = softsign; variance = 0.5 * (softsign + 1) + 1e-5 (Fig. 2)."""
+def split_heads(out: np.ndarray, act_dim: int | None = None) -> Heads:
+    """value = out[..., 0]; mean = softsign; variance = 0.5 * (softsign + 1) + 1e-5 (Fig. 2).
+    ``act_dim`` defaults to what ``out`` holds, ``(width - 1) / 2``."""
+    if act_dim is None:
+        act_dim = (out.shape[-1] - 1) // 2
     squashed = out[..., 1:] / (1.0 + np.abs(out[..., 1:]))
     return Heads(out[..., 0], squashed[..., :act_dim], 0.5 * (squashed[..., act_dim:] + 1.0) + VAR_FLOOR)
 

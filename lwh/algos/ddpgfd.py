@@ -23,14 +23,12 @@ from typing import Any
 
 import numpy as np
 import torch
-from gymnasium.vector import AutoresetMode
 
 from lwh.algos.batched_mlp import BatchedMLP, adam_load_member, adam_member_state
 from lwh.algos.demo_source import check_digest, load_run_demos
-from lwh.algos.onpolicy import EpisodeWindow, _concat_env_states, _env_rows, env_base_seed
+from lwh.algos.onpolicy import EpisodeWindow, env_base_seed, env_rows, load_env_rows
 from lwh.algos.registry import RunContext, Runner, check_population, seed_stream
 from lwh.algos.replay import PrioritizedReplay, Sample
-from lwh.envs.vector_env import UavNavVectorEnv
 from lwh.rollout import BatchPolicy
 
 
@@ -122,6 +120,15 @@ class DDPGfDConfig:
                 raise ValueError(f"algo.{key}={getattr(self, key)!r} must lie in [0, 1]")
         if not self.hidden or min(self.hidden) < 1:
             raise ValueError(f"algo.hidden={list(self.hidden)!r} must be a non-empty list of widths >= 1")
+
+
+def plain_ddpg() -> DDPGfDConfig:
+    """``algo=ddpg``'s defaults: DDPG as Lillicrap et al. 2016 (no demonstrations, the 1-step
+    loss alone, no L2, uniform replay); every other key as DDPGfD's."""
+    return DDPGfDConfig(
+        name="ddpg", use_demos=False, n_step=1, lambda_n=0.0, l2=0.0, lambda_a=0.0, demo_bonus=0.0,
+        per_alpha=0.0, per_beta=0.0,
+    )  # fmt: skip
 
 
 def check(cfg: DDPGfDConfig, ctx: RunContext) -> None:
@@ -248,7 +255,7 @@ class DDPGfDRunner:
         check_population(ctxs)
         self.cfg, self.ctxs = cfg, list(ctxs)
         ctx = ctxs[0]
-        self.J, self.obs_dim, self.act_dim = ctx.num_envs, ctx.params.obs_dim, 2
+        self.J, self.obs_dim, self.act_dim = ctx.num_envs, ctx.obs_dim, ctx.act_dim
         self.demos = load_run_demos(ctxs, cfg.demo_transitions) if cfg.use_demos else []
         stride = self.demos[0].spec.num_envs if self.demos else 1
         self.memory = PrioritizedReplay(
@@ -269,11 +276,8 @@ class DDPGfDRunner:
         self.pretrained = cfg.pretrain_updates == 0
         self.broken = np.zeros(len(ctxs), dtype=bool)
 
-    def _make_env(self, members: int) -> UavNavVectorEnv:
-        ctx = self.ctxs[0]
-        return UavNavVectorEnv(
-            members * self.J, preset=ctx.params, reward=ctx.reward, autoreset_mode=AutoresetMode.SAME_STEP
-        )
+    def _make_env(self, members: int) -> Any:
+        return self.ctxs[0].make_env(members * self.J)
 
     @property
     def members(self) -> int:
@@ -405,7 +409,7 @@ class DDPGfDRunner:
             "nets": self.nets.state_dict(k),
             "memory": self.memory.state_dict(k),
             "demo_digest": self.demos[k].digest if self.demos else "",
-            "env": _env_rows(self.env.batch.state_dict(), rows),
+            "env": env_rows(self.env, rows),
             "obs": self.obs[rows].copy(),
             "ou": self.ou[k].copy(),
             "noise": self.noise_rngs[k].bit_generator.state,
@@ -436,8 +440,7 @@ class DDPGfDRunner:
             self.ou[k] = s["ou"]
         if memory:
             self.memory.load_state_dict([s["memory"] for s in states])
-        self.env.batch.load_state_dict(_concat_env_states([s["env"] for s in states]))
-        self.obs = np.concatenate([np.asarray(s["obs"], dtype=np.float32) for s in states])
+        self.obs = load_env_rows(self.env, [s["env"] for s in states], [s["obs"] for s in states])
         self.steps = steps.pop()
         self.updates = int(states[0]["updates"])
         self.credit = float(states[0]["credit"])

@@ -285,15 +285,14 @@ class LwHRunner:
         ctx = ctxs[0]
         self.num_envs = ctx.num_envs
         self.groups = num_groups(cfg, ctx.num_envs)
-        self.net = ActorCritic(ctx.params.obs_dim, rngs=[seed_stream(c.seed, 0x1417) for c in ctxs])
+        self.net = ActorCritic(ctx.obs_dim, ctx.act_dim, rngs=[seed_stream(c.seed, 0x1417) for c in ctxs])
         self.opt = FlatAdam(self.net.flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm, size=self.net.num_params)
         self.steps = 0
         self.betas = np.array([c.beta for c in ctxs])
         prior = ctx.make_prior() if cfg.use_prior else None
         var0 = [prior_std(c.sigma_h, c.sigma_is_variance) ** 2 if cfg.use_prior else 0.0 for c in ctxs]
         self.collector = Collector(
-            ctx.params,
-            ctx.reward,
+            ctx,
             ctx.num_envs,
             prior,
             np.array(var0),
@@ -328,7 +327,9 @@ class LwHRunner:
         """Go on without ``members`` (indices into the current members)."""
         keep = [m for m in range(self.members) if m not in set(members)]
         states = [self.opt.state_dict(m) for m in keep]
-        self.net = ActorCritic(self.net.obs_dim, flat=np.ascontiguousarray(self.net.flat[keep]))
+        self.net = ActorCritic(
+            self.net.obs_dim, self.net.act_dim, flat=np.ascontiguousarray(self.net.flat[keep])
+        )
         self.opt = FlatAdam(
             self.net.flat, self.cfg.lr, self.cfg.amsgrad, self.cfg.max_grad_norm, size=self.net.num_params
         )

@@ -49,12 +49,11 @@ def _worker(
     parent = os.getppid()
     shared = shared_flat.numpy()
     opt = FlatAdam(shared_flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm, state=shared_state)
-    local = ActorCritic(ctx.params.obs_dim, rng=np.random.default_rng(0))
+    local = ActorCritic(ctx.obs_dim, ctx.act_dim, rng=np.random.default_rng(0))
     prior = ctx.make_prior() if cfg.use_prior else None
     var0 = prior_std(ctx.sigma_h, ctx.sigma_is_variance) ** 2 if cfg.use_prior else 0.0
     collector = Collector(
-        ctx.params,
-        ctx.reward,
+        ctx,
         1,
         prior,
         np.array([var0]),
@@ -87,9 +86,9 @@ class AsyncLwHRunner:
 
     def __init__(self, cfg: LwHConfig, ctx: RunContext):
         self.cfg, self.ctx = cfg, ctx
-        init = ActorCritic(ctx.params.obs_dim, rng=seed_stream(ctx.seed, 0x1417))
+        init = ActorCritic(ctx.obs_dim, ctx.act_dim, rng=seed_stream(ctx.seed, 0x1417))
         self.shared_flat = torch.from_numpy(init.flat.copy()).share_memory_()
-        self.net = ActorCritic(ctx.params.obs_dim, flat=self.shared_flat.numpy())
+        self.net = ActorCritic(ctx.obs_dim, ctx.act_dim, flat=self.shared_flat.numpy())
         self.opt = FlatAdam(
             self.shared_flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm, shared=True, size=self.net.num_params
         )
@@ -168,7 +167,7 @@ class AsyncLwHRunner:
 
     def eval_policy(self) -> BatchPolicy:
         """The mean action of a snapshot of the shared weights (workers go on updating them)."""
-        snapshot = ActorCritic(self.ctx.params.obs_dim, flat=self.net.flat.copy())
+        snapshot = ActorCritic(self.ctx.obs_dim, self.ctx.act_dim, flat=self.net.flat.copy())
         return lambda obs, start: snapshot.forward(obs[None]).mu[0]
 
     def close(self) -> None:

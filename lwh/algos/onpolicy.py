@@ -12,11 +12,9 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
-from gymnasium.vector import AutoresetMode
 
 from lwh.algos.actor_critic import ActorCritic
-from lwh.envs.params import NavParams
-from lwh.envs.vector_env import UavNavVectorEnv
+from lwh.algos.registry import RunContext
 from lwh.priors import RulePrior
 
 
@@ -140,6 +138,25 @@ def _env_rows(state: dict[str, Any], rows: slice | np.ndarray) -> dict[str, Any]
     return out
 
 
+def env_rows(env: Any, rows: slice) -> dict[str, Any] | None:
+    """The saved state of envs ``rows`` (None for envs that cannot be saved: gym tasks)."""
+    return None if env.batch is None else _env_rows(env.batch.state_dict(), rows)
+
+
+def load_env_rows(env: Any, states: list[dict[str, Any] | None], obs: list[np.ndarray]) -> np.ndarray:
+    """Restore consecutive blocks of envs from :func:`env_rows` and return their
+    observations; envs that cannot be saved start fresh episodes instead (seeded from the
+    saved observations' hash, so a resumption is repeatable)."""
+    if env.batch is not None and all(s is not None for s in states):
+        env.batch.load_state_dict(_concat_env_states(states))  # type: ignore[arg-type]
+        return np.concatenate([np.asarray(o, dtype=np.float32) for o in obs])
+    seed = int(
+        np.random.SeedSequence(np.concatenate(obs).view(np.uint32).ravel().tolist()[:64]).generate_state(1)[0]
+    )
+    fresh, _ = env.reset(seed=seed)
+    return np.asarray(fresh, dtype=np.float32)
+
+
 def _concat_env_states(states: list[dict[str, Any]]) -> dict[str, Any]:
     """Env states of consecutive blocks of envs joined into one."""
     return {
@@ -159,6 +176,7 @@ class Collector:
     what a run of that member alone does.
 
     Args:
+        ctx: the run's task (its ``make_env``, observation and action sizes).
         num_envs: J, envs per member.
         prior: the helper's rules over all K x J envs (None: pi_b = pi_theta, A3C); only its
             mean is used, the spread is each member's.
@@ -172,8 +190,7 @@ class Collector:
 
     def __init__(
         self,
-        params: NavParams,
-        reward: str,
+        ctx: RunContext,
         num_envs: int,
         prior: RulePrior | None,
         prior_var: np.ndarray,
@@ -181,7 +198,8 @@ class Collector:
         noises: list[np.random.Generator],
         first_env_seeds: list[int],
     ):
-        self.params, self.reward = params, reward
+        self.ctx = ctx
+        self.act_dim = ctx.act_dim
         self.members, self.num_envs = len(noises), num_envs
         if len(first_env_seeds) != self.members or np.shape(prior_var) != (self.members,):
             raise ValueError("need one env seed and one prior variance per member")
@@ -195,26 +213,23 @@ class Collector:
         #: Members whose actions were not finite (set by ``collect``, cleared by the runner).
         self.broken = np.zeros(self.members, dtype=bool)
 
-    def _make_env(self, members: int) -> UavNavVectorEnv:
-        n = members * self.num_envs
-        return UavNavVectorEnv(
-            n, preset=self.params, reward=self.reward, autoreset_mode=AutoresetMode.SAME_STEP
-        )
+    def _make_env(self, members: int) -> Any:
+        return self.ctx.make_env(members * self.num_envs)
 
     def collect(self, net: ActorCritic, steps: int, stop_at_episode_end: bool = False) -> Rollout:
         """Run ``steps`` steps of every env (fewer if ``stop_at_episode_end`` and an episode
         of env 0 ends first: an A3C worker's segment). Acting uses ``net`` as it is now."""
-        K, J, obs_dim = self.members, self.num_envs, self.obs.shape[1]
+        K, J, obs_dim, A = self.members, self.num_envs, self.obs.shape[1], self.act_dim
         obs_buf = np.empty((steps, K, J, obs_dim), dtype=np.float32)
-        act_buf = np.empty((steps, K, J, 2), dtype=np.float32)
+        act_buf = np.empty((steps, K, J, A), dtype=np.float32)
         with_prior = self.prior is not None
-        pmu_buf = np.empty((steps, K, J, 2), dtype=np.float32) if with_prior else None
-        pvar_buf = np.empty((steps, K, J, 2), dtype=np.float32) if with_prior else None
+        pmu_buf = np.empty((steps, K, J, A), dtype=np.float32) if with_prior else None
+        pvar_buf = np.empty((steps, K, J, A), dtype=np.float32) if with_prior else None
         rew_buf = np.empty((steps, K, J), dtype=np.float32)
         val_buf = np.empty((steps + 1, K, J), dtype=np.float32)
         boot = np.zeros((steps, K, J), dtype=np.float32)
         end_buf = np.empty((steps, K, J), dtype=bool)
-        noise = np.empty((K, J, 2), dtype=np.float32)
+        noise = np.empty((K, J, A), dtype=np.float32)
         t = 0
         while t < steps:
             obs = self.obs.reshape(K, J, obs_dim)
@@ -222,12 +237,12 @@ class Collector:
             value, mu, var = net.forward(obs)
             if self.prior is not None:
                 mu_h, _ = self.prior(self.obs, self.episode_start)
-                pmu_buf[t] = mu_h.reshape(K, J, 2)
+                pmu_buf[t] = mu_h.reshape(K, J, A)
                 pvar_buf[t] = (self.prior_var * self.prior_scale(t * J))[:, None, None]
                 mu, var = gaussian_product(mu, var, pmu_buf[t], pvar_buf[t])
             # Sample pi_b; log-probs use this unclipped sample, the env clips it.
             for k, rng in enumerate(self.noises):
-                noise[k] = rng.standard_normal((J, 2), dtype=np.float32)
+                noise[k] = rng.standard_normal((J, A), dtype=np.float32)
             action = mu + np.sqrt(var) * noise
             finite = np.isfinite(action).all(axis=(1, 2))
             if not finite.all():
@@ -236,7 +251,7 @@ class Collector:
                 self.broken |= ~finite
                 action[~finite] = 0.0
             act_buf[t], val_buf[t] = action, value
-            self.obs, reward, terminated, truncated, info = self.env.step(action.reshape(K * J, 2))
+            self.obs, reward, terminated, truncated, info = self.env.step(action.reshape(K * J, A))
             done = terminated | truncated
             rew_buf[t], end_buf[t] = reward.reshape(K, J), done.reshape(K, J)
             if truncated.any():
@@ -277,7 +292,7 @@ class Collector:
         if self.prior is not None:
             prior = {key: v[rows].copy() for key, v in self.prior.state_dict().items() if v.size}
         return {
-            "env": _env_rows(self.env.batch.state_dict(), rows),
+            "env": env_rows(self.env, rows),
             "obs": self.obs[rows].copy(),
             "episode_start": self.episode_start[rows].copy(),
             "noise": self.noises[k].bit_generator.state,
@@ -289,8 +304,7 @@ class Collector:
         """Continue every member from its :meth:`state_dict` (one per member, in order)."""
         if len(states) != self.members:
             raise ValueError(f"got {len(states)} member states for {self.members} members")
-        self.env.batch.load_state_dict(_concat_env_states([s["env"] for s in states]))
-        self.obs = np.concatenate([np.asarray(s["obs"], dtype=np.float32) for s in states])
+        self.obs = load_env_rows(self.env, [s["env"] for s in states], [s["obs"] for s in states])
         self.episode_start = np.concatenate([np.asarray(s["episode_start"], dtype=bool) for s in states])
         for rng, s in zip(self.noises, states, strict=True):
             rng.bit_generator.state = s["noise"]

@@ -139,7 +139,8 @@ class POfDRunner(LwHRunner):
     def __init__(self, cfg: POfDConfig, ctxs: list[RunContext]):
         super().__init__(cfg, ctxs)
         self.demos = load_run_demos(ctxs, cfg.demo_transitions)
-        self.disc = Discriminator(cfg, ctxs[0].params.obs_dim, 2, [seed_stream(c.seed, 0xD15C) for c in ctxs])
+        ctx = ctxs[0]
+        self.disc = Discriminator(cfg, ctx.obs_dim, ctx.act_dim, [seed_stream(c.seed, 0xD15C) for c in ctxs])
         self.demo_rngs = [seed_stream(c.seed, 0xDE5A) for c in ctxs]
         self._last: dict[str, np.ndarray] = {}
         self._bonus = np.zeros(len(ctxs))
@@ -190,7 +191,9 @@ class POfDRunner(LwHRunner):
         self.demo_rngs = [self.demo_rngs[m] for m in keep]
         self._bonus = self._bonus[keep]
         self._last = {k: v[keep] for k, v in self._last.items()}
-        self.disc = Discriminator(self.cfg, self.net.obs_dim, 2, [np.random.default_rng(0) for _ in keep])  # type: ignore[arg-type]
+        self.disc = Discriminator(
+            self.cfg, self.net.obs_dim, self.net.act_dim, [np.random.default_rng(0) for _ in keep]
+        )  # type: ignore[arg-type]
         for m, state in enumerate(disc):
             self._load_disc(state, m)
 
