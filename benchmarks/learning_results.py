@@ -19,7 +19,16 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-PAPER_TABLE_I = {("lwh", "senavo"): 0.97, ("lwh", "naive"): 0.96, ("a3c", "none"): 0.00}
+#: Table I; POfD's entries are its best during training (the paper's "max").
+PAPER_TABLE_I = {
+    ("lwh", "senavo"): 0.97,
+    ("lwh", "naive"): 0.96,
+    ("pofd", "senavo"): 0.76,
+    ("pofd", "naive"): 0.41,
+    ("ddpgfd", "senavo"): 0.00,
+    ("ddpgfd", "naive"): 0.00,
+    ("a3c", "none"): 0.00,
+}
 #: Columns that identify a configuration (rows of the table, curves of the figure).
 CONFIG = ["algo", "prior", "update", "steps_per_rollout", "budget"]
 COLUMNS = ["run_id", *CONFIG, "seed", "step", "success", "wall_s", "git_commit", "run_dir"]

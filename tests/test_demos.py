@@ -64,6 +64,7 @@ def test_ensure_reuses_the_cache_and_replaces_a_damaged_file(tmp_path):
 
 def test_a_spec_without_a_demonstrator_is_refused():
     with pytest.raises(
-        ValueError, match=r"prior='none' has no demonstrations; choose one of \['naive', 'senavo'\]"
+        ValueError,
+        match=r"prior='none' has no demonstrations; choose one of \['momentum', 'naive', 'senavo'\]",
     ):
         DemoSpec("none")

@@ -112,7 +112,9 @@ def test_bad_values_name_the_key(overrides, match):
 
 def test_tiny_run_without_tracking(tmp_path):
     result = train(make_cfg(*TINY, "tracking=none"), run_dir=tmp_path / "run", launch_dir=tmp_path)
-    assert set(result) == {"eval/success_rate", "eval/crash_rate", "eval/return", "eval/episode_length"}
+    assert set(result) == {
+        "eval/success_rate", "eval/crash_rate", "eval/return", "eval/episode_length", "eval/best_success_rate"
+    }  # fmt: skip
     run = tmp_path / "run"
     for name in (
         "config.yaml",
