@@ -10,6 +10,11 @@ generation excluded, as ``result.json`` times the loop). Run it on an otherwise 
 machine::
 
     python benchmarks/baselines_throughput.py [--steps 600000] [--ddpgfd-steps 300000]
+    python benchmarks/baselines_throughput.py --in-process   # runners only, interleaved
+
+``--in-process`` times the runners' ``iterate`` alone (no evaluation, no tracking), a
+population of 3 per algorithm, in rounds that alternate between the algorithms: their ratios
+hold even on a busy machine, since every algorithm sees the same load.
 """
 
 from __future__ import annotations
@@ -49,16 +54,59 @@ def multirun(overrides: list[str], work: Path, name: str) -> dict[str, float]:
     }
 
 
+def in_process(rounds: int = 6, iterations: int = 40) -> dict[str, float]:
+    """Env steps/s of LwH, POfD and DDPGfD runners (3 members each, SenAvo-Pri, J = 16),
+    timed in alternating rounds after a warm-up (DDPGfD past its random-action start)."""
+    import dataclasses
+
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    from lwh.algos import ALGOS, RunContext
+    from lwh.envs import make_params
+    from lwh.priors import NaiveLegs
+
+    torch.set_num_threads(1)
+    threadpool_limits(1)
+    base = RunContext(make_params("paper"), "sparse", "senavo", 0.4, False, NaiveLegs(), 5e-5, 16, 0)
+    ctxs = [dataclasses.replace(base, seed=s) for s in range(3)]
+    runners = {name: ALGOS[name].make(ALGOS[name].defaults, ctxs) for name in ("lwh", "pofd", "ddpgfd")}
+    for name, runner in runners.items():
+        warm = 10_000 // 16 + 50 if name == "ddpgfd" else 20
+        for _ in range(warm):
+            runner.iterate()
+    seconds = dict.fromkeys(runners, 0.0)
+    steps = dict.fromkeys(runners, 0)
+    for _ in range(rounds):
+        for name, runner in runners.items():
+            n = iterations * (20 if name == "ddpgfd" else 1)  # DDPGfD steps once per iterate, LwH 20 times
+            before, t0 = runner.global_steps, time.perf_counter()
+            for _ in range(n):
+                runner.iterate()
+            seconds[name] += time.perf_counter() - t0
+            steps[name] += (runner.global_steps - before) * runner.members
+    for runner in runners.values():
+        runner.close()
+    return {name: steps[name] / seconds[name] for name in runners}
+
+
 def main() -> None:
     """Print the rows as a markdown table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=600_000, help="env steps per LwH / POfD run")
     parser.add_argument("--ddpgfd-steps", type=int, default=300_000, help="env steps per DDPGfD run")
+    parser.add_argument("--in-process", action="store_true", help="runners only, interleaved (see above)")
     args = parser.parse_args()
     cpu = "unknown CPU"
     with contextlib.suppress(OSError, StopIteration), open("/proc/cpuinfo") as info:
         cpu = next(ln.split(":", 1)[1].strip() for ln in info if ln.startswith("model name"))
     print(f"{cpu}, {os.cpu_count()} cores")
+    if args.in_process:
+        fps = in_process()
+        print("| runner (3 members, one core) | env steps/s | of LwH |\n|---|---:|---:|")
+        for name, v in fps.items():
+            print(f"| {name} | {v:,.0f} | {v / fps['lwh']:.0%} |")
+        return
     one_core = ["seed=0,1,2", "hydra.launcher.processes=1", "prior=senavo"]
     rows = []
     with tempfile.TemporaryDirectory(prefix="lwh-baselines-") as tmp:

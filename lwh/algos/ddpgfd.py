@@ -27,7 +27,7 @@ import torch
 from lwh.algos.batched_mlp import BatchedMLP, adam_load_member, adam_member_state
 from lwh.algos.demo_source import check_digest, load_run_demos
 from lwh.algos.onpolicy import EpisodeWindow, env_base_seed, env_rows, load_env_rows
-from lwh.algos.registry import RunContext, Runner, check_population, seed_stream
+from lwh.algos.registry import PopulationBase, RunContext, Runner, check_population, seed_stream
 from lwh.algos.replay import PrioritizedReplay, Sample
 from lwh.rollout import BatchPolicy
 
@@ -242,7 +242,7 @@ def ddpgfd_update(nets: Nets, batch: Sample, cfg: DDPGfDConfig) -> tuple[dict[st
 
 
 # -------------------------------------------------------------------------- runner
-class DDPGfDRunner:
+class DDPGfDRunner(PopulationBase):
     """A population of K DDPGfD (or DDPG) runs: one vector env of K x J envs, K replay
     memories, one batched update for all members.
 
@@ -278,16 +278,6 @@ class DDPGfDRunner:
 
     def _make_env(self, members: int) -> Any:
         return self.ctxs[0].make_env(members * self.J)
-
-    @property
-    def members(self) -> int:
-        """K."""
-        return len(self.ctxs)
-
-    @property
-    def global_steps(self) -> int:
-        """Env steps of each member, over its J envs."""
-        return self.steps
 
     def _beta(self) -> float:
         cfg = self.cfg

@@ -20,7 +20,7 @@ import numpy as np
 from lwh.algos.actor_critic import ActorCritic, ForwardCache, heads_backward, split_heads
 from lwh.algos.adam import FlatAdam
 from lwh.algos.onpolicy import Collector, Rollout, env_base_seed, gaussian_product
-from lwh.algos.registry import RunContext, Runner, check_population, seed_stream
+from lwh.algos.registry import PopulationBase, RunContext, Runner, check_population, seed_stream
 from lwh.priors import prior_std
 from lwh.rollout import BatchPolicy
 
@@ -267,7 +267,7 @@ def update(
 
 
 # -------------------------------------------------------------------------- runner
-class LwHRunner:
+class LwHRunner(PopulationBase):
     """Synchronous runner of a population of K runs: each member's J envs in one vector env
     of K x J envs, batched acting, A3C's step count, one fused optimizer step for all.
 
@@ -301,27 +301,24 @@ class LwHRunner:
             [env_base_seed(c.seed) for c in ctxs],
         )
 
-    @property
-    def members(self) -> int:
-        """K."""
-        return len(self.ctxs)
-
-    @property
-    def global_steps(self) -> int:
-        """Env steps of each member, over its J envs."""
-        return self.steps
-
     def iterate(self) -> list[dict[str, float]]:
         """Collect one segment from every env, then update. A member whose update left
         non-finite weights reports non-finite losses (the loop then ends it FAILED)."""
         rollout = self.collector.collect(self.net, self.cfg.t_max)
         self.steps += rollout.rewards[:, 0].size
+        rollout, extra = self.prepare(rollout)
         info = update(self.net, self.opt, segment_major(rollout, self.cfg), self.cfg, self.groups)
+        info.update(extra)
         broken = ~np.isfinite(self.net.params).all(axis=1) | self.collector.broken
         out = [{k: float(v[m]) for k, v in info.items()} for m in range(self.members)]
         for m in np.flatnonzero(broken):
             out[m] = {k: math.nan for k in out[m]}
         return out
+
+    def prepare(self, rollout: Rollout) -> tuple[Rollout, dict[str, np.ndarray]]:
+        """The rollout the update learns from, and extra ``loss/...`` metrics ((K,) each):
+        the rollout as collected here; POfD reshapes its rewards."""
+        return rollout, {}
 
     def remove(self, members: list[int]) -> None:
         """Go on without ``members`` (indices into the current members)."""

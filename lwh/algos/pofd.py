@@ -15,7 +15,6 @@ demonstrations store them.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,7 +23,7 @@ import torch
 
 from lwh.algos.batched_mlp import BatchedMLP, adam_load_member, adam_member_state
 from lwh.algos.demo_source import check_digest, load_run_demos
-from lwh.algos.lwh import LwHConfig, LwHRunner, segment_major, update
+from lwh.algos.lwh import LwHConfig, LwHRunner
 from lwh.algos.lwh import check as lwh_check
 from lwh.algos.onpolicy import Rollout
 from lwh.algos.registry import RunContext, Runner, seed_stream
@@ -145,32 +144,23 @@ class POfDRunner(LwHRunner):
         self._last: dict[str, np.ndarray] = {}
         self._bonus = np.zeros(len(ctxs))
 
-    def iterate(self) -> list[dict[str, float]]:
-        """Collect a segment from every env, update D on it, reshape its rewards, update
-        the policy."""
+    def prepare(self, rollout: Rollout) -> tuple[Rollout, dict[str, np.ndarray]]:
+        """Update D on the rollout's pairs (against as many demonstration pairs), then
+        reshape the rollout's rewards with the updated D."""
         cfg: POfDConfig = self.cfg  # type: ignore[assignment]
-        rollout = self.collector.collect(self.net, cfg.t_max)
-        self.steps += rollout.rewards[:, 0].size
         T, K, J = rollout.rewards.shape
         obs = np.moveaxis(rollout.obs, 1, 0).reshape(K, T * J, -1)
         act = np.moveaxis(rollout.actions, 1, 0).reshape(K, T * J, -1)
         disc_info: dict[str, np.ndarray] = {}
         for _ in range(cfg.disc_updates):
-            demo = self._demo_batch(T * J)
-            disc_info = self.disc.step((obs, act), demo)
+            disc_info = self.disc.step((obs, act), self._demo_batch(T * J))
+        self._last = {k: v for k, v in disc_info.items() if k.startswith("train/")}
         if self.steps > cfg.disc_start and cfg.lambda_1 > 0:
             d = self.disc.prob(obs, act).reshape(K, T, J).transpose(1, 0, 2)
-            before = rollout.rewards
-            rollout = reshape_rewards(rollout, d, cfg.lambda_1)
-            self._bonus = (rollout.rewards - before).mean(axis=(0, 2)).astype(np.float64)
-        info = update(self.net, self.opt, segment_major(rollout, cfg), cfg, self.groups)
-        info.update({k: v for k, v in disc_info.items() if k.startswith("loss/")})
-        self._last = {k: v for k, v in disc_info.items() if k.startswith("train/")}
-        broken = ~np.isfinite(self.net.params).all(axis=1) | self.collector.broken
-        out = [{k: float(v[m]) for k, v in info.items()} for m in range(self.members)]
-        for m in np.flatnonzero(broken):
-            out[m] = {k: math.nan for k in out[m]}
-        return out
+            shaped = reshape_rewards(rollout, d, cfg.lambda_1)
+            self._bonus = (shaped.rewards - rollout.rewards).mean(axis=(0, 2)).astype(np.float64)
+            rollout = shaped
+        return rollout, {k: v for k, v in disc_info.items() if k.startswith("loss/")}
 
     def _demo_batch(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """n demonstration pairs per member, uniformly from all of its demonstrations."""

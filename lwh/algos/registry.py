@@ -154,6 +154,24 @@ class Runner(Protocol):
         ...
 
 
+class PopulationBase:
+    """What every population runner keeps: its members' contexts (``ctxs``) and the env
+    steps each has taken (``steps``), with the :class:`Runner` properties over them."""
+
+    ctxs: list[RunContext]
+    steps: int
+
+    @property
+    def members(self) -> int:
+        """K."""
+        return len(self.ctxs)
+
+    @property
+    def global_steps(self) -> int:
+        """Env steps of each member, over its J envs."""
+        return self.steps
+
+
 class SoloRunner(Protocol):
     """One run of an algorithm that cannot batch members (``Lockstep`` makes a population
     of them): the :class:`Runner` methods for a single member."""
