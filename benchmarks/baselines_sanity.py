@@ -38,21 +38,31 @@ PENDULUM = [
     "train.log_every=5000",
 ]  # fmt: skip
 #: MountainCar: every learner at its defaults (DDPGfD's update-to-data ratio 1/16, as on the
-#: UAV task), 16 envs, 5e5 steps.
+#: UAV task), 16 envs, 5e5 steps; the on-policy learners (LwH, POfD, A3C) also at 2e6.
 MOUNTAINCAR_BASE = [
-    "env=gym", "env.id=MountainCarContinuous-v0", "train.total_steps=500000", "eval.every=25000",
-    "eval.episodes=50", "train.log_every=10000",
+    "env=gym", "env.id=MountainCarContinuous-v0", "eval.every=25000", "eval.episodes=50",
+    "train.log_every=10000",
 ]  # fmt: skip
 MOUNTAINCAR = {
     "ddpgfd": ["algo=ddpgfd", "prior=momentum"],
     "pofd": ["algo=pofd", "prior=momentum"],
+    # lambda_1 scaled with the task's success reward (100 here, 1 on the UAV task): the
+    # default bonus, 1e-3 * -log D a step, is a hundredth of MountainCar's action cost.
+    "pofd (lambda_1=0.1)": ["algo=pofd", "prior=momentum", "algo.lambda_1=0.1"],
     "lwh": ["algo=lwh", "prior=momentum"],
     "ddpg": ["algo=ddpg"],
     "a3c": ["algo=a3c"],
 }
-CELLS = {("Pendulum-v1", "ddpg"): PENDULUM} | {
-    ("MountainCarContinuous-v0", name): MOUNTAINCAR_BASE + extra for name, extra in MOUNTAINCAR.items()
-}
+LONGER = ("lwh", "pofd (lambda_1=0.1)", "a3c")
+#: (task, algorithm label, env steps) -> overrides.
+CELLS = {("Pendulum-v1", "ddpg", 50_000): PENDULUM}
+for _name, _extra in MOUNTAINCAR.items():
+    for _steps in (500_000, 2_000_000) if _name in LONGER else (500_000,):
+        CELLS[("MountainCarContinuous-v0", _name, _steps)] = [
+            *MOUNTAINCAR_BASE,
+            *_extra,
+            f"train.total_steps={_steps}",
+        ]
 TARGETS = {"Pendulum-v1": -250.0, "MountainCarContinuous-v0": 90.0}
 
 
@@ -92,9 +102,14 @@ def _runs(uri: str):
     return client, client.search_runs([exp.experiment_id], max_results=10_000)
 
 
-def _cell(run) -> tuple[str, str]:
+def _cell(run) -> tuple[str, str, int]:
+    """(task, algorithm label, env steps): POfD runs off its default lambda_1 are labelled
+    with it."""
     p = run.data.params
-    return p.get("env.id", "?"), p.get("algo", "?")
+    label = p.get("algo", "?")
+    if label == "pofd" and p.get("algo.lambda_1") not in (None, "0.001"):
+        label += f" (lambda_1={p['algo.lambda_1']})"
+    return p.get("env.id", "?"), label, int(p.get("train.total_steps", 0))
 
 
 def train_missing(uri: str, only: str | None) -> None:
@@ -122,23 +137,23 @@ def report(uri: str, out: Path | None) -> list[dict[str, object]]:
         mine = [r for r in runs if _cell(r) == cell and r.info.status == "FINISHED"]
         if not mine:
             continue
-        finals, bests, steps = [], [], []
+        finals, bests = [], []
         for r in sorted(mine, key=lambda r: int(r.data.params.get("seed", 0))):
             hist = client.get_metric_history(r.info.run_id, "eval/return")
             values = [m.value for m in sorted(hist, key=lambda m: m.step)]
             finals.append(values[-1])
             bests.append(max(values))
-            steps.append(max(m.step for m in hist))
         target = TARGETS[cell[0]]
         rows.append({
-            "task": cell[0], "algo": cell[1], "seeds": len(mine), "steps": max(steps),
+            "task": cell[0], "algo": cell[1], "seeds": len(mine), "steps": cell[2],
             "final_mean": round(float(np.mean(finals)), 1),
             "final_per_seed": " ".join(f"{v:.1f}" for v in finals),
             "best_mean": round(float(np.mean(bests)), 1), "target": target,
             "reached": int(np.mean(finals) >= target),
         })  # fmt: skip
     for row in rows:
-        print(f"{row['task']:<26} {row['algo']:<7} n={row['seeds']} final {row['final_mean']:>7} "
+        print(f"{row['task']:<26} {row['algo']:<20} {row['steps']:>9,} n={row['seeds']}"
+              f" final {row['final_mean']:>7} "
               f"({row['final_per_seed']}) best {row['best_mean']:>7} target {row['target']} "
               f"{'reached' if row['reached'] else 'not reached'}")  # fmt: skip
     if out is not None and rows:
