@@ -230,6 +230,16 @@ def test_a_removed_member_leaves_the_others_exactly_as_they_were():
     assert pop.members == 2
 
 
+def test_pretraining_runs_on_the_demonstrations_before_the_first_step():
+    cfg = dataclasses.replace(SMALL, pretrain_updates=7)
+    run = DDPGfDRunner(cfg, _ctxs([0]))
+    out = run.iterate()
+    assert run.updates == 7 and run.global_steps == 4
+    assert out[0]["loss/demo_share"] == 1.0  # only demonstrations exist yet
+    run.iterate()
+    assert run.updates == 7  # learning starts after 40 agent steps
+
+
 def test_a_checkpoint_on_other_demonstrations_is_refused():
     run = DDPGfDRunner(SMALL, _ctxs([0]))
     state = run.state_dict(0)
@@ -243,6 +253,11 @@ def test_ddpgfd_without_a_demonstrator_and_ddpg_with_one_are_refused():
         ALGOS["ddpgfd"].check(ALGOS["ddpgfd"].defaults, _ctxs([0], prior="none")[0])
     with pytest.raises(ValueError, match="algo=ddpg learns without demonstrations; drop prior=naive"):
         ALGOS["ddpg"].check(ALGOS["ddpg"].defaults, _ctxs([0], prior="naive")[0])
+    plain = dataclasses.replace(ALGOS["ddpg"].defaults, pretrain_updates=5)
+    with pytest.raises(
+        ValueError, match=r"pretrain_updates=5 pre-trains on demonstrations; algo=ddpg has none"
+    ):
+        ALGOS["ddpg"].check(plain, _ctxs([0], prior="none")[0])
     with pytest.raises(ValueError, match=r"algo.noise='pink' is not allowed"):
         DDPGfDConfig(noise="pink")
     with pytest.raises(ValueError, match=r"algo.hidden=\[\] must be"):

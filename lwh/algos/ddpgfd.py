@@ -142,6 +142,11 @@ def check(cfg: DDPGfDConfig, ctx: RunContext) -> None:
         raise ValueError(
             f"algo={cfg.name} learns without demonstrations; drop prior={ctx.prior} (it would be ignored)"
         )
+    if cfg.pretrain_updates and not cfg.use_demos:
+        raise ValueError(
+            f"algo.pretrain_updates={cfg.pretrain_updates} pre-trains on demonstrations; "
+            f"algo={cfg.name} has none"
+        )
     if cfg.use_demos and not ctx.sigma_h > 0:
         raise ValueError(f"sigma_h={ctx.sigma_h!r} must be > 0")
     if cfg.buffer_size < ctx.num_envs:
