@@ -13,6 +13,7 @@ prior, one curve per configuration). The CSV keeps the results when the store is
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -31,17 +32,20 @@ PAPER_TABLE_I = {
 }
 #: Columns that identify a configuration (rows of the table, curves of the figure).
 CONFIG = ["algo", "prior", "update", "steps_per_rollout", "budget"]
-COLUMNS = ["run_id", *CONFIG, "seed", "step", "success", "wall_s", "git_commit", "run_dir"]
+COLUMNS = ["run_id", *CONFIG, "seed", "step", "success", "wall_s", "git_commit", "run_dir", "status"]
 
 
 def _steps_per_rollout(params: dict[str, str]) -> str:
     """Optimizer steps per rollout of J segments: J (A3C's count) unless minibatches is set."""
-    mb = params.get("algo.minibatches", "None")
+    if "algo.minibatches" not in params:  # not an on-policy learner (DDPGfD)
+        return "-"
+    mb = params["algo.minibatches"]
     return params["train.num_envs"] if mb in ("None", "") else mb
 
 
-def load_mlflow(tracking_uri: str, experiments: list[str]) -> pd.DataFrame:
-    """One row per evaluation of every FINISHED run of ``experiments``."""
+def load_mlflow(tracking_uri: str, experiments: list[str], running: bool = False) -> pd.DataFrame:
+    """One row per evaluation of every FINISHED run of ``experiments`` (and of the RUNNING
+    ones with ``running``: their curves so far)."""
     from mlflow.tracking import MlflowClient
 
     client = MlflowClient(tracking_uri)
@@ -50,17 +54,21 @@ def load_mlflow(tracking_uri: str, experiments: list[str]) -> pd.DataFrame:
         exp = client.get_experiment_by_name(name)
         if exp is None:
             raise SystemExit(f"no MLflow experiment named {name!r} in {tracking_uri}")
-        for run in client.search_runs([exp.experiment_id], filter_string="attributes.status = 'FINISHED'"):
+        statuses = ("FINISHED", "RUNNING") if running else ("FINISHED",)
+        for run in client.search_runs([exp.experiment_id], max_results=50_000):
+            if run.info.status not in statuses:
+                continue
             p = run.data.params
             base = {
                 "run_id": run.info.run_id,
                 "algo": p["algo"],
                 "prior": p["prior"],
-                "update": p.get("algo.update", "sequential"),
+                "update": p.get("algo.update", "-"),
                 "steps_per_rollout": _steps_per_rollout(p),
                 "budget": int(p["train.total_steps"]),
+                "status": run.info.status,
                 "seed": int(p["seed"]),
-                "wall_s": (run.info.end_time - run.info.start_time) / 1000.0,
+                "wall_s": ((run.info.end_time or int(time.time() * 1000)) - run.info.start_time) / 1000.0,
                 "git_commit": run.data.tags.get("git.commit", "unknown")[:12],
                 "run_dir": run.data.tags.get("run_dir", ""),
             }
@@ -72,6 +80,8 @@ def load_mlflow(tracking_uri: str, experiments: list[str]) -> pd.DataFrame:
 def load_csv(paths: list[Path]) -> pd.DataFrame:
     """Rows exported by ``--export``."""
     frame = pd.concat([pd.read_csv(p, dtype={"steps_per_rollout": str}) for p in paths], ignore_index=True)
+    if "status" not in frame:  # exported before runs in progress could be
+        frame["status"] = "FINISHED"
     return frame[COLUMNS].sort_values([*CONFIG, "seed", "step"], ignore_index=True)
 
 
@@ -198,6 +208,10 @@ def main() -> None:
     parser.add_argument("--csv", nargs="+", type=Path, help="load exported rows instead of MLflow")
     parser.add_argument("--export", type=Path, help="write the tidy rows to this CSV")
     parser.add_argument("--figure", type=Path, help="save Fig. 4 here")
+    parser.add_argument("--algo", nargs="+", help="only these algorithms")
+    parser.add_argument(
+        "--running", action="store_true", help="also runs still training (their curves so far)"
+    )
     parser.add_argument(
         "--final-episodes",
         type=int,
@@ -205,7 +219,9 @@ def main() -> None:
         help="also evaluate each run's final checkpoint on this many tasks",
     )
     args = parser.parse_args()
-    frame = load_csv(args.csv) if args.csv else load_mlflow(args.tracking_uri, args.experiment)
+    frame = load_csv(args.csv) if args.csv else load_mlflow(args.tracking_uri, args.experiment, args.running)
+    if args.algo:
+        frame = frame[frame["algo"].isin(args.algo)].reset_index(drop=True)
     if frame.empty:
         raise SystemExit("no finished runs found")
     finals = None
