@@ -112,3 +112,28 @@ def test_every_algorithm_trains_on_a_gym_task_into_mlflow(tmp_path, monkeypatch,
     if "prior=momentum" in algo and "algo=lwh" not in algo:
         (ds,) = run.inputs.dataset_inputs
         assert ds.dataset.name == "demos-momentum-gym-s0" and len(ds.dataset.digest) == 36
+
+
+def test_a_resumed_ddpgfd_run_on_a_gym_task_cuts_its_n_step_returns_at_the_restart(tmp_path, monkeypatch):
+    import dataclasses
+
+    from lwh.algos import RunContext
+    from lwh.algos.ddpgfd import DDPGfDConfig, DDPGfDRunner
+    from lwh.priors import NaiveLegs
+
+    monkeypatch.setenv("LWH_DEMO_CACHE", str(tmp_path / "demos"))
+    task = GymTask(MC)
+    ctx = RunContext(
+        None, "sparse", "momentum", 0.4, False, NaiveLegs(), 0.0, 2, 0, "gym", (("id", MC),), task
+    )
+    cfg = DDPGfDConfig(demo_transitions=300, hidden=[8], batch_size=4, learning_starts=10, buffer_size=40)
+    run = DDPGfDRunner(cfg, [ctx])
+    for _ in range(7):
+        run.iterate()
+    newest = run.memory.demo_size + ((run.memory.row - 1) % run.memory.rows) * 2
+    assert not run.memory.ended[0, newest : newest + 2].any()  # mid-episode
+    again = DDPGfDRunner(cfg, [dataclasses.replace(ctx)])
+    again.load_state_dict([run.state_dict(0)])
+    assert again.memory.ended[0, newest : newest + 2].all()  # the episodes were cut there
+    assert not again.memory.terminated[0, newest : newest + 2].any()  # as truncations: bootstrapped
+    again.iterate()

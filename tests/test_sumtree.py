@@ -88,3 +88,15 @@ def test_range_updates_match_index_updates():
         np.testing.assert_array_equal(a.mins, b.mins)
     with pytest.raises(IndexError, match=r"slots \[40, 51\)"):
         a.update_range(40, 51, 1.0)
+
+
+def test_sampling_never_lands_on_a_slot_without_priority():
+    rng = np.random.default_rng(4)
+    for trial in range(200):
+        n = int(rng.integers(2, 300))
+        prio = np.where(rng.random(n) < 0.7, 0.0, rng.uniform(1e-3, 1e3, n))
+        prio[rng.integers(0, n)] = rng.uniform(0.1, 1.0)  # at least one held slot
+        tree = SumTree(n)
+        tree.update(np.arange(n), prio)
+        drawn = tree.sample(64, rng)
+        assert (tree.get(drawn) > 0).all(), trial

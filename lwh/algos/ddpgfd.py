@@ -436,6 +436,11 @@ class DDPGfDRunner(PopulationBase):
         if memory:
             self.memory.load_state_dict([s["memory"] for s in states])
         self.obs = load_env_rows(self.env, [s["env"] for s in states], [s["obs"] for s in states])
+        if self.env.batch is None:  # gym envs restart their episodes (see lwh.envs.gym_task)
+            self.memory.end_episodes()
+            self.ou[:] = 0.0
+            for window in self.windows:
+                window.running[:] = 0.0
         self.steps = steps.pop()
         self.updates = int(states[0]["updates"])
         self.credit = float(states[0]["credit"])

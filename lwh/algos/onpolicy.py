@@ -310,6 +310,10 @@ class Collector:
             rng.bit_generator.state = s["noise"]
         for window, s in zip(self.windows, states, strict=True):
             window.load_state_dict(s["window"])
+        if self.env.batch is None:  # gym envs restart their episodes (see lwh.envs.gym_task)
+            self.episode_start[:] = True
+            for window in self.windows:
+                window.running[:] = 0.0
         if self.prior is not None:
             saved = [s["prior"] for s in states]
             if all(saved):

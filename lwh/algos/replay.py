@@ -189,8 +189,18 @@ class PrioritizedReplay:
             if len(s["priority"]) != held:
                 raise ValueError(f"replay state holds {len(s['priority'])} priorities, expected {held}")
             self.max_priority[k] = s["max_priority"]
-        prio = np.stack([np.asarray(s["priority"], dtype=np.float64) for s in states])
-        self.tree.update_range(0, held, prio)
+        if held:
+            prio = np.stack([np.asarray(s["priority"], dtype=np.float64) for s in states])
+            self.tree.update_range(0, held, prio)
+
+    def end_episodes(self) -> None:
+        """Mark the newest row's transitions as episode ends (truncations: still
+        bootstrapped from their stored next observation), so that n-step returns do not run
+        into the fresh episodes of envs that were restarted (gym tasks on resume)."""
+        if self.agent_size == 0:
+            return
+        lo = self.demo_size + ((self.row - 1) % self.rows) * self.J
+        self.ended[:, lo : lo + self.J] = True
 
     def keep(self, members: list[int]) -> None:
         """Go on with only these members."""

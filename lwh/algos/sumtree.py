@@ -117,7 +117,9 @@ class SumTree:
         for _ in range(self.depth):
             left = 2 * node
             left_sum = self.sums[self.offsets + left]
-            go_right = m2 >= left_sum
+            # Never into an empty right subtree: rounding in the running mass could step
+            # there and land on a slot without priority.
+            go_right = (m2 >= left_sum) & (self.sums[self.offsets + left + 1] > 0)
             m2 -= np.where(go_right, left_sum, 0.0)
             node = left + go_right
         # Rounding can step past the last slot that holds mass: stay on held slots.
