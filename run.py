@@ -15,6 +15,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import hydra  # noqa: E402 - after the thread settings above
 from hydra.core.hydra_config import HydraConfig  # noqa: E402
+from hydra.types import RunMode  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
 from lwh.config import ConfigError, register_configs  # noqa: E402
@@ -34,6 +35,8 @@ def main(cfg: DictConfig) -> float:
             run_dir=Path(hc.runtime.output_dir),
             launch_dir=Path(hydra.utils.get_original_cwd()),
             overrides=list(hc.overrides.task),
+            # A sweep's job (any launcher) skips a finished run and resumes an interrupted one.
+            reuse=hc.mode == RunMode.MULTIRUN,
         )
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -8,6 +8,8 @@ defaults:
   - tracking: mlflow
   # -m: runs alike but for seed / sigma_h / beta train as populations (hydra/launcher=basic: one by one)
   - override hydra/launcher: population
+  # -m: presets' grids (hydra.sweeper.grids), narrowed by the command line; see lwh/sweep.py
+  - override hydra/sweeper: grid
   - _self_
 
 seed: 0

@@ -76,6 +76,20 @@ class EvalSchema:
 
 
 @dataclass
+class SweepSchema:
+    """``sweep.*``: which sweep launched the run (set by ``hydra/sweeper=grid``; recorded as
+    tags, outside the run key) and whether a re-run reuses earlier runs."""
+
+    name: str = ""  # the preset
+    variant: str = ""  # the sweep command's settings besides the grid
+    cell: str = ""  # the run's place on the grid
+    args: str = ""  # the sweep command's overrides, a JSON list (`experiments status` reads it)
+    #: In a multirun, skip runs that finished before (same run key, same MLflow experiment)
+    #: and resume interrupted ones; false trains every job anew.
+    reuse: bool = True
+
+
+@dataclass
 class ConfigSchema:
     # Each algo/ option is validated by its own schema (the algorithm's config dataclass).
     algo: Any = MISSING
@@ -85,6 +99,7 @@ class ConfigSchema:
     tracking: TrackingSchema = field(default_factory=TrackingSchema)
     train: TrainSchema = field(default_factory=TrainSchema)
     eval: EvalSchema = field(default_factory=EvalSchema)
+    sweep: SweepSchema = field(default_factory=SweepSchema)
     seed: int = 0
     sigma_h: float = 0.4
     beta: float = 5e-5
@@ -126,6 +141,11 @@ class Settings:
     tracking_uri: str | None
     experiment: str
     flush_every_s: float
+    sweep_name: str = ""
+    sweep_variant: str = ""
+    sweep_cell: str = ""
+    sweep_args: str = ""
+    sweep_reuse: bool = True
 
     @property
     def params(self) -> NavParams | None:
@@ -247,6 +267,11 @@ def validate(cfg: DictConfig) -> Settings:
         tracking_uri=cfg.tracking.tracking_uri,
         experiment=cfg.tracking.experiment,
         flush_every_s=cfg.tracking.flush_every_s,
+        sweep_name=cfg.sweep.name,
+        sweep_variant=cfg.sweep.variant,
+        sweep_cell=cfg.sweep.cell,
+        sweep_args=cfg.sweep.args,
+        sweep_reuse=cfg.sweep.reuse,
     )
     if spec.check is not None:
         try:

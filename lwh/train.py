@@ -35,13 +35,18 @@ from lwh.envs.vector_env import UavNavVectorEnv
 from lwh.evaluation import eval_metrics, evaluate_run_policies
 from lwh.progress import ProgressLine
 from lwh.rollout import EpisodeStats
+from lwh.runlock import RunLock, is_locked
+from lwh.sweep import run_key
 from lwh.tracking import NullTracker, Tracker
 from lwh.viz import plot_trajectory
 
 log = logging.getLogger(__name__)
 
-#: Keys that may differ between a run and its resumption.
+#: Keys that may differ between a run and its resumption (and any ``sweep.*``: which sweep
+#: launched it).
 RESUMABLE_KEYS = ("train.resume_from", "train.total_steps", "tracking.flush_every_s")
+#: Seconds between a run's ``lwh.progress`` tags (its heartbeat for ``experiments status``).
+HEARTBEAT_S = 60.0
 
 
 class Terminated(KeyboardInterrupt):
@@ -91,7 +96,11 @@ def make_tracker(
 
 
 def _check_resumable(saved: dict[str, Any], now: dict[str, Any]) -> None:
-    diff = sorted(k for k in set(saved) | set(now) if k not in RESUMABLE_KEYS and saved.get(k) != now.get(k))
+    diff = sorted(
+        k
+        for k in set(saved) | set(now)
+        if k not in RESUMABLE_KEYS and not k.startswith("sweep.") and saved.get(k) != now.get(k)
+    )
     if diff:
         shown = ", ".join(f"{k}: {saved.get(k)!r} -> {now.get(k)!r}" for k in diff[:5])
         raise ConfigError(f"cannot resume: the config differs from the checkpoint's ({shown})")
@@ -104,7 +113,8 @@ MEMBER_KEYS = ("seed", "sigma_h", "beta", "train.resume_from")
 def population_key(flat: dict[str, Any]) -> str:
     """What runs must share to train as one population: their flattened config without
     :data:`MEMBER_KEYS` (a stable string)."""
-    return json.dumps({k: v for k, v in flat.items() if k not in MEMBER_KEYS}, sort_keys=True, default=str)
+    kept = {k: v for k, v in flat.items() if k not in MEMBER_KEYS and not k.startswith("sweep.")}
+    return json.dumps(kept, sort_keys=True, default=str)
 
 
 @dataclass
@@ -114,6 +124,9 @@ class Job:
     cfg: DictConfig
     run_dir: Path | None = None
     overrides: list[str] = field(default_factory=list)
+    #: A sweep's job: skip the run if it finished before (same key and experiment), resume
+    #: it if it was interrupted (``sweep.reuse=false`` turns this off).
+    reuse: bool = False
 
 
 @dataclass
@@ -124,6 +137,9 @@ class Outcome:
     run_dir: Path | None
     result: dict[str, float] | None = None
     error: BaseException | None = None
+    #: Why it did not train now: "finished before" (status FINISHED) or "running elsewhere"
+    #: (status RUNNING); "" when it trained.
+    skipped: str = ""
 
 
 @dataclass
@@ -136,6 +152,11 @@ class _Member:
     run_dir: Path
     ckpt: dict[str, Any] | None
     name: str = ""
+    key: str = ""  # the run key (lwh.sweep.run_key)
+    skipped: str = ""  # see Outcome.skipped
+    lock: RunLock | None = None
+    last_beat: float = -math.inf
+    start_steps: int = 0  # env steps done before this process (a resumed run)
     tracker: Any = None
     losses: list[dict[str, float]] = field(default_factory=list)
     eval_seconds: float = 0.0
@@ -152,13 +173,65 @@ class _Member:
         return (int(self.ckpt["runner"]["global_steps"]), tuple(self.ckpt["next"]))
 
 
-def _prepare(job: Job) -> _Member:
+def _tracking_uri(s: Settings, launch_dir: Path) -> str:
+    from lwh.tracking.mlflow_tracker import default_tracking_uri
+
+    return s.tracking_uri or default_tracking_uri(launch_dir)
+
+
+def _reuse(
+    s: Settings, key: str, launch_dir: Path, retire: bool = True
+) -> tuple[str, Path | None, str | None]:
+    """What a sweep's job does with the earlier runs of its key: ("train", None, None),
+    ("skip", run_dir, status) for one that finished or is being trained elsewhere, or
+    ("resume", run_dir, None) for an interrupted one with a checkpoint."""
+    from lwh.tracking.previous import previous_runs, retire_run
+
+    uri = _tracking_uri(s, launch_dir)
+    for prev in previous_runs(uri, s.experiment, key):
+        if prev.status == "FINISHED":
+            return "skip", prev.run_dir, "finished before"
+        if prev.status == "FAILED":
+            log.info("run %s (key %s) failed before: training it anew", prev.run_id, key)
+            return "train", None, None  # the failed run stays, for its record
+        # RUNNING or KILLED: alive elsewhere, or interrupted (kill -9 leaves RUNNING).
+        if prev.run_dir is not None and is_locked(prev.run_dir):
+            return "skip", prev.run_dir, "running elsewhere"
+        if prev.run_dir is not None:
+            try:
+                path = find_checkpoint(prev.run_dir)
+                state, _ = load_checkpoint(path)
+            except (FileNotFoundError, CheckpointError) as err:
+                log.info("run %s (key %s) has no usable checkpoint (%s)", prev.run_id, key, err)
+            else:
+                if state.get("run_id") == prev.run_id:
+                    return "resume", prev.run_dir, None
+        if retire:
+            log.info("run %s (key %s) stopped before a checkpoint: training it anew", prev.run_id, key)
+            retire_run(uri, prev.run_id, "interrupted before its first checkpoint; trained anew")
+        return "train", None, None
+    return "train", None, None
+
+
+def _prepare(job: Job, launch_dir: Path) -> _Member:
     """Validate a job and find its checkpoint (ConfigError if it cannot run)."""
     cfg = job.cfg
     s = validate(cfg)
     run_dir = Path(job.run_dir or Path.cwd())
     flat = flatten(cfg)
+    key = run_key(flat)
+    name = f"{s.algo_name}-{s.prior}-s{s.seed}"
     ckpt_state: dict[str, Any] | None = None
+    if job.reuse and s.sweep_reuse and s.tracking_backend == "mlflow" and s.resume_from is None:
+        action, where, why = _reuse(s, key, launch_dir)
+        if action == "skip":
+            assert why is not None
+            log.info("%s: %s (%s), skipped", name, why, where)
+            return _Member(job, s, flat, where or run_dir, None, name=name, key=key, skipped=why)
+        if action == "resume":
+            assert where is not None
+            log.info("%s: resuming the interrupted run in %s", name, where)
+            run_dir = where
     if s.resume_from is not None:
         try:
             ckpt_path = find_checkpoint(s.resume_from)
@@ -183,7 +256,30 @@ def _prepare(job: Job) -> _Member:
                 f"the run in {run_dir} already finished at {done} steps; "
                 "raise train.total_steps to continue it"
             )
-    return _Member(job, s, flat, run_dir, ckpt_state, name=f"{s.algo_name}-{s.prior}-s{s.seed}")
+    return _Member(job, s, flat, run_dir, ckpt_state, name=name, key=key)
+
+
+def earlier_outcome(job: Job, launch_dir: Path) -> Outcome | None:
+    """A sweep's job that need not train now: its run finished before (status FINISHED,
+    ``skipped="finished before"``) or is being trained elsewhere (RUNNING); None otherwise
+    (including a config that does not validate: training it reports the error). Launchers
+    ask this before they plan populations, so that a re-run re-forms them from the
+    unfinished runs."""
+    if not job.reuse:
+        return None
+    try:
+        s = validate(job.cfg)
+    except ConfigError:
+        return None
+    if not s.sweep_reuse or s.tracking_backend != "mlflow" or s.resume_from is not None:
+        return None
+    action, where, why = _reuse(s, run_key(flatten(job.cfg)), launch_dir, retire=False)
+    if action != "skip":
+        return None
+    if why == "finished before":
+        result = _earlier_result_in(where) if where is not None else None
+        return Outcome("FINISHED", where, result, skipped="finished before")
+    return Outcome("RUNNING", where, skipped="running elsewhere")
 
 
 def train(
@@ -191,6 +287,7 @@ def train(
     run_dir: Path | None = None,
     launch_dir: Path | None = None,
     overrides: list[str] | None = None,
+    reuse: bool = False,
 ) -> dict[str, float]:
     """Train one run (a population of one): validate, (resume,) collect and update,
     evaluate, track, checkpoint.
@@ -200,17 +297,20 @@ def train(
         run_dir: where checkpoints and files go (Hydra's output dir).
         launch_dir: where the command was started (the default MLflow store lives there).
         overrides: the command-line overrides, recorded as a tag.
+        reuse: a sweep's job (see :attr:`Job.reuse`).
 
     Returns:
-        The final evaluation's metrics.
+        The final evaluation's metrics (of the earlier run, if it was skipped as finished).
 
     Raises:
         ConfigError: a bad setting (nothing was written); the run's error if it failed;
         KeyboardInterrupt if it was interrupted.
     """
-    (outcome,) = train_population([Job(cfg, run_dir, list(overrides or []))], launch_dir)
+    (outcome,) = train_population([Job(cfg, run_dir, list(overrides or []), reuse)], launch_dir)
     if outcome.error is not None:
         raise outcome.error
+    if outcome.skipped == "running elsewhere":
+        raise ConfigError(f"the run in {outcome.run_dir} is being trained by another process now")
     assert outcome.result is not None
     return outcome.result
 
@@ -235,11 +335,16 @@ def train_population(
     groups: dict[tuple, list[tuple[int, _Member]]] = {}
     for i, job in enumerate(jobs):
         try:
-            member = _prepare(job)
+            member = _prepare(job, launch_dir)
         except Exception as err:  # a bad config, an unreadable checkpoint: this job alone fails
             if not isinstance(err, ConfigError):
                 log.exception("job %d could not start", i)
             outcomes[i] = Outcome("FAILED", job.run_dir, error=err)
+            continue
+        if member.skipped:
+            status = "FINISHED" if member.skipped == "finished before" else "RUNNING"
+            result = _earlier_result_in(member.run_dir)
+            outcomes[i] = Outcome(status, member.run_dir, result, skipped=member.skipped)
             continue
         spec = ALGOS[member.s.algo_name]
         key: tuple = (population_key(member.flat), member.resume_point)
@@ -252,6 +357,39 @@ def train_population(
         for i, m in group:
             outcomes[i] = Outcome(m.status, m.run_dir, m.result, m.error)
     return [o for o in outcomes if o is not None]
+
+
+def _earlier_result_in(run_dir: Path) -> dict[str, float] | None:
+    """A skipped run's final evaluation, from its result.json (None if it has none here)."""
+    try:
+        result = json.loads((run_dir / "result.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return {k: float(v) for k, v in result.items() if k.startswith("eval/")}
+
+
+def sweep_tags(m: _Member) -> dict[str, str]:
+    """The run's key and its place in a sweep, as MLflow tags."""
+    tags = {"lwh.run_key": m.key}
+    if m.s.sweep_name:
+        tags["lwh.sweep"] = m.s.sweep_name
+        tags["lwh.variant"] = m.s.sweep_variant
+        tags["lwh.cell"] = m.s.sweep_cell
+        tags["lwh.sweep_args"] = m.s.sweep_args
+    return tags
+
+
+def _heartbeat(m: _Member, steps: int, fps: float, force: bool = False) -> None:
+    """``lwh.progress``: steps done, the run's rate and the time (what ``experiments status``
+    reads); at most every HEARTBEAT_S seconds."""
+    now = time.time()
+    if force or now - m.last_beat >= HEARTBEAT_S:
+        progress = {"steps": int(steps), "total": m.s.total_steps, "fps": round(fps, 1), "time": round(now)}
+        m.last_beat = now
+        try:
+            m.tracker.set_tags({"lwh.progress": json.dumps(progress)})
+        except Exception as err:  # a tracking outage must not stop training
+            log.warning("%s: could not write its progress tag (%s)", m.name, err)
 
 
 def _run_population(members: list[_Member], launch_dir: Path, label: str | None) -> None:
@@ -267,15 +405,23 @@ def _run_population(members: list[_Member], launch_dir: Path, label: str | None)
         previous = None
     runner: Runner | None = None
     try:
+        for m in members:
+            m.lock = RunLock(m.run_dir)
+            if not m.lock.acquire():
+                m.lock = None
+                raise ConfigError(f"{m.run_dir} is in use: another process trains the run there")
         for k, m in enumerate(members):
             member_tags = {
                 **tags,
+                **sweep_tags(m),
                 "hydra.overrides": " ".join(m.job.overrides),
                 "run_dir": str(m.run_dir.resolve()),
                 "population": f"{k + 1}/{len(members)}",
             }
             resume_id = m.ckpt.get("run_id") if m.ckpt else None
             m.tracker = _TimedTracker(make_tracker(m.s, launch_dir, m.name, member_tags, resume_id))
+            if resume_id is not None:
+                m.tracker.set_tags({k: v for k, v in member_tags.items() if k.startswith("lwh.")})
         runner = ALGOS[s.algo_name].make(s.algo, [m.s.context for m in members])
         if not isinstance(runner, Runner):
             raise TypeError(f"algo={s.algo_name}: its factory returned {type(runner).__name__}, not a Runner")
@@ -301,6 +447,8 @@ def _run_population(members: list[_Member], launch_dir: Path, label: str | None)
                     except Exception:  # the tracker is what failed: still try to close it
                         log.exception("could not tag %s", m.name)
                 m.tracker.close(m.status)
+            if m.lock is not None:
+                m.lock.release()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
 
@@ -330,9 +478,11 @@ def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> No
             m.losses = m.ckpt["pending_losses"]
             m.best_success = float(m.ckpt.get("best_success", -math.inf))
         log.info("resumed %d run(s) from step %d", len(members), runner.global_steps)
+        for m in members:
+            m.start_steps = runner.global_steps
     else:
         for m in members:
-            m.tracker.log_params(m.flat)
+            m.tracker.log_params({k: v for k, v in m.flat.items() if not k.startswith("sweep.")})
             m.run_dir.mkdir(parents=True, exist_ok=True)
             (m.run_dir / "config.yaml").write_text(OmegaConf.to_yaml(m.job.cfg, resolve=True))
             m.tracker.log_artifact(m.run_dir / "config.yaml")
@@ -396,6 +546,7 @@ def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> No
                 metrics["train/fps"] = fps
                 m.tracker.log_metrics(metrics, steps)
                 m.losses = []
+                _heartbeat(m, steps, fps)
             t_window, steps_window = time.perf_counter(), steps
             next_log += s.log_every
         if steps >= next_ckpt:
@@ -457,6 +608,7 @@ def _finish(
         m.tracker.seconds,
         100 * m.tracker.seconds / wall,
     )
+    _heartbeat(m, runner.global_steps, (runner.global_steps - m.start_steps) / max(wall, 1e-9), force=True)
     m.status, m.result = "FINISHED", final
 
 

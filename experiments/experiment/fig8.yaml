@@ -1,12 +1,17 @@
 # @package _global_
-# Fig. 8: dense reward (Appendix E), LwH with both priors, 3 seeds; A3C with
-#   python run.py -m +experiment=fig8 algo=a3c 'hydra.sweeper.params.prior=none'
+# Fig. 8: the dense reward (Appendix E): LwH with both priors at sigma_h 0.2-0.5 (the paper
+# compares prior strengths: "in most cases", "if the influence of the prior policy is too
+# strong") and A3C, 3 seeds each (27 runs, 1.4e7 env steps each), MLflow experiment `fig8`.
+#   python run.py -m +experiment=fig8
+#   python -m experiments status fig8
+# Cost here (2-core AMD EPYC, measured): COST_FIG8
 defaults:
   - override /reward: dense
 hydra:
   sweeper:
-    params:
-      prior: senavo,naive
-      seed: 0,1,2
+    grids:
+      fig8:
+        - {algo: lwh, prior: "senavo,naive", sigma_h: "0.2,0.3,0.4,0.5", seed: "0,1,2"}
+        - {algo: a3c, seed: "0,1,2"}
 tracking:
   experiment: fig8

@@ -152,20 +152,27 @@ def _train_group(
         handlers.append(handler)
     try:
         outcomes = train_population(
-            [Job(cfg, Path(run_dir), overrides) for cfg, run_dir, overrides, _ in jobs], Path(launch_dir)
+            [Job(cfg, Path(run_dir), overrides, reuse=True) for cfg, run_dir, overrides, _ in jobs],
+            Path(launch_dir),
         )
     finally:
         for handler in handlers:
             root.removeHandler(handler)
             handler.close()
-    results = []
-    for o in outcomes:
-        rate = o.result["eval/success_rate"] if o.result else None
-        error = o.error
-        if error is not None and not _picklable(error):
-            error = RuntimeError(f"{type(error).__name__}: {error}")
-        results.append((o.status, rate, error))
-    return results
+    return [_as_result(o) for o in outcomes]
+
+
+def _as_result(o: Any) -> tuple[str, float | None, BaseException | None]:
+    """An ``lwh.train.Outcome`` as (status, success rate, picklable error); a run that
+    finished in an earlier sweep is SKIPPED."""
+    rate = o.result["eval/success_rate"] if o.result else None
+    error = o.error
+    if o.skipped == "running elsewhere":
+        error = RuntimeError(f"another process trains this run now ({o.run_dir})")
+    status = "SKIPPED" if o.skipped == "finished before" else o.status
+    if error is not None and not _picklable(error):
+        error = RuntimeError(f"{type(error).__name__}: {error}")
+    return status, rate, error
 
 
 def _worker_main(payload: list, launch_dir: str, conn: Any) -> None:
@@ -221,6 +228,11 @@ def run_in_processes(
                 proc.kill()
             recv.close()
         raise
+
+
+def _shown(overrides: Sequence[str]) -> list[str]:
+    """A job's overrides as the log shows them (without hydra.* and the sweep's record)."""
+    return [o for o in filter_overrides(overrides) if not o.startswith("sweep.")]
 
 
 def _picklable(err: BaseException) -> bool:
@@ -294,7 +306,21 @@ class PopulationLauncher(Launcher):
         launch_dir = os.getcwd()
         stores: set[tuple[str, str]] = set()
         keys = [_sharing_key(j.cfg, Path(launch_dir), stores) for j in jobs]
-        groups = plan_groups(keys, self.max_members, processes)
+        results: dict[int, tuple[str, float | None, BaseException | None]] = {}
+        # A re-run sweep: runs that finished before (or train elsewhere now) are not planned,
+        # so the populations re-form from the unfinished runs.
+        from lwh.train import Job, earlier_outcome
+
+        for i, j in enumerate(jobs):
+            earlier = earlier_outcome(Job(j.cfg, j.output_dir, j.overrides, reuse=True), Path(launch_dir))
+            if earlier is not None:
+                results[i] = _as_result(earlier)
+        todo = [i for i in range(len(jobs)) if i not in results]
+        groups = [
+            [todo[k] for k in g] for g in plan_groups([keys[i] for i in todo], self.max_members, processes)
+        ]
+        if results:
+            log.info("%d of %d jobs finished before (or train elsewhere now)", len(results), len(jobs))
         workers = min(processes, len(groups))
         log.info(
             "Launching %d jobs as %d population(s) (sizes %s) on %d process(es)",
@@ -306,13 +332,12 @@ class PopulationLauncher(Launcher):
                     "\t#%d (population %d): %s",
                     jobs[i].idx,
                     group_no,
-                    " ".join(filter_overrides(jobs[i].overrides)),
+                    " ".join(_shown(jobs[i].overrides)),
                 )
         payloads = [
             [(jobs[i].cfg, str(jobs[i].output_dir.resolve()), jobs[i].overrides, jobs[i].log_name) for i in g]
             for g in groups
         ]
-        results: dict[int, tuple[str, float | None, BaseException | None]] = {}
         t0 = time.perf_counter()
         if workers == 1:
             for group, payload in zip(groups, payloads, strict=True):
@@ -333,7 +358,7 @@ class PopulationLauncher(Launcher):
                 working_dir=launch_dir,
                 task_name=str(job.hydra_cfg.hydra.job.name),
             )
-            if status == "FINISHED":
+            if status in ("FINISHED", "SKIPPED"):  # SKIPPED: it finished in an earlier sweep
                 ret.status, ret.return_value = JobStatus.COMPLETED, rate
             else:
                 ret.status = JobStatus.FAILED
@@ -344,7 +369,7 @@ class PopulationLauncher(Launcher):
 
     @staticmethod
     def _summary(jobs: list[_PreparedJob], results: dict, groups: list[list[int]], wall: float) -> None:
-        failed = sum(1 for s, _, _ in results.values() if s != "FINISHED")
+        failed = sum(1 for s, _, _ in results.values() if s not in ("FINISHED", "SKIPPED"))
         lines = [
             f"multirun summary: {len(jobs)} jobs, {len(groups)} population(s), {wall:.0f} s, {failed} failed"
         ]
@@ -357,6 +382,6 @@ class PopulationLauncher(Launcher):
                 if error
                 else ""
             )
-            args = " ".join(filter_overrides(job.overrides))
+            args = " ".join(_shown(job.overrides))
             lines.append(f"  #{job.idx} {status:8s} {args}: {what}  [{job.output_dir}]")
         log.info("\n".join(lines))

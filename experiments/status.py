@@ -1,0 +1,350 @@
+"""``python -m experiments status <preset> [overrides ...]``: where a preset's sweeps stand.
+
+It reads MLflow only (the runs' ``lwh.*`` tags and latest metrics; an sqlite store is read
+directly, which keeps a 96-run report well under a second) and composes no config: the
+cells come from the preset's grid (``lwh.sweep.expand``) and from the sweep commands the
+runs recorded. Each sweep setting (the command line's overrides besides the grid, the
+``lwh.variant`` tag) is one table, with a row per cell: done (final and best success),
+running (steps and rate), stalled (RUNNING in MLflow with no heartbeat for
+``STALE_S``: killed, its machine gone), failed, or missing; then an ETA for the rest.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sqlite3
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from omegaconf import OmegaConf
+
+from lwh.sweep import Cell, expand, preset_grid, variant
+
+#: A RUNNING run whose last heartbeat (``lwh.progress``) is older than this is "stalled".
+STALE_S = 600.0
+#: Where the presets live (run.py's ``LWH_EXPERIMENTS``).
+PRESET_DIR = Path(os.environ.get("LWH_EXPERIMENTS", Path(__file__).resolve().parent)) / "experiment"
+CONFIG = Path(__file__).resolve().parent.parent / "conf" / "config.yaml"
+
+_TAGS = ("lwh.variant", "lwh.cell", "lwh.progress", "lwh.sweep_args", "run_dir")
+_METRICS = ("eval/success_rate", "eval/best_success_rate")
+
+
+@dataclass
+class RunRecord:
+    """One MLflow run of a sweep, as status needs it."""
+
+    run_id: str
+    status: str
+    start_time_ms: int
+    tags: dict[str, str] = field(default_factory=dict)
+    metrics: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def progress(self) -> dict[str, Any]:
+        """Its last heartbeat: steps, total, fps, time ({} if none)."""
+        try:
+            return json.loads(self.tags.get("lwh.progress", "{}"))
+        except ValueError:
+            return {}
+
+    def state(self, now: float) -> str:
+        """done, running, stalled, failed or killed."""
+        if self.status == "FINISHED":
+            return "done"
+        if self.status in ("FAILED", "KILLED"):
+            return self.status.lower()
+        beat = self.progress.get("time")
+        last = float(beat) if beat is not None else self.start_time_ms / 1000
+        return "running" if now - last <= STALE_S else "stalled"
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A preset's grid, MLflow experiment and budget, read from its yaml file."""
+
+    name: str
+    experiment: str
+    subgrids: list[dict[str, str]]
+    params: dict[str, str]
+    total_steps: int
+
+
+def load_preset(name: str) -> Preset:
+    """Read ``experiments/experiment/<name>.yaml`` (no config composition).
+
+    Raises:
+        SystemExit: an unknown preset (the known ones are listed).
+    """
+    path = PRESET_DIR / f"{name}.yaml"
+    if not path.is_file():
+        known = sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
+        raise SystemExit(f"error: no preset {name!r}; the presets are {', '.join(known)}")
+    node = OmegaConf.to_container(OmegaConf.load(path))
+    base = OmegaConf.to_container(OmegaConf.load(CONFIG))
+    assert isinstance(node, dict) and isinstance(base, dict)
+    sweeper = node.get("hydra", {}).get("sweeper", {})
+    grid_name, subgrids = preset_grid(sweeper.get("grids"))
+    params = {str(k): str(v) for k, v in (sweeper.get("params") or {}).items()}
+    total = node.get("train", {}).get("total_steps", base["train"]["total_steps"])
+    experiment = node.get("tracking", {}).get("experiment", name)
+    return Preset(grid_name or name, experiment, subgrids, params, int(total))
+
+
+def default_uri() -> str:
+    """``$MLFLOW_TRACKING_URI``, else ./mlflow.db (run.py's default store)."""
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{Path('mlflow.db').resolve()}"
+
+
+def read_runs(uri: str, experiment: str, sweep: str) -> list[RunRecord] | None:
+    """The active runs tagged ``lwh.sweep=<sweep>`` in ``experiment`` (None: no such
+    experiment)."""
+    if uri.startswith("sqlite:///"):
+        return _read_sqlite(Path(uri[len("sqlite:///") :]), experiment, sweep)
+    return _read_client(uri, experiment, sweep)
+
+
+_RUNS_SQL = """
+SELECT r.run_uuid, r.status, r.start_time FROM runs r JOIN tags t ON t.run_uuid = r.run_uuid
+WHERE r.experiment_id = ? AND r.lifecycle_stage = 'active' AND t.key = 'lwh.sweep' AND t.value = ?
+"""
+_TAGS_SQL = """
+SELECT t.run_uuid, t.key, t.value FROM tags t JOIN runs r ON r.run_uuid = t.run_uuid
+JOIN tags s ON s.run_uuid = r.run_uuid
+WHERE r.experiment_id = ? AND t.key IN ({marks}) AND s.key = 'lwh.sweep' AND s.value = ?
+"""
+_METRICS_SQL = """
+SELECT m.run_uuid, m.key, m.value FROM latest_metrics m JOIN tags s ON s.run_uuid = m.run_uuid
+WHERE m.key IN ({marks}) AND s.key = 'lwh.sweep' AND s.value = ?
+"""
+
+
+def _read_sqlite(path: Path, experiment: str, sweep: str) -> list[RunRecord] | None:
+    if not path.is_file():
+        return None
+    con = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30)
+    try:
+        row = con.execute(
+            "SELECT experiment_id FROM experiments WHERE name = ? AND lifecycle_stage = 'active'",
+            (experiment,),
+        ).fetchone()
+        if row is None:
+            return None
+        runs = {
+            rid: RunRecord(rid, status, int(start or 0))
+            for rid, status, start in con.execute(_RUNS_SQL, (row[0], sweep))
+        }
+        if runs:
+            sql = _TAGS_SQL.format(marks=",".join("?" * len(_TAGS)))
+            for rid, key, value in con.execute(sql, (row[0], *_TAGS, sweep)):
+                if rid in runs:
+                    runs[rid].tags[key] = value
+            sql = _METRICS_SQL.format(marks=",".join("?" * len(_METRICS)))
+            for rid, key, value in con.execute(sql, (*_METRICS, sweep)):
+                if rid in runs:
+                    runs[rid].metrics[key] = float(value)
+    finally:
+        con.close()
+    return list(runs.values())
+
+
+def _read_client(uri: str, experiment: str, sweep: str) -> list[RunRecord] | None:
+    from mlflow.entities import ViewType
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return None
+    out, token = [], None
+    while True:
+        page = client.search_runs(
+            [exp.experiment_id],
+            filter_string=f"tags.`lwh.sweep` = '{sweep}'",
+            run_view_type=ViewType.ACTIVE_ONLY,
+            max_results=1000,
+            page_token=token,
+        )
+        for r in page:
+            rec = RunRecord(r.info.run_id, r.info.status, int(r.info.start_time or 0))
+            rec.tags = {k: v for k, v in r.data.tags.items() if k in _TAGS}
+            rec.metrics = {k: v for k, v in r.data.metrics.items() if k in _METRICS}
+            out.append(rec)
+        token = page.token
+        if not token:
+            return out
+
+
+@dataclass
+class Row:
+    """A cell of a sweep and its newest run (None: missing)."""
+
+    cell: str
+    run: RunRecord | None
+    state: str
+
+
+@dataclass
+class Section:
+    """One sweep setting of a preset: its cells and their states."""
+
+    variant: str
+    total_steps: int
+    rows: list[Row]
+
+
+def _cells_of(preset: Preset, args: Sequence[str]) -> list[Cell]:
+    from hydra_plugins.lwh_grid_sweeper.grid_sweeper import hydra_parser
+
+    return expand(preset.subgrids, preset.params, list(args), hydra_parser())
+
+
+def sections(preset: Preset, runs: list[RunRecord], overrides: Sequence[str], now: float) -> list[Section]:
+    """The preset's sweep settings with their cells: those of ``overrides`` alone if given,
+    else each setting found in ``runs`` (the preset as it is when there are none)."""
+    by_variant: dict[str, list[RunRecord]] = {}
+    for r in runs:
+        by_variant.setdefault(r.tags.get("lwh.variant", ""), []).append(r)
+    commands: dict[str, list[list[str]]] = {}
+    if overrides:
+        cells = _cells_of(preset, overrides)
+        wanted = variant(cells[0].fixed)
+        commands[wanted] = [list(overrides)]
+    else:
+        for v, rs in sorted(by_variant.items()):
+            seen = {r.tags.get("lwh.sweep_args", "[]") for r in rs}
+            commands[v] = [json.loads(a) for a in sorted(seen)]
+        if not commands:
+            commands[""] = [[]]
+    out = []
+    for v, args_list in commands.items():
+        labels: list[str] = []
+        total = preset.total_steps
+        for args in args_list:
+            for cell in _cells_of(preset, args):
+                if cell.label not in labels:
+                    labels.append(cell.label)
+            for item in args:
+                if item.split("=", 1)[0] == "train.total_steps":
+                    total = int(float(item.split("=", 1)[1]))
+        newest: dict[str, RunRecord] = {}
+        for r in sorted(by_variant.get(v, []), key=lambda r: r.start_time_ms):
+            newest[r.tags.get("lwh.cell", "")] = r
+        rows = []
+        for label in labels:
+            run = newest.get(label)
+            rows.append(Row(label, run, run.state(now) if run else "missing"))
+        out.append(Section(v, total, rows))
+    return out
+
+
+def eta_line(section: Section) -> str:
+    """How much is left and, from the measured rates, when it should be done."""
+    left = 0
+    running_fps = 0.0
+    done_fps = []
+    for row in section.rows:
+        prog = row.run.progress if row.run else {}
+        total = int(prog.get("total", section.total_steps))
+        if row.state == "done":
+            if prog.get("fps"):
+                done_fps.append(float(prog["fps"]))
+            continue
+        left += max(total - int(prog.get("steps", 0)), 0) if row.state in ("running", "stalled") else total
+        if row.state == "running" and prog.get("fps"):
+            running_fps += float(prog["fps"])
+    running = sum(1 for row in section.rows if row.state == "running")
+    if left == 0:
+        return "nothing left"
+    if running_fps > 0:
+        rate, how = running_fps, f"the {running} running runs' measured {running_fps:,.0f} env-steps/s"
+    elif done_fps:
+        per_run = sorted(done_fps)[len(done_fps) // 2]
+        rate = per_run
+        how = f"{per_run:,.0f} env-steps/s per run (the finished runs' median), one run at a time"
+    else:
+        return f"{left:,} env steps left; no measured rate yet"
+    return f"{left:,} env steps left; ETA {_duration(left / rate)} at {how}"
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+def render(preset: Preset, uri: str, found: list[RunRecord] | None, secs: list[Section]) -> str:
+    """The report, as text."""
+    lines = [f"{preset.name}: MLflow experiment {preset.experiment!r} at {uri}"]
+    if found is None:
+        lines.append("  (the experiment does not exist yet: nothing has run)")
+    for sec in secs:
+        counts = {
+            s: sum(1 for r in sec.rows if r.state == s)
+            for s in ("done", "running", "stalled", "failed", "killed", "missing")
+        }
+        lines.append("")
+        lines.append(
+            f"settings: {sec.variant or '(the preset as it is)'}; {sec.total_steps:,} env steps per run"
+        )
+        width = max([len(r.cell) for r in sec.rows] + [4])
+        lines.append(f"  {'cell':<{width}}  {'state':<8} {'success':>7} {'best':>5}  progress")
+        for row in sec.rows:
+            success = best = ""
+            progress = ""
+            if row.run is not None:
+                m = row.run.metrics
+                if "eval/success_rate" in m:
+                    success = f"{m['eval/success_rate']:.2f}"
+                if "eval/best_success_rate" in m:
+                    best = f"{m['eval/best_success_rate']:.2f}"
+                prog = row.run.progress
+                if prog:
+                    progress = f"{int(prog.get('steps', 0)):,}/{int(prog.get('total', sec.total_steps)):,}"
+                    if row.state == "running" and prog.get("fps"):
+                        progress += f" at {float(prog['fps']):,.0f}/s"
+                    if row.state == "stalled":
+                        progress += (
+                            f", no heartbeat for {_duration(time.time() - float(prog.get('time', 0)))}"
+                        )
+            lines.append(f"  {row.cell:<{width}}  {row.state:<8} {success:>7} {best:>5}  {progress}")
+        summary = ", ".join(f"{n} {s}" for s, n in counts.items() if n or s in ("done", "missing"))
+        lines.append(f"  {len(sec.rows)} cells: {summary}; {eta_line(sec)}")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str]) -> int:
+    """``status <preset> [overrides ...] [--tracking-uri URI]``."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m experiments status", description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "preset", help="a preset in experiments/experiment/ (table1, fig6, fig7, fig8, smoke)"
+    )
+    parser.add_argument(
+        "overrides", nargs="*", help="the sweep command's overrides (seed=0 ...): that sweep only"
+    )
+    parser.add_argument(
+        "--tracking-uri", default=None, help="MLflow store (default: $MLFLOW_TRACKING_URI, ./mlflow.db)"
+    )
+    args = parser.parse_args(list(argv))
+    preset = load_preset(args.preset)
+    overrides = [o for o in args.overrides if not o.startswith("tracking.tracking_uri=")]
+    uri = (
+        args.tracking_uri
+        or next((o.split("=", 1)[1] for o in args.overrides if o.startswith("tracking.tracking_uri=")), None)
+        or default_uri()
+    )
+    experiment = next(
+        (o.split("=", 1)[1] for o in overrides if o.startswith("tracking.experiment=")), preset.experiment
+    )
+    preset = Preset(preset.name, experiment, preset.subgrids, preset.params, preset.total_steps)
+    found = read_runs(uri, preset.experiment, preset.name)
+    print(render(preset, uri, found, sections(preset, found or [], overrides, time.time())))
+    return 0
