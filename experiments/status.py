@@ -5,8 +5,9 @@ directly, which keeps a 96-run report well under a second) and composes no confi
 cells come from the preset's grid (``lwh.sweep.expand``) and from the sweep commands the
 runs recorded. Each sweep setting (the command line's overrides besides the grid, the
 ``lwh.variant`` tag) is one table, with a row per cell: done (final and best success),
-running (steps and rate), stalled (RUNNING in MLflow with no heartbeat for
-``STALE_S``: killed, its machine gone), failed, or missing; then an ETA for the rest.
+running (steps and rate), stalled (RUNNING in MLflow, but no process holds its run
+directory, or, where that directory is not on this machine, no heartbeat for ``STALE_S``:
+killed, its machine gone), failed, killed, or missing; then an ETA for the rest.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Any
 
 from omegaconf import OmegaConf
 
+from lwh.runlock import LOCK_NAME, is_locked
 from lwh.sweep import Cell, expand, preset_grid, variant
 
 #: A RUNNING run whose last heartbeat (``lwh.progress``) is older than this is "stalled".
@@ -58,6 +60,10 @@ class RunRecord:
             return "done"
         if self.status in ("FAILED", "KILLED"):
             return self.status.lower()
+        # A run directory on this machine tells at once: its lock is held while it trains.
+        run_dir = self.tags.get("run_dir")
+        if run_dir and (Path(run_dir) / LOCK_NAME).is_file():
+            return "running" if is_locked(Path(run_dir)) else "stalled"
         beat = self.progress.get("time")
         last = float(beat) if beat is not None else self.start_time_ms / 1000
         return "running" if now - last <= STALE_S else "stalled"

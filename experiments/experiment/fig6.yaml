@@ -3,7 +3,9 @@
 # (96 runs, 1.4e7 env steps each), MLflow experiment `fig6`.
 #   python run.py -m +experiment=fig6
 #   python -m experiments status fig6
-# Cost here (2-core AMD EPYC, measured): COST_FIG6
+# Cost here (AMD EPYC, 2 cores): about 7.5 h, estimated: 1.34e9 env steps at the 49,986
+#   env-steps/s that 2 populations of 8 LwH runs measured here (docs/benchmarks.md); the
+#   launcher trains this grid as 6 populations of 16, two at a time.
 hydra:
   sweeper:
     grids:

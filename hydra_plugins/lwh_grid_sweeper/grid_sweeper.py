@@ -107,6 +107,19 @@ def job_overrides(name: str | None, cells: list[Cell], arguments: list[str]) -> 
     return jobs
 
 
+def _prepare_store(config: DictConfig) -> None:
+    """Create the MLflow store and experiment before any job starts, whatever the launcher:
+    jobs that open a new sqlite store at the same moment race on its schema."""
+    tracking = config.get("tracking")
+    if tracking is None or tracking.get("backend") != "mlflow":
+        return
+    from lwh.tracking.mlflow_tracker import default_tracking_uri, prepare_store
+
+    launch_dir = Path.cwd()
+    uri = tracking.get("tracking_uri") or default_tracking_uri(launch_dir)
+    prepare_store(uri, str(tracking.get("experiment")), launch_dir / "mlruns")
+
+
 def _quoted(text: str) -> str:
     """``text`` as a quoted override value (Hydra's grammar)."""
     return "'" + text.replace("\\", "\\\\").replace("'", "\\'") + "'"
@@ -143,6 +156,7 @@ class GridSweeper(Sweeper):
             raise HydraException(str(err)) from None
         jobs = job_overrides(name, cells, arguments)
         log.info("Sweep %s: %d job(s)", name or "(no preset)", len(jobs))
+        _prepare_store(self.config)
         sweep_dir = Path(self.config.hydra.sweep.dir)
         sweep_dir.mkdir(parents=True, exist_ok=True)
         OmegaConf.save(self.config, sweep_dir / "multirun.yaml")
