@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
-from hydra_plugins.lwh_grid_sweeper.grid_sweeper import hydra_parser, job_overrides, sweep_cells
 
+from hydra_plugins.lwh_grid_sweeper.grid_sweeper import hydra_parser, job_overrides, sweep_cells
 from lwh.config import flatten, register_configs
 from lwh.sweep import GridError, expand, preset_grid, run_key, variant
 
@@ -87,7 +87,11 @@ def test_no_grid_is_hydras_cartesian_product_and_duplicates_go():
         "seed=1 sigma_h=0.2",
         "seed=1 sigma_h=0.3",
     ]
-    assert labels(expand([{"seed": "0,1"}, {"seed": "1,2"}], None, [], PARSE)) == ["seed=0", "seed=1", "seed=2"]
+    assert labels(expand([{"seed": "0,1"}, {"seed": "1,2"}], None, [], PARSE)) == [
+        "seed=0",
+        "seed=1",
+        "seed=2",
+    ]
 
 
 def test_two_presets_grids_or_a_sweep_over_presets_are_refused():
@@ -100,7 +104,8 @@ def test_two_presets_grids_or_a_sweep_over_presets_are_refused():
 
 
 def test_the_variant_keeps_what_changes_results():
-    fixed = ["+experiment=fig7", "tracking.tracking_uri=sqlite:///x.db", "train.total_steps=2000", "eval.episodes=3"]
+    fixed = ["+experiment=fig7", "tracking.tracking_uri=sqlite:///x.db", "train.total_steps=2000"]
+    fixed.append("eval.episodes=3")
     assert variant(fixed) == "eval.episodes=3 train.total_steps=2000"
     assert variant(["hydra.launcher.processes=1", "sweep.name=x"]) == ""
 
@@ -124,7 +129,12 @@ def test_run_key_ignores_tracking_sweep_and_resume_only():
     ("preset", "n", "first", "last"),
     [
         ("table1", 21, "algo=lwh prior=senavo seed=0", "algo=a3c seed=2"),
-        ("fig6", 96, "prior=senavo sigma_h=0.2 beta=5e-06 seed=0", "prior=naive sigma_h=0.5 beta=0.0001 seed=2"),
+        (
+            "fig6",
+            96,
+            "prior=senavo sigma_h=0.2 beta=5e-06 seed=0",
+            "prior=naive sigma_h=0.5 beta=0.0001 seed=2",
+        ),
         ("fig7", 24, "prior=senavo sigma_h=0.2 seed=0", "prior=naive sigma_h=0.5 seed=2"),
         ("fig8", 27, "algo=lwh prior=senavo sigma_h=0.2 seed=0", "algo=a3c seed=2"),
         ("smoke", 6, "algo=lwh prior=senavo seed=0", "algo=ddpg algo.learning_starts=500 seed=0"),
@@ -138,10 +148,10 @@ def test_each_preset_carries_its_whole_grid(monkeypatch, preset, n, first, last)
     jobs = job_overrides(name, cells, [f"+experiment={preset}", "hydra.launcher.processes=1"])
     assert jobs[0][0] == f"+experiment={preset}"
     assert f"sweep.name='{preset}'" in jobs[0]
-    assert """sweep.args='["+experiment=%s"]'""" % preset in jobs[0]
+    assert f"""sweep.args='["+experiment={preset}"]'""" in jobs[0]
     # Jobs compose (sub-grid keys such as algo.learning_starts exist for their algorithm): one
     # per algorithm, and the last.
-    firsts = {dict(c.axes).get("algo", ""): j for c, j in reversed(list(zip(cells, jobs)))}
+    firsts = {dict(c.axes).get("algo", ""): j for c, j in reversed(list(zip(cells, jobs, strict=True)))}
     for job in [*firsts.values(), jobs[-1]]:
         compose_cfg(job)
 
