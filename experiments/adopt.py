@@ -1,0 +1,130 @@
+"""``python -m experiments adopt <preset> [overrides ...]``: give a preset's cells the runs
+that were trained before sweeps had run keys, so that the sweep skips them.
+
+For each cell of the preset (as ``run.py -m +experiment=<preset> [overrides]`` would run it)
+it composes the config, computes the run key, and looks in the preset's MLflow experiment
+for runs without a key whose logged params equal that config (the tracking, sweep and resume
+fields aside; a param the run lacks counts as equal only if the config's value is null, a
+setting added later whose default keeps the old behaviour). The newest finished match (else
+the newest running one) is tagged as the cell's run, exactly as a sweep would have tagged
+it. Nothing else is changed; ``--dry-run`` only reports.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from experiments.status import PRESET_DIR, default_uri, load_preset
+from lwh.sweep import KEY_EXCLUDED, KEY_EXCLUDED_PREFIXES, expand, run_key, variant
+
+CONF = Path(__file__).resolve().parent.parent / "conf"
+
+
+def _kept(key: str) -> bool:
+    return not key.startswith(KEY_EXCLUDED_PREFIXES) and key not in KEY_EXCLUDED
+
+
+def differences(flat: dict[str, Any], params: dict[str, str]) -> list[str]:
+    """The config keys in which a run's logged params differ from ``flat``."""
+    out = []
+    for key in sorted(set(flat) | set(params)):
+        if not _kept(key):
+            continue
+        if key not in params:
+            if flat[key] is not None:
+                out.append(key)
+        elif key not in flat or str(flat[key]) != params[key]:
+            out.append(key)
+    return out
+
+
+def compose_flat(overrides: list[str]) -> dict[str, Any]:
+    """A job's flattened config, composed as run.py composes it."""
+    from hydra import compose, initialize_config_dir
+
+    from lwh.config import flatten, register_configs
+
+    register_configs()
+    os.environ.setdefault("LWH_EXPERIMENTS", str(PRESET_DIR.parent))
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        return flatten(compose("config", overrides=overrides))
+
+
+def main(argv: Sequence[str]) -> int:
+    """``adopt <preset> [overrides ...] [--tracking-uri URI] [--dry-run]``."""
+    from mlflow.entities import ViewType
+    from mlflow.tracking import MlflowClient
+
+    from hydra_plugins.lwh_grid_sweeper.grid_sweeper import hydra_parser
+
+    parser = argparse.ArgumentParser(prog="python -m experiments adopt", description=__doc__.splitlines()[0])
+    parser.add_argument("preset")
+    parser.add_argument("overrides", nargs="*", help="the sweep command's overrides, if it had any")
+    parser.add_argument("--tracking-uri", default=None)
+    parser.add_argument("--dry-run", action="store_true", help="report what would be tagged; tag nothing")
+    args = parser.parse_args(list(argv))
+    preset = load_preset(args.preset)
+    uri = args.tracking_uri or default_uri()
+    client = MlflowClient(tracking_uri=uri)
+    exp = client.get_experiment_by_name(preset.experiment)
+    if exp is None:
+        names = sorted(e.name for e in client.search_experiments())
+        raise SystemExit(f"error: no MLflow experiment {preset.experiment!r} at {uri}; there are {names}")
+    runs, token = [], None
+    while True:
+        page = client.search_runs(
+            [exp.experiment_id], run_view_type=ViewType.ACTIVE_ONLY, max_results=1000, page_token=token
+        )
+        runs += list(page)
+        token = page.token
+        if not token:
+            break
+    command = [f"+experiment={args.preset}", *args.overrides]
+    cells = expand(preset.subgrids, preset.params, command, hydra_parser())
+    taken: set[str] = set()
+    adopted = 0
+    for cell in cells:
+        flat = compose_flat(cell.overrides)
+        key = run_key(flat)
+        tagged = [r for r in runs if r.data.tags.get("lwh.run_key") == key]
+        if tagged:
+            print(f"{cell.label}: already has its run ({tagged[0].info.run_id}, {tagged[0].info.status})")
+            continue
+        free = [r for r in runs if "lwh.run_key" not in r.data.tags and r.info.run_id not in taken]
+        matches = [r for r in free if not differences(flat, r.data.params)]
+        if not matches:
+            closest = min(free, key=lambda r: len(differences(flat, r.data.params)), default=None)
+            why = f"; the closest differs in {differences(flat, closest.data.params)[:6]}" if closest else ""
+            print(f"{cell.label}: no matching run{why}")
+            continue
+        order = {"FINISHED": 0, "RUNNING": 1}
+        matches.sort(key=lambda r: (order.get(r.info.status, 2), -(r.info.start_time or 0)))
+        run = matches[0]
+        if run.info.status not in order:
+            print(f"{cell.label}: only {run.info.status} matches ({run.info.run_id}); the sweep reruns it")
+            continue
+        taken.add(run.info.run_id)
+        tags = {
+            "lwh.run_key": key,
+            "lwh.sweep": preset.name,
+            "lwh.variant": variant(cell.fixed),
+            "lwh.cell": cell.label,
+            "lwh.sweep_args": json.dumps(command),
+        }
+        verb = "would adopt" if args.dry_run else "adopted"
+        print(f"{cell.label}: {verb} {run.info.run_id} ({run.info.status})")
+        if not args.dry_run:
+            for k, v in tags.items():
+                client.set_tag(run.info.run_id, k, v)
+        adopted += 1
+    print(
+        f"{adopted} of {len(cells)} cells {'would be' if args.dry_run else ''} given an earlier run".replace(
+            "  ", " "
+        )
+    )
+    return 0
