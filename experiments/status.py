@@ -23,11 +23,9 @@ from typing import Any
 
 from omegaconf import OmegaConf
 
-from lwh.runlock import LOCK_NAME, is_locked
+from lwh.runlock import LOCK_NAME, STALE_S, is_locked
 from lwh.sweep import Cell, expand, preset_grid, variant
 
-#: A RUNNING run whose last heartbeat (``lwh.progress``) is older than this is "stalled".
-STALE_S = 600.0
 #: Where the presets live (run.py's ``LWH_EXPERIMENTS``).
 PRESET_DIR = Path(os.environ.get("LWH_EXPERIMENTS", Path(__file__).resolve().parent)) / "experiment"
 CONFIG = Path(__file__).resolve().parent.parent / "conf" / "config.yaml"

@@ -9,6 +9,9 @@ from pathlib import Path
 
 #: The lock file in a run directory.
 LOCK_NAME = ".lwh.lock"
+#: Where a run's directory is not on this machine, a RUNNING run whose last heartbeat is
+#: older than this counts as interrupted (heartbeats come every minute).
+STALE_S = 600.0
 
 
 class RunLock:

@@ -35,7 +35,7 @@ from lwh.envs.vector_env import UavNavVectorEnv
 from lwh.evaluation import eval_metrics, evaluate_run_policies
 from lwh.progress import ProgressLine
 from lwh.rollout import EpisodeStats
-from lwh.runlock import RunLock, is_locked
+from lwh.runlock import LOCK_NAME, STALE_S, RunLock, is_locked
 from lwh.sweep import run_key
 from lwh.tracking import NullTracker, Tracker
 from lwh.viz import plot_trajectory
@@ -194,8 +194,12 @@ def _reuse(
         if prev.status == "FAILED":
             log.info("run %s (key %s) failed before: training it anew", prev.run_id, key)
             return "train", None, None  # the failed run stays, for its record
-        # RUNNING or KILLED: alive elsewhere, or interrupted (kill -9 leaves RUNNING).
-        if prev.run_dir is not None and is_locked(prev.run_dir):
+        # RUNNING or KILLED: alive elsewhere, or interrupted (kill -9 leaves RUNNING). The
+        # run directory's lock tells; where there is none to see, a recent heartbeat.
+        lock_seen = prev.run_dir is not None and (prev.run_dir / LOCK_NAME).is_file()
+        if lock_seen and is_locked(prev.run_dir):
+            return "skip", prev.run_dir, "running elsewhere"
+        if not lock_seen and prev.status == "RUNNING" and time.time() - prev.last_seen_s < STALE_S:
             return "skip", prev.run_dir, "running elsewhere"
         if prev.run_dir is not None:
             try:

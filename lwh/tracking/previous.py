@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,6 +22,7 @@ class PreviousRun:
     run_dir: Path | None
     start_time_ms: int
     success_rate: float | None  # its last eval/success_rate
+    last_seen_s: float  # unix time of its last heartbeat (lwh.progress), else of its start
 
 
 def previous_runs(tracking_uri: str, experiment: str, run_key: str) -> list[PreviousRun]:
@@ -39,6 +41,10 @@ def previous_runs(tracking_uri: str, experiment: str, run_key: str) -> list[Prev
     out = []
     for r in runs:
         run_dir = r.data.tags.get("run_dir")
+        try:
+            beat = float(json.loads(r.data.tags.get("lwh.progress", "{}")).get("time", 0))
+        except (ValueError, AttributeError):
+            beat = 0.0
         out.append(
             PreviousRun(
                 run_id=r.info.run_id,
@@ -46,6 +52,7 @@ def previous_runs(tracking_uri: str, experiment: str, run_key: str) -> list[Prev
                 run_dir=Path(run_dir) if run_dir else None,
                 start_time_ms=int(r.info.start_time or 0),
                 success_rate=r.data.metrics.get("eval/success_rate"),
+                last_seen_s=max(beat, (r.info.start_time or 0) / 1000),
             )
         )
     return out
