@@ -21,7 +21,8 @@ TINY = ["train.total_steps=1280", "train.log_every=640", "eval.every=1280", "eva
     [
         # POfD's and DDPGfD's cells compose in test_sweep_grid and run in smoke (their 1e6
         # demonstrations would cost minutes here).
-        ("table1", ["seed=0", "prior=senavo", "algo=lwh,a3c"], {"algo=lwh prior=senavo seed=0", "algo=a3c seed=0"}),
+        ("table1", ["seed=0", "prior=senavo", "algo=lwh,a3c"],
+         {"algo=lwh prior=senavo seed=0", "algo=a3c seed=0"}),
         ("fig6", ["seed=1", "prior=naive", "sigma_h=0.3", "beta=1e-5"],
          {"prior=naive sigma_h=0.3 beta=1e-05 seed=1"}),
         ("fig7", ["seed=0", "prior=senavo", "sigma_h=0.5"], {"prior=senavo sigma_h=0.5 seed=0"}),
