@@ -82,32 +82,32 @@ def test_fig7_sweep_again_adds_nothing_and_status_tells(tmp_path):
     assert len(runs(tmp_path, "fig7")) == 8
 
 
-def _wait_for_checkpoints(dirs: list[Path], proc: subprocess.Popen, log: Path, timeout: float = 300) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if all((d / "checkpoints" / "last.pt").is_file() for d in dirs):
-            return
-        assert proc.poll() is None, log.read_text()[-3000:]
-        time.sleep(0.2)
-    raise AssertionError(f"no checkpoints in {dirs}: " + log.read_text()[-3000:])
-
-
-def test_a_sweep_killed_with_sigkill_resumes_into_the_same_runs(tmp_path):
-    args = ["+experiment=fig7", "seed=0", "prior=senavo", "sigma_h=0.2,0.3", "train.total_steps=16000",
-            "train.checkpoint_every=4000", "eval.every=8000", "eval.episodes=3", *SHORT,
-            "hydra.launcher.processes=1"]  # fmt: skip
+def kill_after_checkpoints(tmp_path: Path, args: list[str], runs: list[str], timeout: float = 300) -> None:
+    """Start the sweep ``args`` into ``tmp_path/a`` and SIGKILL it (the whole process group)
+    once each of ``runs`` (job directories) has written a checkpoint."""
     log = tmp_path / "first.txt"
     with open(log, "w") as f:
         proc = subprocess.Popen(
             [sys.executable, str(ROOT / "run.py"), "-m", *args, f"hydra.sweep.dir={tmp_path / 'a'}"],
             cwd=tmp_path, env=env(), stdout=f, stderr=subprocess.STDOUT, start_new_session=True,
         )  # fmt: skip
-    dirs = [tmp_path / "a" / "0-lwh-senavo-s0", tmp_path / "a" / "1-lwh-senavo-s0"]
+    dirs = [tmp_path / "a" / r for r in runs]
     try:
-        _wait_for_checkpoints(dirs, proc, log)
+        deadline = time.monotonic() + timeout
+        while not all((d / "checkpoints" / "last.pt").is_file() for d in dirs):
+            assert proc.poll() is None, log.read_text()[-3000:]
+            assert time.monotonic() < deadline, f"no checkpoints in {dirs}: " + log.read_text()[-3000:]
+            time.sleep(0.2)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
+
+
+def test_a_sweep_killed_with_sigkill_resumes_into_the_same_runs(tmp_path):
+    args = ["+experiment=fig7", "seed=0", "prior=senavo", "sigma_h=0.2,0.3", "train.total_steps=16000",
+            "train.checkpoint_every=4000", "eval.every=8000", "eval.episodes=3", *SHORT,
+            "hydra.launcher.processes=1"]  # fmt: skip
+    kill_after_checkpoints(tmp_path, args, ["0-lwh-senavo-s0", "1-lwh-senavo-s0"])
     killed = runs(tmp_path, "fig7")
     assert len(killed) == 2 and {r.info.status for r in killed} == {"RUNNING"}
     report = status(tmp_path, "fig7")
@@ -152,17 +152,7 @@ def test_each_local_launcher_skips_finished_runs(tmp_path, launcher):
 def test_an_interrupted_run_resumes_under_another_launcher_and_failed_ones_rerun(tmp_path):
     args = ["seed=0", "train.total_steps=12000", "train.checkpoint_every=4000", "eval.every=8000",
             "eval.episodes=3", *SHORT]  # fmt: skip
-    log = tmp_path / "first.txt"
-    with open(log, "w") as f:
-        proc = subprocess.Popen(
-            [sys.executable, str(ROOT / "run.py"), "-m", *args, f"hydra.sweep.dir={tmp_path / 'a'}"],
-            cwd=tmp_path, env=env(), stdout=f, stderr=subprocess.STDOUT, start_new_session=True,
-        )  # fmt: skip
-    try:
-        _wait_for_checkpoints([tmp_path / "a" / "0-lwh-senavo-s0"], proc, log)
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
+    kill_after_checkpoints(tmp_path, args, ["0-lwh-senavo-s0"])
     out = sweep(tmp_path, *args, "hydra/launcher=basic", name="b")
     assert out.returncode == 0, out.stdout[-3000:]
     assert "resuming the interrupted run in" in out.stdout
