@@ -1,0 +1,304 @@
+"""Compute and render Table I (success rates beside the paper's) and Table II (the logged
+hyperparameters beside the paper's)."""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from analysis import stats
+from analysis.cells import Cell, distinguish, finals, label_cells, without_prior
+from analysis.load import Dataset
+from analysis.paper import TABLE_I, TABLE_I_LWH, TABLE_I_SETTING, TABLE_II, PaperValue, prior_name
+
+SUCCESS = "eval/success_rate"
+
+
+def paper_value(config: dict[str, Any]) -> PaperValue | None:
+    """The paper's Table I entry for a cell whose config is the paper's setting, else None."""
+    entry = TABLE_I.get((config["algo"], config["prior"]))
+    if entry is None or any(config.get(k) != v for k, v in TABLE_I_SETTING.items()):
+        return None
+    if config["algo"] == "lwh" and any(not np.isclose(config[k], v) for k, v in TABLE_I_LWH.items()):
+        return None
+    return entry
+
+
+def sci(v: float) -> str:
+    """Env steps as 1.4e7."""
+    return f"{float(v):.1e}".replace("e+0", "e").replace("e+", "e")
+
+
+def _seeds_text(values: np.ndarray, digits: int = 2) -> str:
+    return " ".join("nan" if not np.isfinite(v) else f"{v:.{digits}f}" for v in values)
+
+
+def table1(ds: Dataset, cells: Sequence[Cell], final_evaluations: pd.DataFrame | None = None) -> pd.DataFrame:
+    """One row per cell: final success (last evaluation) and best during training per seed,
+    their mean, IQM and bootstrap interval, the paper's value and what it measures.
+
+    Args:
+        final_evaluations: optional ``run_id, final_success`` (a run's final policy on more
+            tasks, ``python -m lwh.evaluation``), shown per seed and averaged.
+    """
+    label_cells(cells, ["algo", "prior"])
+    more = (
+        {}
+        if final_evaluations is None
+        else dict(zip(final_evaluations["run_id"], final_evaluations["final_success"], strict=True))
+    )
+    rows = []
+    for cell in cells:
+        f = finals(ds, cell, SUCCESS)
+        final, best = stats.summarise(f["final"]), stats.summarise(f["best"])
+        paper = paper_value(cell.config)
+        reached = int(np.nanmin(f["step"])) if np.isfinite(f["step"]).any() else 0
+        extra = np.array([more.get(r, np.nan) for r in cell.run_ids], dtype=float)
+        rows.append(
+            {
+                **cell.config,
+                "label": cell.label,
+                "n": cell.n,
+                "n_running": cell.n_running,
+                "seeds": " ".join(map(str, cell.seeds)),
+                "missing_seeds": " ".join(map(str, cell.missing_seeds)),
+                "not_averaged": "; ".join(
+                    f"{r['run_id'][:8]} seed {r['seed']}: {r['reason']}" for _, r in cell.excluded.iterrows()
+                ),
+                "steps_reached": reached,
+                "partial": bool(cell.n_running) or reached < int(cell.config["budget"] or 0),
+                **{f"final_{k}": v for k, v in final.items() if k != "n"},
+                "final_per_seed": _seeds_text(f["final"]),
+                **{f"best_{k}": v for k, v in best.items() if k != "n"},
+                "best_per_seed": _seeds_text(f["best"]),
+                "final_more_tasks_mean": float(np.nanmean(extra)) if np.isfinite(extra).any() else np.nan,
+                "final_more_tasks_per_seed": _seeds_text(extra, 3) if np.isfinite(extra).any() else "",
+                "paper": np.nan if paper is None else paper.value,
+                "paper_statistic": "" if paper is None else paper.statistic,
+                "runs": " ".join(r[:8] for r in cell.run_ids),
+                "git_commits": " ".join(sorted({c[:7] for c in cell.runs["git_commit"]})),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def improvements(ds: Dataset, cells: Sequence[Cell], reference: str = "lwh") -> pd.DataFrame:
+    """P(X > Y) on final success for every cell X of ``reference`` and every other cell Y of
+    its experiment with the same prior or none (A3C): ``prior, x, y, p, low, high, n_x, n_y``."""
+    values = {id(c): finals(ds, c, SUCCESS)["final"] for c in cells}
+    rows = []
+    for x in cells:
+        if x.config["algo"] != reference:
+            continue
+        group = [
+            c
+            for c in cells
+            if c.config["prior"] in (x.config["prior"], "none")
+            and c.config["experiment"] == x.config["experiment"]
+        ]
+        labels = dict(
+            zip(map(id, group), distinguish([(c.config, c.variant) for c in group], ["algo"]), strict=True)
+        )
+        for y in group:
+            if y.config["algo"] == reference:
+                continue
+            vx, vy = values[id(x)], values[id(y)]
+            low, high = stats.probability_of_improvement_ci(vx, vy)
+            rows.append(
+                {
+                    "prior": prior_name(x.config["prior"]),
+                    "x": labels[id(x)],
+                    "y": labels[id(y)] + (" (partial)" if y.n_running else ""),
+                    "p": stats.probability_of_improvement(vx, vy),
+                    "low": low,
+                    "high": high,
+                    "n_x": len(vx),
+                    "n_y": len(vy),
+                }
+            )
+    return pd.DataFrame(rows, columns=["prior", "x", "y", "p", "low", "high", "n_x", "n_y"])
+
+
+def paper_layout(table: pd.DataFrame, cells: Sequence[Cell]) -> pd.DataFrame:
+    """Table I's layout: a row per prior, per configuration (algorithm, and whatever else
+    tells two of one algorithm apart) our value beside the paper's. Ours is the statistic the
+    paper reports: the final policy, POfD's maximum during training. A3C (no prior) is in
+    every row."""
+    columns: dict[tuple, list[int]] = {}
+    items = {}
+    for i, cell in enumerate(cells):
+        config = {k: v for k, v in cell.config.items() if k != "prior"}
+        key = (*map(str, config.values()), *sorted(without_prior(cell.variant).items()))
+        columns.setdefault(key, []).append(i)
+        items[key] = (config, without_prior(cell.variant))
+    names = dict(zip(columns, distinguish(list(items.values()), ["algo"]), strict=True))
+    priors = [p for p in dict.fromkeys(c.config["prior"] for c in cells) if p != "none"] or ["none"]
+    out = []
+    for prior in priors:
+        row = {"prior": prior_name(prior)}
+        for key, idx in columns.items():
+            hit = [i for i in idx if cells[i].config["prior"] in (prior, "none")]
+            name = names[key]
+            if not hit:
+                row[name], row[f"{name}: paper"] = "", ""
+                continue
+            r = table.iloc[hit[0]]
+            use_best = r["paper_statistic"] == "max"
+            row[name] = _entry(r, "best" if use_best else "final")
+            row[f"{name}: paper"] = (
+                "" if np.isnan(r["paper"]) else f"{r['paper']:.2f}" + (" (max)" if use_best else "")
+            )
+        out.append(row)
+    return pd.DataFrame(out)
+
+
+def _entry(r: pd.Series, which: str) -> str:
+    text = f"{r[f'{which}_mean']:.2f}"
+    if np.isfinite(r[f"{which}_low"]):
+        text += f" [{r[f'{which}_low']:.2f}, {r[f'{which}_high']:.2f}]"
+    if which == "best":
+        text += " (max)"
+    notes = []
+    if r["partial"]:
+        notes.append(f"partial: {sci(r['steps_reached'])} of {sci(r['budget'])} steps")
+    if r["missing_seeds"]:
+        notes.append(f"n={r['n']}")
+    return text + (f" ({'; '.join(notes)})" if notes else "")
+
+
+# -- Table II ---------------------------------------------------------------------------------------
+
+
+def _same(logged: str, paper: object) -> bool:
+    if isinstance(paper, bool):
+        return logged.strip().lower() == str(paper).lower()
+    try:
+        return bool(np.isclose(float(logged), float(paper), rtol=1e-9, atol=0.0))  # type: ignore[arg-type]
+    except ValueError:
+        return logged == str(paper)
+
+
+def table2(ds: Dataset, run_ids: Sequence[str]) -> pd.DataFrame:
+    """The hyperparameters logged by ``run_ids`` beside Table II (and SPEC section 4):
+    ``hyperparameter, param, paper, source, logged, runs, match`` where ``logged`` lists each
+    value with its number of runs and ``match`` is "yes", "DIFFERS" or "not logged"."""
+    p = ds.params[ds.params["run_id"].isin(run_ids)]
+    rows = []
+    for h in TABLE_II:
+        values = Counter(p.loc[p["key"] == h.param, "value"])
+        n = sum(values.values())
+        if not values:
+            match = "not logged"
+        elif all(_same(v, h.value) for v in values):
+            match = "yes" if n == len(run_ids) else f"yes ({len(run_ids) - n} runs lack it)"
+        else:
+            match = "DIFFERS"
+        rows.append(
+            {
+                "hyperparameter": h.name,
+                "param": h.param,
+                "paper": _fmt(h.value),
+                "source": h.source,
+                "logged": ", ".join(f"{v} ({c} runs)" for v, c in sorted(values.items())),
+                "runs": n,
+                "match": match,
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def _fmt(v: object) -> str:
+    if isinstance(v, bool):
+        return str(v)
+    if isinstance(v, float) and (abs(v) < 1e-2 or abs(v) >= 1e5):
+        return f"{v:.1e}".replace("e-0", "e-").replace("e+0", "e")
+    if isinstance(v, int) and v >= 100_000:
+        return f"{v:.1e}".replace("e+0", "e")
+    return str(v)
+
+
+# -- rendering ---------------------------------------------------------------------------------------
+
+
+def markdown(df: pd.DataFrame, floats: str = "{:.3f}") -> str:
+    """A GitHub markdown table of ``df`` (no tabulate needed)."""
+
+    def cell(v: Any) -> str:
+        if isinstance(v, float):
+            return "" if np.isnan(v) else floats.format(v)
+        return str(v).replace("|", "\\|").replace("\n", " ")
+
+    head = "| " + " | ".join(map(str, df.columns)) + " |"
+    rule = "|" + "|".join("---:" if pd.api.types.is_numeric_dtype(df[c]) else "---" for c in df.columns) + "|"
+    body = ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join([head, rule, *body])
+
+
+_TEX = {
+    "σ_h": r"$\sigma_h$",
+    "β": r"$\beta$",
+    "γ": r"$\gamma$",
+    "λ": r"$\lambda$",
+    "τ": r"$\tau$",
+    "–": "--",
+    "·": r"$\cdot$",
+    "§": r"\S",
+}
+
+
+def tex_escape(text: str) -> str:
+    """Text for LaTeX: special characters escaped, the Greek letters used here as math."""
+    out = []
+    for ch in str(text):
+        out.append(
+            {"&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_", "{": r"\{", "}": r"\}"}.get(ch, ch)
+        )
+    s = "".join(out).replace("~", r"\textasciitilde{}").replace("^", r"\textasciicircum{}")
+    for k, v in _TEX.items():
+        s = s.replace(k.replace("_", r"\_"), v)
+    return s
+
+
+def latex(df: pd.DataFrame, caption: str, label: str) -> str:
+    """A booktabs table of ``df`` with ``caption``."""
+    spec = "l" * len(df.columns)
+    lines = [
+        r"\begin{table}[t]",
+        r"\centering\small",
+        rf"\begin{{tabular}}{{{spec}}}",
+        r"\toprule",
+        " & ".join(tex_escape(c) for c in df.columns) + r" \\",
+        r"\midrule",
+    ]
+    for row in df.itertuples(index=False):
+        lines.append(
+            " & ".join(tex_escape(v if not isinstance(v, float) else f"{v:.3g}") for v in row) + r" \\"
+        )
+    lines += [
+        r"\bottomrule",
+        r"\end{tabular}",
+        rf"\caption{{{tex_escape(caption)}}}",
+        rf"\label{{{label}}}",
+        r"\end{table}",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def failed_lines(cells: Sequence[Cell]) -> list[str]:
+    """One line per run that is not averaged in, and per missing seed."""
+    lines = []
+    for c in cells:
+        for _, r in c.excluded.iterrows():
+            lines.append(f"- {c.label}: run {r['run_id']} (seed {r['seed']}, {r['status']}): {r['reason']}")
+        if c.missing_seeds:
+            lines.append(f"- {c.label}: no run for seed(s) {', '.join(map(str, c.missing_seeds))}")
+        running = c.runs[c.runs["status"] != "FINISHED"]
+        for _, r in running.iterrows():
+            lines.append(
+                f"- {c.label}: run {r['run_id']} (seed {r['seed']}) is {r['status']}: drawn as far as it got"
+            )
+    return lines
