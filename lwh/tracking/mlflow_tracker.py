@@ -1,35 +1,173 @@
-"""MLflow backend: batched metric writes, resumable runs without duplicated steps."""
+"""MLflow backend: batched metric writes, resumable runs without duplicated steps, and
+training that goes on while the tracking store is unreachable."""
 
 from __future__ import annotations
 
 import json
+import logging
 import os
+import random
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
+from urllib.parse import urlsplit
 
+import requests.exceptions
+import sqlalchemy.exc
 from mlflow.entities import Dataset, DatasetInput, InputTag, Metric, Param, RunTag
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
+from lwh.tracking.uri import refuse_credentials
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+
 #: MLflow accepts at most this many metrics / params per log_batch call.
 _METRICS_PER_BATCH = 1000
 _PARAMS_PER_BATCH = 100
+
+#: MLflow's HTTP client settings for an http(s) store, where the environment does not set
+#: them: one immediate retry and a 10 s timeout, instead of MLflow's 7 retries with
+#: exponential backoff (factor 2) and 120 s, with which a dead server stalls each write for
+#: about 4 minutes. The tracker retries by itself (below) and keeps what it could not write.
+HTTP_CLIENT_ENV = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "1", "MLFLOW_HTTP_REQUEST_TIMEOUT": "10"}
+#: A write that fails transiently (sqlite busy, connection refused, HTTP 5xx) is tried this
+#: often while the store is believed up, WRITE_BACKOFF_S x 3^k apart (jittered, so that
+#: processes which collided do not collide again): about 2.6 s in all. A timeout is not
+#: retried in place: it has already cost its time.
+WRITE_ATTEMPTS = 4
+WRITE_BACKOFF_S = 0.2
+#: During an outage the store is tried again after retry_every_s, then twice as long after
+#: each failure, up to this (a server that hangs or a network that drops packets costs a
+#: timeout per try).
+MAX_RETRY_EVERY_S = 300.0
+#: close() tries this many more times, this many seconds apart, before it gives up.
+CLOSE_RETRY_DELAYS_S = (2.0, 5.0, 10.0)
+#: At most this many metric points are kept per run during an outage (~250 B each: 25 MB;
+#: ~3.5 h of a single run's logging at 17,000 env steps/s). Beyond, the oldest are dropped,
+#: with an ERROR and the run's tag ``tracking.dropped_points``.
+MAX_BUFFERED_POINTS = 100_000
+
+#: MLflow error codes of failures that may pass (HTTP 500, 503, 504, 429).
+_TRANSIENT_CODES = {
+    "INTERNAL_ERROR",
+    "TEMPORARILY_UNAVAILABLE",
+    "DEADLINE_EXCEEDED",
+    "REQUEST_LIMIT_EXCEEDED",
+    "RESOURCE_EXHAUSTED",
+}
+#: MLflow error codes of a server that refuses the credentials (HTTP 401, 403).
+_REFUSED_CODES = ("UNAUTHENTICATED", "PERMISSION_DENIED")
+#: Exceptions of failures that may pass; not every OSError (a missing local file is no outage).
+_TRANSIENT_ERRORS = (
+    ConnectionError,
+    TimeoutError,
+    sqlalchemy.exc.OperationalError,
+    requests.exceptions.ConnectionError,
+    requests.exceptions.Timeout,
+)
+
+
+class TrackingUnavailableError(ConnectionError):
+    """The tracking store cannot be reached (at a run's start: the run cannot start)."""
+
+
+def is_transient(err: BaseException) -> bool:
+    """Whether ``err`` is a failure that may pass by itself: the store unreachable or timing
+    out, sqlite busy ('database is locked'), an HTTP 5xx, 408 or 429. A refusal (bad value,
+    401/403, a deleted run) is not."""
+    if isinstance(err, TrackingUnavailableError):
+        return True
+    if isinstance(err, MlflowException):
+        return err.error_code in _TRANSIENT_CODES
+    response = getattr(err, "response", None)  # requests.HTTPError from an artifact upload
+    status = getattr(response, "status_code", None)
+    if isinstance(status, int):
+        return status >= 500 or status in (408, 429)
+    return isinstance(err, _TRANSIENT_ERRORS)
+
+
+def _is_timeout(err: BaseException | None) -> bool:
+    while err is not None:
+        if isinstance(err, (TimeoutError, requests.exceptions.Timeout)):
+            return True
+        err = err.__cause__
+    return False
+
+
+def _short(err: BaseException) -> str:
+    text = " ".join(str(err).split())
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
+def retry_transient(fn: Callable[..., T], *args: Any, attempts: int = WRITE_ATTEMPTS, **kwargs: Any) -> T:
+    """``fn(*args, **kwargs)``, tried up to ``attempts`` times while it fails transiently
+    (:func:`is_transient`, not a timeout), with jittered exponential backoff; the last
+    error is raised."""
+    for k in range(attempts):
+        try:
+            return fn(*args, **kwargs)
+        except Exception as err:
+            if k + 1 >= attempts or not is_transient(err) or _is_timeout(err):
+                raise
+            time.sleep(WRITE_BACKOFF_S * 3**k * random.uniform(0.5, 1.5))
+    raise AssertionError("unreachable")
 
 
 def default_tracking_uri(launch_dir: Path) -> str:
     """``$MLFLOW_TRACKING_URI`` if set, else an sqlite store ``mlflow.db`` in ``launch_dir``."""
     env = os.environ.get("MLFLOW_TRACKING_URI")
     if env:
+        refuse_credentials(env, "MLFLOW_TRACKING_URI")
         return env
     return f"sqlite:///{(launch_dir / 'mlflow.db').resolve()}"
+
+
+def is_server(tracking_uri: str) -> bool:
+    """Whether the store is an MLflow tracking server (http or https)."""
+    return urlsplit(tracking_uri).scheme in ("http", "https")
 
 
 def prepare_store(tracking_uri: str, experiment: str, artifact_root: Path) -> None:
     """Create the store (its tables) and the experiment now. Processes that open a new
     sqlite store at the same moment race on its schema migration; a launcher calls this
     once before it starts them."""
-    MlflowTracker._experiment_id(MlflowClient(tracking_uri=tracking_uri), experiment, artifact_root)
+    refuse_credentials(tracking_uri, "the tracking URI")
+    if is_server(tracking_uri):
+        for key, value in HTTP_CLIENT_ENV.items():
+            os.environ.setdefault(key, value)
+    try:
+        MlflowTracker._experiment_id(MlflowClient(tracking_uri=tracking_uri), experiment, artifact_root)
+    except Exception as err:
+        if is_transient(err):
+            raise _unreachable(tracking_uri, "cannot create the experiment", err) from err
+        raise
+
+
+def _unreachable(tracking_uri: str, what: str, err: BaseException) -> TrackingUnavailableError:
+    return TrackingUnavailableError(
+        f"{what}: the tracking store {tracking_uri} is unreachable ({_short(err)}). Start it, "
+        "point MLFLOW_TRACKING_URI (or tracking.tracking_uri) at a store that is up, or train "
+        "with tracking=none"
+    )
+
+
+@dataclass
+class _StoreState:
+    """What this process's trackers know of one store. An outage is shared: once a tracker
+    finds the store down, the others (a population's members) wait for the retry time
+    instead of each paying for a failed write."""
+
+    down_since: float | None = None  # time.time() of the first failed write
+    failures: int = 0  # failed tries since
+    retry_at: float = 0.0  # time.monotonic(): no write before then
+    gave_up: bool = False  # a tracker's close() exhausted its retries: others try once
+
+
+_STORES: dict[str, _StoreState] = {}
 
 
 class MlflowTracker:
@@ -40,6 +178,15 @@ class MlflowTracker:
     metric alone would cost more than the training. When a run is resumed, the last logged
     step of each metric is read back and earlier-or-equal steps are dropped, so the replayed
     part after the last checkpoint creates no duplicates.
+
+    Creating the run and writing its params fail hard (a store that is down at the start is
+    an error naming it). Later, a store that cannot be reached does not stop training:
+    metrics, tags and artifacts stay buffered in order and are retried after
+    ``retry_every_s`` (default ``flush_every_s``, at least 1 s), then after twice as long
+    each time, up to :data:`MAX_RETRY_EVERY_S`; the outage is logged once
+    (WARNING) and its recovery too, and the run gets the tags ``tracking.outages`` and
+    ``tracking.buffered_max``. Points are written with their original timestamps, and the
+    store drops an exact duplicate, so a retried batch lands once.
     """
 
     def __init__(
@@ -51,58 +198,100 @@ class MlflowTracker:
         tags: dict[str, str],
         resume_run_id: str | None = None,
         flush_every_s: float = 30.0,
+        retry_every_s: float | None = None,
     ):
+        refuse_credentials(tracking_uri, "the tracking URI")
+        if is_server(tracking_uri):
+            for key, value in HTTP_CLIENT_ENV.items():
+                os.environ.setdefault(key, value)
         self.client = MlflowClient(tracking_uri=tracking_uri)
         self.tracking_uri = tracking_uri
+        self.run_name = run_name
+        self.run_dir = tags.get("run_dir")  # where the run's files stay if the store is lost
         self.flush_every_s = flush_every_s
+        self.retry_every_s = max(flush_every_s, 1.0) if retry_every_s is None else retry_every_s
+        self._store = _STORES.setdefault(tracking_uri, _StoreState())
         self._buffer: list[Metric] = []
+        self._pending_tags: dict[str, str] = {}
+        self._pending_artifacts: list[tuple[Path, str | None]] = []
         self._last_flush = time.monotonic()
         self._logged_up_to: dict[str, int] = {}
-        if resume_run_id is not None:
-            self.run_id = resume_run_id
-            run = self.client.get_run(resume_run_id)
-            for key in run.data.metrics:
-                history = self.client.get_metric_history(resume_run_id, key)
-                self._logged_up_to[key] = max(m.step for m in history)
-            self.client.update_run(resume_run_id, status="RUNNING")
-            self.client.set_tag(resume_run_id, "resumed", str(int(run.data.tags.get("resumed", "0")) + 1))
-        else:
+        self._outage_since: float | None = None  # this run's current outage (time.time())
+        self._outages = 0
+        self._buffered_max = 0
+        self._dropped = 0
+        try:
+            self.run_id = self._start(experiment, artifact_root, run_name, tags, resume_run_id)
+        except Exception as err:
+            if isinstance(err, MlflowException) and err.error_code in _REFUSED_CODES:
+                raise MlflowException(
+                    f"the tracking server {tracking_uri} refused this run ({_short(err)}); give "
+                    "its credentials in MLFLOW_TRACKING_USERNAME and MLFLOW_TRACKING_PASSWORD (or "
+                    "~/.mlflow/credentials)",
+                    error_code=err.error_code,
+                ) from err
+            if not is_transient(err):
+                raise
+            raise _unreachable(tracking_uri, "cannot start the MLflow run", err) from err
+
+    def _start(
+        self,
+        experiment: str,
+        artifact_root: Path,
+        run_name: str,
+        tags: dict[str, str],
+        resume_run_id: str | None,
+    ) -> str:
+        if resume_run_id is None:
             exp_id = self._experiment_id(self.client, experiment, artifact_root)
-            run = self.client.create_run(exp_id, run_name=run_name, tags=tags)
-            self.run_id = run.info.run_id
+            return retry_transient(self.client.create_run, exp_id, run_name=run_name, tags=tags).info.run_id
+        run = retry_transient(self.client.get_run, resume_run_id)
+        for key in run.data.metrics:
+            history = retry_transient(self.client.get_metric_history, resume_run_id, key)
+            self._logged_up_to[key] = max(m.step for m in history)
+        retry_transient(self.client.update_run, resume_run_id, status="RUNNING")
+        resumed = str(int(run.data.tags.get("resumed", "0")) + 1)
+        retry_transient(self.client.set_tag, resume_run_id, "resumed", resumed)
+        return resume_run_id
 
     @staticmethod
     def _experiment_id(client: MlflowClient, experiment: str, artifact_root: Path) -> str:
         """The experiment's id, creating it if needed. Runs started together (a launcher's
-        processes) may race to create it: the loser reads the winner's."""
-        exp = client.get_experiment_by_name(experiment)
+        processes) may race to create it: the loser reads the winner's. On a tracking
+        server the server places the artifacts (``--artifacts-destination``); otherwise
+        they go under ``artifact_root``."""
+        exp = retry_transient(client.get_experiment_by_name, experiment)
         if exp is not None:
             return exp.experiment_id
-        artifact_root.mkdir(parents=True, exist_ok=True)
+        location = None
+        if not is_server(client.tracking_uri):
+            artifact_root.mkdir(parents=True, exist_ok=True)
+            location = artifact_root.resolve().as_uri()
         try:
-            return client.create_experiment(experiment, artifact_location=artifact_root.resolve().as_uri())
+            return retry_transient(client.create_experiment, experiment, artifact_location=location)
         except MlflowException:
-            exp = client.get_experiment_by_name(experiment)
+            exp = retry_transient(client.get_experiment_by_name, experiment)
             if exp is None:
                 raise
             return exp.experiment_id
 
     def log_params(self, params: dict[str, Any]) -> None:
-        """Write all params (strings of at most 6000 characters)."""
+        """Write all params (strings of at most 6000 characters); fails hard (run start)."""
         items = [Param(k, str(v)[:6000]) for k, v in sorted(params.items())]
         for i in range(0, len(items), _PARAMS_PER_BATCH):
-            self.client.log_batch(self.run_id, params=items[i : i + _PARAMS_PER_BATCH])
+            retry_transient(self.client.log_batch, self.run_id, params=items[i : i + _PARAMS_PER_BATCH])
 
     def set_tags(self, tags: dict[str, str]) -> None:
-        """Write tags."""
-        self.client.log_batch(self.run_id, tags=[RunTag(k, str(v)) for k, v in tags.items()])
+        """Write tags (kept and retried if the store cannot be reached)."""
+        self._pending_tags.update({k: str(v) for k, v in tags.items()})
+        self.flush()
 
     def log_dataset(self, name: str, digest: str, source: str, profile: dict[str, Any], context: str) -> None:
         """An MLflow input dataset (``Dataset`` with its digest, a local file as its source,
         ``profile`` as JSON), tagged with its context (``mlflow.data.context``)."""
         dataset = Dataset(name, digest, "local", json.dumps({"uri": source}), profile=json.dumps(profile))
         tag = InputTag("mlflow.data.context", context)
-        self.client.log_inputs(self.run_id, datasets=[DatasetInput(dataset, tags=[tag])])
+        retry_transient(self.client.log_inputs, self.run_id, datasets=[DatasetInput(dataset, tags=[tag])])
 
     def log_metrics(self, metrics: dict[str, float], step: int) -> None:
         """Buffer metrics at ``step``; flush when the buffer is old or full."""
@@ -111,28 +300,182 @@ class MlflowTracker:
             if step <= self._logged_up_to.get(key, -1):
                 continue  # already written before an interruption
             self._buffer.append(Metric(key, float(value), now_ms, int(step)))
+        if len(self._buffer) > MAX_BUFFERED_POINTS:
+            excess = len(self._buffer) - MAX_BUFFERED_POINTS
+            if self._dropped == 0:
+                log.error(
+                    "%s: more than %d metric points buffered while %s is unreachable: dropping "
+                    "the oldest (the count goes to the run's tag tracking.dropped_points)",
+                    self.run_name,
+                    MAX_BUFFERED_POINTS,
+                    self.tracking_uri,
+                )
+            del self._buffer[:excess]
+            self._dropped += excess
         if (
             len(self._buffer) >= _METRICS_PER_BATCH
             or time.monotonic() - self._last_flush >= self.flush_every_s
         ):
             self.flush()
 
-    def flush(self) -> None:
-        """Write the buffered metrics."""
-        while self._buffer:
-            chunk, self._buffer = self._buffer[:_METRICS_PER_BATCH], self._buffer[_METRICS_PER_BATCH:]
-            self.client.log_batch(self.run_id, metrics=chunk)
-            for m in chunk:
-                self._logged_up_to[m.key] = max(self._logged_up_to.get(m.key, -1), m.step)
-        self._last_flush = time.monotonic()
-
     def log_artifact(self, path: Path, artifact_path: str | None = None) -> None:
-        """Copy a file into the run's artifact store."""
-        self.client.log_artifact(self.run_id, str(path), artifact_path)
+        """Copy a file into the run's artifact store (kept and retried if the store cannot
+        be reached: the file must stay where it is)."""
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"no artifact file {path}")
+        self._pending_artifacts.append((Path(path), artifact_path))
+        self.flush()
+
+    def flush(self) -> None:
+        """Write the buffered metrics, then any tags and artifacts kept from an outage. If
+        the store cannot be reached, everything stays buffered for a later flush (after the
+        store's retry time) and training goes on; a refusal (bad value) raises."""
+        self._last_flush = time.monotonic()
+        if self._attempt(self._write_pending) and self._outage_since is not None:
+            self._recovered()
 
     def close(self, status: str = "FINISHED") -> None:
-        """Flush and end the run with ``status``."""
+        """Flush and end the run with ``status``. If the store cannot be reached, retry
+        after :data:`CLOSE_RETRY_DELAYS_S`; what still is not written is named in an ERROR
+        (the run directory keeps the files), and close returns: the other runs of a
+        population still close."""
+        delays = list(CLOSE_RETRY_DELAYS_S)
+        refused: Exception | None = None
+        while True:
+            self._store.retry_at = 0.0  # close tries now, whatever the retry time
+            try:
+                written = self._attempt(self._write_pending)
+            except Exception as err:  # a refusal: end the run anyway, then raise it
+                refused, written = err, True
+            if written and self._outage_since is not None:
+                self._recovered()
+            if written and self._attempt(lambda: self._end(status)):
+                break
+            if not delays or self._store.gave_up:
+                self._store.gave_up = True
+                self._give_up(status)
+                break
+            time.sleep(delays.pop(0))
+        if refused is not None:
+            raise refused
+
+    def _end(self, status: str) -> None:
+        self._write(self.client.set_terminated, self.run_id, status)
+
+    # -- writing, and what happens when the store cannot be reached ----------------------
+
+    def _write(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+        """One write: retried while the store is believed up; during an outage tried once,
+        and not before the store's retry time (:class:`TrackingUnavailableError` then)."""
+        store = self._store
+        if store.down_since is not None and time.monotonic() < store.retry_at:
+            raise TrackingUnavailableError(f"waiting to retry {self.tracking_uri}")
+        attempts = 1 if store.down_since is not None else WRITE_ATTEMPTS
         try:
-            self.flush()
-        finally:
-            self.client.set_terminated(self.run_id, status=status)
+            result = retry_transient(fn, *args, attempts=attempts, **kwargs)
+        except Exception as err:
+            if is_transient(err):
+                if store.down_since is None:
+                    store.down_since = time.time()
+                wait = self.retry_every_s * 2.0 ** min(store.failures, 30)
+                store.failures += 1
+                store.retry_at = time.monotonic() + min(wait, max(MAX_RETRY_EVERY_S, self.retry_every_s))
+            raise
+        store.down_since, store.failures, store.gave_up = None, 0, False
+        return result
+
+    def _write_pending(self) -> None:
+        """Metrics (in chunks, each removed once written), then tags, then artifacts."""
+        while self._buffer:
+            chunk = self._buffer[:_METRICS_PER_BATCH]
+            try:
+                self._write(self.client.log_batch, self.run_id, metrics=chunk)
+            except Exception as err:
+                if not is_transient(err):
+                    del self._buffer[: len(chunk)]  # refused: retrying would not help
+                raise
+            del self._buffer[: len(chunk)]
+            for m in chunk:
+                self._logged_up_to[m.key] = max(self._logged_up_to.get(m.key, -1), m.step)
+        if self._pending_tags:
+            tags, self._pending_tags = self._pending_tags, {}
+            try:
+                self._write(self.client.log_batch, self.run_id, tags=[RunTag(k, v) for k, v in tags.items()])
+            except Exception as err:
+                if is_transient(err):
+                    self._pending_tags = {**tags, **self._pending_tags}
+                raise
+        while self._pending_artifacts:
+            path, artifact_path = self._pending_artifacts[0]
+            try:
+                self._write(self.client.log_artifact, self.run_id, str(path), artifact_path)
+            except Exception as err:
+                if not is_transient(err):
+                    self._pending_artifacts.pop(0)
+                raise
+            self._pending_artifacts.pop(0)
+
+    def _attempt(self, write: Callable[[], None]) -> bool:
+        """Run ``write``; False, with the outage noted, if the store cannot be reached."""
+        try:
+            write()
+        except Exception as err:
+            if not is_transient(err):
+                raise
+            self._note_outage(err)
+            return False
+        return True
+
+    def _note_outage(self, err: BaseException) -> None:
+        self._buffered_max = max(self._buffered_max, len(self._buffer))
+        if self._outage_since is not None:
+            return
+        self._outage_since = self._store.down_since or time.time()
+        self._outages += 1
+        log.warning(
+            "%s: tracking store %s unreachable since %s, %d metric points buffered, retrying "
+            "after %g s, then less often (%s)",
+            self.run_name,
+            self.tracking_uri,
+            time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(self._outage_since)),
+            len(self._buffer),
+            self.retry_every_s,
+            _short(err),
+        )
+
+    def _recovered(self) -> None:
+        """The store answers again: say so, in the log and on the run."""
+        assert self._outage_since is not None
+        log.info(
+            "%s: tracking store %s reachable again after %.0f s; the buffered metrics (at most "
+            "%d points) are written",
+            self.run_name,
+            self.tracking_uri,
+            time.time() - self._outage_since,
+            self._buffered_max,
+        )
+        self._outage_since = None
+        self._pending_tags.update(self._outage_tags())
+        self._attempt(self._write_pending)
+
+    def _outage_tags(self) -> dict[str, str]:
+        tags = {"tracking.outages": str(self._outages), "tracking.buffered_max": str(self._buffered_max)}
+        if self._dropped:
+            tags["tracking.dropped_points"] = str(self._dropped)
+        return tags
+
+    def _give_up(self, status: str) -> None:
+        files = "".join(f", {p}" for p, _ in self._pending_artifacts)
+        log.error(
+            "%s: tracking store %s still unreachable; giving up: %d metric points, %d tags and "
+            "%d artifacts%s were not written, and the run stays RUNNING there instead of %s. "
+            "Its files stay in %s",
+            self.run_name,
+            self.tracking_uri,
+            len(self._buffer),
+            len(self._pending_tags),
+            len(self._pending_artifacts),
+            files,
+            status,
+            self.run_dir or "its run directory",
+        )
