@@ -8,6 +8,7 @@ only form library code sees.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -19,6 +20,7 @@ from lwh.envs.gym_task import GymTask
 from lwh.envs.params import PRESETS, NavParams, make_params
 from lwh.envs.rewards import REWARD_SCHEMES
 from lwh.priors import GYM_PRIORS, PRIORS, NaiveLegs
+from lwh.tracking.uri import CredentialsInUriError, refuse_credentials
 
 #: ``env=gym``: a gymnasium task (``env.id``) instead of a simulator preset.
 GYM = "gym"
@@ -202,6 +204,11 @@ def validate(cfg: DictConfig) -> Settings:
     if not gym_task:
         _choice("reward", cfg.reward.name, list(REWARD_SCHEMES))
     _choice("tracking", cfg.tracking.backend, ["mlflow", "none"])
+    uri_key = "tracking.tracking_uri" if cfg.tracking.tracking_uri else "MLFLOW_TRACKING_URI"
+    try:  # the URI would land in the params and the logs
+        refuse_credentials(cfg.tracking.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI"), uri_key)
+    except CredentialsInUriError as err:
+        raise ConfigError(str(err)) from None
     _at_least("seed", cfg.seed, 0)
     _at_least("sigma_h", cfg.sigma_h, 0.0, strict=p.name != "none")
     _at_least("beta", cfg.beta, 0.0)
