@@ -15,15 +15,15 @@ run key, so it works with every launcher.
 
 import json
 import logging
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from hydra.core.config_store import ConfigStore
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.utils import JobReturn
-from hydra.errors import HydraException
 from hydra.plugins.launcher import Launcher
 from hydra.plugins.sweeper import Sweeper
 from hydra.types import HydraContext, TaskFunction
@@ -114,10 +114,22 @@ def _prepare_store(config: DictConfig) -> None:
     if tracking is None or tracking.get("backend") != "mlflow":
         return
     from lwh.tracking.mlflow_tracker import default_tracking_uri, prepare_store
+    from lwh.tracking.uri import CredentialsInUriError, refuse_credentials
 
     launch_dir = Path.cwd()
-    uri = tracking.get("tracking_uri") or default_tracking_uri(launch_dir)
+    try:
+        uri = tracking.get("tracking_uri") or default_tracking_uri(launch_dir)
+        refuse_credentials(uri, "tracking.tracking_uri")
+    except CredentialsInUriError as err:  # the message names the setting, not the URI
+        _refuse(str(err))
     prepare_store(uri, str(tracking.get("experiment")), launch_dir / "mlruns")
+
+
+def _refuse(message: str) -> NoReturn:
+    """A bad sweep: the message alone (as run.py reports a bad config), exit status 2, before
+    any job starts."""
+    print(f"error: {message}", file=sys.stderr)
+    sys.exit(2)
 
 
 def _quoted(text: str) -> str:
@@ -153,7 +165,7 @@ class GridSweeper(Sweeper):
         try:
             name, cells = sweep_cells(self.config, arguments, self.hydra_context.config_loader)
         except GridError as err:
-            raise HydraException(str(err)) from None
+            _refuse(str(err))
         jobs = job_overrides(name, cells, arguments)
         log.info("Sweep %s: %d job(s)", name or "(no preset)", len(jobs))
         _prepare_store(self.config)
