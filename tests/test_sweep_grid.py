@@ -161,3 +161,17 @@ def test_combining_two_gridded_presets_fails_clearly(monkeypatch):
     cfg = compose_cfg(["+experiment=[fig6,fig7]"])
     with pytest.raises(GridError, match="presets fig6, fig7 each carry a grid"):
         sweep_cells(cfg, ["+experiment=[fig6,fig7]"])
+
+
+def test_run_py_refuses_a_bad_sweep_before_any_job(tmp_path):
+    import subprocess
+    import sys
+
+    args = [sys.executable, str(ROOT / "run.py"), "-m", "+experiment=[fig6,fig7]"]
+    out = subprocess.run(
+        [*args, f"hydra.sweep.dir={tmp_path}"], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 2, out.stderr[-2000:]
+    assert "error: presets fig6, fig7 each carry a grid" in out.stderr
+    assert "Traceback" not in out.stderr
+    assert not (tmp_path / "mlflow.db").exists(), "nothing is written"
