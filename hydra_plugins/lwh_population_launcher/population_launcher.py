@@ -2,13 +2,22 @@
 
 The jobs of a multirun that differ only in ``seed``, ``sigma_h`` and ``beta`` are grouped
 into populations of at most ``max_members`` runs, each trained in one process by
-``lwh.train.train_population``; the groups run in ``processes`` worker processes (default:
-one per core, one thread each). With fewer groups than processes, the largest groups are
-halved until every process has one. Jobs that cannot share (another algorithm, prior,
-reward, env or budget, or a config that does not validate) form groups of their own. Each
-job keeps the output directory, ``.hydra/`` files and log file it would get from the basic
-launcher. The multirun ends with a per-job summary; a failed job fails the multirun (after
-all groups ran).
+``lwh.train.train_population``. Jobs that cannot share (another algorithm, prior, reward,
+env or budget, or a config that does not validate) form groups of their own.
+
+Where the groups run is the ``backend``:
+
+- ``local`` (default): in ``processes`` worker processes here (default: one per core, one
+  thread each). With fewer groups than processes, the largest groups are halved until every
+  process has one.
+- ``submitit``: as submitit jobs (``hydra.launcher.submitit``: a SLURM cluster, or local
+  processes to try it out; ``submitit_backend``). A job of ``cpus_per_task`` cores trains
+  that many groups, one process each; groups are halved only to fill a job's cores, never to
+  the cores of the machine that launches, and ``processes`` is not used.
+
+Each job keeps the output directory, ``.hydra/`` files and log file it would get from the
+basic launcher. The multirun ends with a per-job summary; a failed job fails the multirun
+(after all groups ran).
 
 This launcher runs lwh training jobs (``run.py``'s task); ``hydra/launcher=basic`` runs any
 task one job after another.
@@ -23,7 +32,7 @@ import os
 import signal
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +50,13 @@ from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
+from .jobenv import cap_thread_env, thread_report
+from .submitit_backend import SubmititConf, run_on_submitit
+
 log = logging.getLogger(__name__)
+
+#: Where the groups train: worker processes here, or submitit jobs.
+BACKENDS = ("local", "submitit")
 
 
 @dataclass
@@ -51,8 +66,13 @@ class PopulationLauncherConf:
     _target_: str = "hydra_plugins.lwh_population_launcher.population_launcher.PopulationLauncher"
     #: Most runs in one population.
     max_members: int = 16
-    #: Worker processes; null: the machine's cores.
+    #: Worker processes (backend=local); null: the machine's cores.
     processes: int | None = None
+    #: ``local``: worker processes on this machine; ``submitit``: one submitit job per
+    #: ``submitit.cpus_per_task`` groups.
+    backend: str = "local"
+    #: The jobs' cluster and resources (backend=submitit).
+    submitit: SubmititConf = field(default_factory=SubmititConf)
 
 
 ConfigStore.instance().store(
@@ -98,7 +118,13 @@ def plan_groups(keys: list[str | None], max_members: int, processes: int) -> lis
             by_key.setdefault(key, []).append(i)
     for members in by_key.values():
         groups += [members[j : j + max_members] for j in range(0, len(members), max_members)]
-    while len(groups) < processes:
+    return _fill(groups, processes)
+
+
+def _fill(groups: list[list[int]], slots: int) -> list[list[int]]:
+    """Halve the largest group while there are fewer groups than ``slots``."""
+    groups = list(groups)
+    while len(groups) < slots:
         largest = max(groups, key=len, default=[])
         if len(largest) < 2:
             break
@@ -106,6 +132,16 @@ def plan_groups(keys: list[str | None], max_members: int, processes: int) -> lis
         groups.remove(largest)
         groups += [largest[:half], largest[half:]]
     return sorted(groups, key=lambda g: g[0])
+
+
+def plan_jobs(keys: list[str | None], max_members: int, per_job: int) -> list[list[list[int]]]:
+    """Groups (as :func:`plan_groups` makes them, without halving) packed into jobs of
+    ``per_job`` groups, a job's cores; a job left with fewer groups than cores halves its
+    largest to fill them."""
+    if per_job < 1:
+        raise ValueError(f"hydra.launcher.submitit.cpus_per_task={per_job} must be >= 1")
+    groups = plan_groups(keys, max_members, processes=1)
+    return [_fill(groups[j : j + per_job], per_job) for j in range(0, len(groups), per_job)]
 
 
 def _sharing_key(cfg: DictConfig, launch_dir: Path, stores: set[tuple[str, str]]) -> str | None:
@@ -135,7 +171,11 @@ def _sharing_key(cfg: DictConfig, launch_dir: Path, stores: set[tuple[str, str]]
 def _train_group(
     jobs: list[tuple[DictConfig, str, list[str], str]], launch_dir: str, in_worker: bool
 ) -> list[tuple[str, float | None, BaseException | None]]:
-    """Train one group (in a worker process or here): (status, success rate, error) per job."""
+    """Train one group (in a worker process or here): (status, success rate, error) per job.
+    Each job's log ends with the process's thread pools as the group trained
+    (:func:`~.jobenv.thread_report`)."""
+    if in_worker:
+        cap_thread_env()  # before numpy and torch load
     from lwh.train import Job, train_population
 
     if in_worker:
@@ -155,6 +195,7 @@ def _train_group(
             [Job(cfg, Path(run_dir), overrides, reuse=True) for cfg, run_dir, overrides, _ in jobs],
             Path(launch_dir),
         )
+        log.info("%s", thread_report())
     finally:
         for handler in handlers:
             root.removeHandler(handler)
@@ -248,9 +289,21 @@ def _picklable(err: BaseException) -> bool:
 class PopulationLauncher(Launcher):
     """Runs a multirun's jobs as populations (see the module's docstring)."""
 
-    def __init__(self, max_members: int = 16, processes: int | None = None) -> None:
+    def __init__(
+        self,
+        max_members: int = 16,
+        processes: int | None = None,
+        backend: str = "local",
+        submitit: Any = None,
+    ) -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"hydra.launcher.backend={backend!r} must be one of {', '.join(BACKENDS)}")
+        if OmegaConf.is_config(submitit):  # resolved here, where ${hydra.sweep.dir} is known
+            submitit = OmegaConf.to_container(submitit, resolve=True)
         self.max_members = max_members
         self.processes = processes
+        self.backend = backend
+        self.submitit = SubmititConf(**submitit) if isinstance(submitit, dict) else submitit or SubmititConf()
         self.config: DictConfig | None = None
         self.task_function: TaskFunction | None = None
         self.hydra_context: HydraContext | None = None
@@ -302,7 +355,6 @@ class PopulationLauncher(Launcher):
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         jobs = [self._prepare(initial_job_idx + i, o) for i, o in enumerate(job_overrides)]
-        processes = self.processes if self.processes is not None else available_cores()
         launch_dir = os.getcwd()
         stores: set[tuple[str, str]] = set()
         keys = [_sharing_key(j.cfg, Path(launch_dir), stores) for j in jobs]
@@ -316,15 +368,29 @@ class PopulationLauncher(Launcher):
             if earlier is not None:
                 results[i] = _as_result(earlier)
         todo = [i for i in range(len(jobs)) if i not in results]
-        groups = [
-            [todo[k] for k in g] for g in plan_groups([keys[i] for i in todo], self.max_members, processes)
-        ]
         if results:
             log.info("%d of %d jobs finished before (or train elsewhere now)", len(results), len(jobs))
-        workers = min(processes, len(groups))
+        todo_keys = [keys[i] for i in todo]
+        cap_thread_env()  # the workers and submitit jobs inherit it
+        if self.backend == "submitit":
+            if self.processes is not None:
+                log.warning("hydra.launcher.processes is not used with backend=submitit: "
+                            "a job trains submitit.cpus_per_task populations at once")  # fmt: skip
+            planned = plan_jobs(todo_keys, self.max_members, self.submitit.cpus_per_task)
+            job_groups = [[[todo[k] for k in g] for g in job] for job in planned]
+            groups = [g for job in job_groups for g in job]
+            where = (
+                f"in {len(job_groups)} submitit job(s) "
+                f"({self.submitit.cluster}, {self.submitit.cpus_per_task} core(s) each)"
+            )
+        else:
+            processes = self.processes if self.processes is not None else available_cores()
+            groups = [[todo[k] for k in g] for g in plan_groups(todo_keys, self.max_members, processes)]
+            workers = min(processes, len(groups))
+            where = f"on {workers} process(es)"
         log.info(
-            "Launching %d jobs as %d population(s) (sizes %s) on %d process(es)",
-            len(jobs), len(groups), ",".join(str(len(g)) for g in groups), workers,
+            "Launching %d jobs as %d population(s) (sizes %s) %s",
+            len(jobs), len(groups), ",".join(str(len(g)) for g in groups), where,
         )  # fmt: skip
         for group_no, group in enumerate(groups):
             for i in group:
@@ -334,19 +400,22 @@ class PopulationLauncher(Launcher):
                     group_no,
                     " ".join(_shown(jobs[i].overrides)),
                 )
-        payloads = [
-            [(jobs[i].cfg, str(jobs[i].output_dir.resolve()), jobs[i].overrides, jobs[i].log_name) for i in g]
-            for g in groups
-        ]
+
+        def payload(group: list[int]) -> list:
+            return [(jobs[i].cfg, str(jobs[i].output_dir.resolve()), jobs[i].overrides, jobs[i].log_name)
+                    for i in group]  # fmt: skip
+
         t0 = time.perf_counter()
-        if workers == 1:
-            for group, payload in zip(groups, payloads, strict=True):
-                for i, r in zip(group, _train_group(payload, launch_dir, in_worker=False), strict=True):
-                    results[i] = r
+        if self.backend == "submitit":
+            job_payloads = [[payload(g) for g in job] for job in job_groups]
+            ended = run_on_submitit(self.submitit, job_groups, job_payloads, launch_dir)
+        elif workers == 1:
+            ended = ((g, _train_group(payload(g), launch_dir, in_worker=False)) for g in groups)
         else:
-            for group, outcome in run_in_processes(payloads, launch_dir, workers, groups):
-                for i, r in zip(group, outcome, strict=True):
-                    results[i] = r
+            ended = run_in_processes([payload(g) for g in groups], launch_dir, workers, groups)
+        for group, outcome in ended:
+            for i, r in zip(group, outcome, strict=True):
+                results[i] = r
         wall = time.perf_counter() - t0
         returns = []
         for i, job in enumerate(jobs):

@@ -1,0 +1,196 @@
+"""``hydra.launcher.backend=submitit``: the population launcher's groups as submitit jobs.
+
+Each submitit job trains ``cpus_per_task`` groups, one process each (a job of one core
+trains one population in its own process). The launcher submits all jobs at once (a SLURM
+job array, at most ``array_parallelism`` running), waits for them, and reads each job's
+outcomes back. A job that fails, is cancelled or dies without a result fails only its own
+groups' runs. On pre-emption, or at a time-out while ``max_num_timeout`` allows, submitit
+requeues the job with the same groups: the signal first stops the runs as SIGTERM does (they
+end KILLED), and the requeued job resumes each from the checkpoint in its run directory.
+"""
+
+import contextlib
+import logging
+import signal
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+#: Executors of ``submitit.AutoExecutor`` this backend takes.
+CLUSTERS = ("slurm", "local", "debug")
+
+
+@dataclass
+class SubmititConf:
+    """``hydra.launcher.submitit.*``: where and how each job of populations runs."""
+
+    #: ``slurm``; ``local``: jobs as processes on this machine (all at once, for trying a
+    #: set-up out); ``debug``: in the launching process, one after another.
+    cluster: str = "slurm"
+    #: submitit's files: pickled jobs and results, each job's stdout and stderr.
+    folder: str = "${hydra.sweep.dir}/.submitit/%j"
+    #: SLURM partition (null: the cluster's default).
+    partition: str | None = None
+    #: A job's wall-clock limit, minutes. A population of 16 LwH runs of 1.4e7 steps takes
+    #: about 2.5 h on one core of the benchmark machine (25,000 env steps/s); one that runs
+    #: longer is requeued and resumes (``max_num_timeout``).
+    timeout_min: int = 480
+    #: Cores of a job: it trains that many populations at once, one process each.
+    cpus_per_task: int = 1
+    #: Memory of a job, GB. Measured peaks: a population of 16 LwH runs 0.58 GB, one run
+    #: 0.48 GB; DDPGfD about 1 GB per member (its replay buffers: 3.0 GB for 3 members).
+    mem_gb: float = 8
+    #: Most jobs of the array running at once.
+    array_parallelism: int = 256
+    #: Requeues after a time-out (pre-emption always requeues); the runs resume.
+    max_num_timeout: int = 3
+    #: Further sbatch options, e.g. ``{account: ..., qos: ...}``.
+    additional_parameters: dict[str, Any] = field(default_factory=dict)
+    #: Shell lines run before the job (``module load ...``); thread caps by default.
+    setup: list[str] = field(
+        default_factory=lambda: ["export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1"]
+    )
+    #: Job name.
+    name: str = "${hydra.job.name}"
+
+
+class GroupsJob:
+    """One submitit job: train its groups and return each group's outcomes, in order.
+
+    One group trains in the job's process; several train in a process each. submitit calls
+    :meth:`checkpoint` on pre-emption or at a time-out: the job is resubmitted as it was.
+    """
+
+    def __init__(self, in_worker: bool = True) -> None:
+        self.in_worker = in_worker  # False: the debug executor runs the job in the launcher
+
+    def __call__(self, groups: list[list[int]], payloads: list[list], launch_dir: str) -> list[list]:
+        from .jobenv import cap_thread_env
+        from .population_launcher import _train_group, run_in_processes
+
+        cap_thread_env()
+        with _requeue_signal_stops_runs() if self.in_worker else contextlib.nullcontext():
+            if len(payloads) == 1:
+                return [_train_group(payloads[0], launch_dir, in_worker=self.in_worker)]
+            by_group = {tuple(g): o for g, o in run_in_processes(payloads, launch_dir, len(payloads), groups)}
+            return [by_group[tuple(g)] for g in groups]
+
+    def checkpoint(self, groups: list[list[int]], payloads: list[list], launch_dir: str) -> Any:
+        """Resubmit the same groups; each run resumes from its own checkpoint."""
+        import submitit
+
+        return submitit.helpers.DelayedSubmission(self, groups, payloads, launch_dir)
+
+
+class RequeueSignal(KeyboardInterrupt):
+    """submitit's requeue signal, raised where the job is: the training loop ends its runs
+    KILLED, as on SIGTERM (and stops a job's worker processes)."""
+
+
+@contextlib.contextmanager
+def _requeue_signal_stops_runs() -> Iterator[None]:
+    """Route submitit's pre-emption / time-out signal through the runs first. submitit's own
+    handler (checkpoint, requeue, exit) would otherwise exit in the middle of training and
+    leave the runs FAILED, which a requeued job does not resume but trains anew."""
+    import submitit
+
+    signum = submitit.JobEnvironment._usr_sig()  # USR2 unless SUBMITIT_PREEMPT_SIGNAL says otherwise
+    submitits = signal.getsignal(signum)
+    if not callable(submitits):  # not in a submitit job
+        yield
+        return
+    caught: list[Any] = []
+
+    def stop_runs(sig: int, frame: Any) -> None:
+        caught.append(frame)
+        raise RequeueSignal(f"signal {sig}")
+
+    signal.signal(signum, stop_runs)
+    try:
+        yield
+    except KeyboardInterrupt:
+        if not caught:
+            raise
+        submitits(signum, caught[0])  # checkpoint and requeue, then exit
+        raise
+    finally:
+        signal.signal(signum, submitits)
+
+
+def no_result_error(job: Any, err: BaseException) -> RuntimeError:
+    """The error of a submitit job that has no result, named by the error it died of: a
+    failed job's message holds its traceback between two dashed lines, whose last line is
+    the exception."""
+    text = str(err)
+    parts = text.split("-" * 22)
+    lines = [line.strip() for line in (parts[1] if len(parts) > 2 else text).splitlines() if line.strip()]
+    what = lines[-1] if len(parts) > 2 and lines else lines[0] if lines else repr(err)
+    return RuntimeError(f"submitit job {job.job_id} ended without a result: {what}")
+
+
+def make_executor(conf: SubmititConf) -> Any:
+    """A ``submitit.AutoExecutor`` for ``hydra.launcher.submitit`` (resolved)."""
+    import submitit
+
+    if conf.cluster not in CLUSTERS:
+        choices = ", ".join(CLUSTERS)
+        raise ValueError(f"hydra.launcher.submitit.cluster={conf.cluster!r} must be one of {choices}")
+    if conf.cpus_per_task < 1:
+        raise ValueError(f"hydra.launcher.submitit.cpus_per_task={conf.cpus_per_task} must be >= 1")
+    init = {f"{conf.cluster}_max_num_timeout": conf.max_num_timeout} if conf.cluster != "debug" else {}
+    executor = submitit.AutoExecutor(folder=conf.folder, cluster=conf.cluster, **init)
+    executor.update_parameters(
+        name=conf.name,
+        timeout_min=conf.timeout_min,
+        cpus_per_task=conf.cpus_per_task,
+        mem_gb=conf.mem_gb,
+        slurm_partition=conf.partition,
+        slurm_array_parallelism=conf.array_parallelism,
+        slurm_additional_parameters=dict(conf.additional_parameters),
+        slurm_setup=list(conf.setup),
+        local_setup=list(conf.setup),
+    )
+    return executor
+
+
+def run_on_submitit(
+    conf: SubmititConf, jobs: list[list[list[int]]], payloads: list[list[list]], launch_dir: str
+) -> Iterator[tuple[list[int], list]]:
+    """Submit one submitit job per entry of ``jobs`` (its groups, with their payloads) and
+    yield (group, outcomes) as the jobs end. A job without a result fails its groups'
+    runs. On Ctrl-C the jobs still running are cancelled (their runs end KILLED) and
+    KeyboardInterrupt is raised again."""
+    import submitit
+
+    if not jobs:  # a re-run with every job done
+        return
+    executor = make_executor(conf)
+    submitted = executor.map_array(
+        GroupsJob(in_worker=conf.cluster != "debug"), jobs, payloads, [launch_dir] * len(jobs)
+    )
+    index = {id(job): k for k, job in enumerate(submitted)}
+    log.info("Submitted %d submitit job(s) (%s): %s", len(submitted), conf.cluster,
+             " ".join(str(job.job_id) for job in submitted))  # fmt: skip
+    try:
+        # The debug executor runs a job when its result is asked for.
+        ending = (
+            submitted
+            if conf.cluster == "debug"
+            else submitit.helpers.as_completed(submitted, poll_frequency=2)
+        )
+        for job in ending:
+            groups = jobs[index[id(job)]]
+            try:
+                outcomes = job.result()
+            except Exception as err:  # failed, cancelled, killed, out of requeues
+                error = no_result_error(job, err)
+                log.error("%s (stdout and stderr: %s)", error, job.paths.folder)
+                outcomes = [[("FAILED", None, error)] * len(g) for g in groups]
+            yield from zip(groups, outcomes, strict=True)
+    except BaseException:
+        for job in submitted:
+            if not job.done():
+                job.cancel(check=False)
+        raise
