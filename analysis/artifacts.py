@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt
 import pandas as pd
 
 from analysis import figures, paper, plots, provenance, tables
-from analysis.cells import Cell, make_cells
+from analysis.cells import Cell, make_cells, select
 from analysis.load import AnalysisError, Dataset
 
 #: The MLflow experiment each artifact reads unless --experiment says otherwise (the
@@ -61,13 +61,16 @@ class Output:
     text: str = ""
 
 
-def _cells(
-    ds: Dataset, options: Options, keep: Callable[[pd.DataFrame], pd.Series] | None = None
-) -> list[Cell]:
-    runs = ds.runs if keep is None else ds.runs[keep(ds.runs)]
-    if runs.empty:
-        return []
-    return make_cells(ds.subset(runs["run_id"]), options.finished_only)
+_CELLS: dict[tuple[int, bool], tuple[Dataset, list[Cell]]] = {}
+
+
+def _cells(ds: Dataset, options: Options, keep: Callable[[dict[str, Any]], bool] | None = None) -> list[Cell]:
+    """The cells of ``ds`` whose config ``keep`` accepts (grouped once per dataset)."""
+    key = (id(ds), options.finished_only)
+    if key not in _CELLS or _CELLS[key][0] is not ds:
+        _CELLS.clear()
+        _CELLS[key] = (ds, make_cells(ds, options.finished_only))
+    return select(_CELLS[key][1], keep or (lambda _: True))
 
 
 def _need(cells: Sequence[Cell], name: str, ds: Dataset, what: str) -> None:
@@ -85,6 +88,8 @@ def save_figure(fig: plt.Figure, out: Path, name: str, options: Options, caption
         path = out / f"{name}.{fmt}"
         meta = {"Description": caption, "Software": "lwh analysis"} if fmt == "png" else {"Subject": caption}
         fig.savefig(path, dpi=options.dpi, metadata=meta)
+        # The layout is done: the next format keeps it instead of computing it again.
+        fig.set_layout_engine("none")
         paths.append(path)
     plt.close(fig)
     return paths
@@ -122,13 +127,13 @@ def fig4(ds: Dataset, out: Path, options: Options) -> Output:
 
 
 def fig6(ds: Dataset, out: Path, options: Options) -> Output:
-    cells = _cells(ds, options, lambda r: (r["algo"] == options.algo) & (r["beta"] > 0))
+    cells = _cells(ds, options, lambda c: c["algo"] == options.algo and c["beta"] > 0)
     _need(cells, "fig6", ds, f"{options.algo} runs with prior decay (β > 0)")
     return _curve_figure("fig6", ds, cells, out, options)
 
 
 def fig7(ds: Dataset, out: Path, options: Options) -> Output:
-    cells = _cells(ds, options, lambda r: (r["algo"] == options.algo) & (r["beta"] == 0))
+    cells = _cells(ds, options, lambda c: c["algo"] == options.algo and c["beta"] == 0)
     _need(cells, "fig7", ds, f"{options.algo} runs without prior decay (β = 0)")
     return _curve_figure("fig7", ds, cells, out, options)
 
@@ -140,7 +145,7 @@ def fig8(ds: Dataset, out: Path, options: Options) -> Output:
 
 
 def fig5(ds: Dataset, out: Path, options: Options) -> Output:
-    cells = _cells(ds, options, lambda r: r["algo"] == options.algo)
+    cells = _cells(ds, options, lambda c: c["algo"] == options.algo)
     _need(cells, "fig5", ds, f"{options.algo} runs")
     flights, used = figures.fig5(ds, cells, options.algo)
     picked = [c for c in cells if set(c.run_ids) & set(used)]
@@ -248,7 +253,7 @@ def table1(ds: Dataset, out: Path, options: Options) -> Output:
 
 
 def table2(ds: Dataset, out: Path, options: Options) -> Output:
-    cells = _cells(ds, options, lambda r: r["algo"] == options.algo)
+    cells = _cells(ds, options, lambda c: c["algo"] == options.algo)
     _need(cells, "table2", ds, f"{options.algo} runs")
     run_ids = [r for c in cells for r in c.run_ids]
     t = tables.table2(ds, run_ids)

@@ -15,8 +15,8 @@ Which runs a cell averages, per seed:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -126,53 +126,67 @@ def make_cells(ds: Dataset, finished_only: bool = False) -> list[Cell]:
     Args:
         finished_only: leave RUNNING runs out too (listed as excluded, "still running").
     """
-    params = {rid: g for rid, g in ds.params.groupby("run_id", sort=False)}
+    by_run: dict[str, dict[str, str]] = {}
+    for rid, key, value in zip(ds.params["run_id"], ds.params["key"], ds.params["value"], strict=True):
+        by_run.setdefault(rid, {})[key] = value
     groups: dict[tuple, list[int]] = {}
     variants: dict[tuple, dict[str, str]] = {}
-    for i, row in ds.runs.iterrows():
-        p = params.get(row["run_id"])
-        variant = _variant(dict(zip(p["key"], p["value"], strict=True))) if p is not None else {}
+    records = ds.runs.to_dict("records")
+    for i, row in enumerate(records):
+        variant = _variant(by_run.get(row["run_id"], {}))
         key = (row["experiment"], *(_hashable(row[c]) for c in CELL_COLUMNS), tuple(sorted(variant.items())))
         groups.setdefault(key, []).append(i)
         variants[key] = variant
     cells = []
     for key, rows in groups.items():
-        runs = ds.runs.loc[rows]
-        used, excluded = _choose(runs, finished_only)
-        config = {"experiment": key[0], **{c: runs.iloc[0][c] for c in CELL_COLUMNS}}
-        cells.append(Cell(config, variants[key], used, excluded))
+        used, excluded = _choose([records[i] for i in rows], finished_only)
+        runs = ds.runs.iloc[rows]
+        config = {"experiment": key[0], **{c: records[rows[0]][c] for c in CELL_COLUMNS}}
+        used_runs = runs.set_index("run_id").loc[used].reset_index()[ds.runs.columns]
+        excluded_runs = runs.set_index("run_id").loc[list(excluded)].reset_index()[ds.runs.columns]
+        excluded_runs["reason"] = list(excluded.values())
+        cells.append(Cell(config, variants[key], used_runs, excluded_runs))
     cells.sort(key=_sort_key)
-    _mark_missing(cells)
+    mark_missing(cells)
     return cells
+
+
+def select(cells: Sequence[Cell], keep: Callable[[dict[str, Any]], bool]) -> list[Cell]:
+    """The cells whose config ``keep`` accepts, their missing seeds counted among themselves."""
+    chosen = [replace(c, missing_seeds=[], label="") for c in cells if keep(c.config)]
+    mark_missing(chosen)
+    return chosen
 
 
 def _hashable(v: Any) -> Any:
     return None if v is None or (not isinstance(v, str) and pd.isna(v)) else v
 
 
-def _choose(runs: pd.DataFrame, finished_only: bool) -> tuple[pd.DataFrame, pd.DataFrame]:
+def _choose(runs: list[dict[str, Any]], finished_only: bool) -> tuple[list[str], dict[str, str]]:
+    """Of one cell's runs: the run ids averaged (one per seed, by seed) and the others with why."""
     statuses = ("FINISHED",) if finished_only else USED_STATUSES
-    usable = runs[runs["status"].isin(statuses)].copy()
-    # FINISHED before RUNNING, newest first; the first of each seed is averaged.
-    usable["_rank"] = (usable["status"] != "FINISHED").astype(int)
-    usable = usable.sort_values(["seed", "_rank", "start_time"], ascending=[True, True, False])
-    used = usable.drop_duplicates("seed", keep="first").drop(columns="_rank")
-    superseded = usable[~usable["run_id"].isin(used["run_id"])].drop(columns="_rank")
-    first = dict(zip(used["seed"], used["run_id"], strict=True))
-    reasons = []
-    for _, r in runs[~runs["run_id"].isin(used["run_id"])].iterrows():
-        if r["run_id"] in set(superseded["run_id"]):
-            reasons.append(f"superseded by {first[r['seed']][:8]} (same seed)")
+    usable = [r for r in runs if r["status"] in statuses]
+    # FINISHED before RUNNING, then the newest; the first of each seed is averaged.
+    usable.sort(key=lambda r: (r["seed"], r["status"] != "FINISHED", -(r["start_time"] or 0)))
+    first: dict[Any, str] = {}
+    for r in usable:
+        first.setdefault(r["seed"], r["run_id"])
+    used = list(first.values())
+    excluded = {}
+    for r in runs:
+        if r["run_id"] in used:
+            continue
+        if r in usable:
+            excluded[r["run_id"]] = f"superseded by {first[r['seed']][:8]} (same seed)"
         elif r["status"] in ("RUNNING", "SCHEDULED"):
-            reasons.append("still running (finished runs only)")
+            excluded[r["run_id"]] = "still running (finished runs only)"
         else:
-            reasons.append(r["status"])
-    excluded = runs[~runs["run_id"].isin(used["run_id"])].copy()
-    excluded["reason"] = reasons
-    return used.reset_index(drop=True), excluded.reset_index(drop=True)
+            excluded[r["run_id"]] = r["status"]
+    return used, excluded
 
 
-def _mark_missing(cells: Sequence[Cell]) -> None:
+def mark_missing(cells: Sequence[Cell]) -> None:
+    """Set each cell's missing seeds: those that another of ``cells`` has, or failed, and it lacks."""
     expected = sorted({s for c in cells for s in c.seeds} | {int(s) for c in cells for s in c.failed["seed"]})
     for c in cells:
         c.missing_seeds = [s for s in expected if s not in c.seeds]
@@ -238,19 +252,23 @@ def distinguish(items: Sequence[tuple[dict[str, Any], dict[str, str]]], shown: S
 # -- per-seed arrays ------------------------------------------------------------------------------
 
 
+def wide_grid(ds: Dataset, metric: str) -> pd.DataFrame:
+    """:func:`analysis.load.on_grid` as a table: a row per run, a column per grid step."""
+    return on_grid(ds, metric).pivot(index="run_id", columns="step", values="value")
+
+
 def curves(
-    ds: Dataset, cell: Cell, metric: str, grid: pd.DataFrame | None = None
+    ds: Dataset, cell: Cell, metric: str, wide: pd.DataFrame | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """A cell's curves of ``metric`` on the common grid (:func:`analysis.load.on_grid`).
+    """A cell's curves of ``metric`` on the common grid (``wide``: :func:`wide_grid`, made
+    here if not given).
 
     Returns:
         ``steps`` (E,) and ``values`` (S, E), seeds in ``cell.runs`` order, NaN past a run's
         last logged step.
     """
-    g = on_grid(ds.subset(cell.run_ids), metric) if grid is None else grid[grid["run_id"].isin(cell.run_ids)]
-    if g.empty:
-        return np.zeros(0, dtype=np.int64), np.zeros((cell.n, 0))
-    table = g.pivot(index="run_id", columns="step", values="value").reindex(cell.run_ids)
+    wide = wide_grid(ds.subset(cell.run_ids), metric) if wide is None else wide
+    table = wide.reindex(cell.run_ids).dropna(axis=1, how="all")
     return table.columns.to_numpy(dtype=np.int64), table.to_numpy(dtype=float)
 
 

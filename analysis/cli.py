@@ -149,10 +149,14 @@ def _artifacts(args: argparse.Namespace, t0: float) -> int:
     experiments = sorted({e for v in wanted.values() for e in v})
     ds = _read(args, experiments, ["eval/"]) if experiments else None
     made: list[Output] = []
+    parts: dict[
+        tuple[str, ...], Dataset
+    ] = {}  # one dataset per set of experiments: its cells are grouped once
     for n in names:
         if n not in wanted:
             continue
-        part = _part(ds, wanted[n], args)
+        key = tuple(wanted[n])
+        part = parts[key] = parts[key] if key in parts else _part(ds, wanted[n], args)
         try:
             result = make(n, part, out, options)
         except AnalysisError as err:

@@ -11,8 +11,8 @@ import numpy as np
 import pandas as pd
 
 from analysis import paper, stats
-from analysis.cells import Cell, curves, distinguish
-from analysis.load import MISSING, TRAJECTORY_ARTIFACT, AnalysisError, Dataset, on_grid, parse_mapping
+from analysis.cells import Cell, curves, distinguish, wide_grid
+from analysis.load import MISSING, TRAJECTORY_ARTIFACT, AnalysisError, Dataset, parse_mapping
 from analysis.plots import RETURN_LABEL, SUCCESS_LABEL, Curve, Flight, Panel
 from analysis.tables import sci
 
@@ -67,7 +67,7 @@ def _in_prior(cells: Sequence[Cell], prior: str) -> list[Cell]:
 
 def fig4(ds: Dataset, cells: Sequence[Cell], metric: str = SUCCESS) -> list[Panel]:
     """One panel per prior, a curve per algorithm cell; cells without a prior in each."""
-    grid = on_grid(ds, metric)
+    grid = wide_grid(ds, metric)
     return [
         Panel(
             paper.FIG4_TITLE.format(letter=LETTERS[i], prior=paper.prior_name(p)),
@@ -79,7 +79,7 @@ def fig4(ds: Dataset, cells: Sequence[Cell], metric: str = SUCCESS) -> list[Pane
 
 def fig6(ds: Dataset, cells: Sequence[Cell], metric: str = SUCCESS) -> tuple[list[Panel], int]:
     """A panel per (prior, σ_h), row-major (the paper's (a)-(h)), a curve per β."""
-    grid = on_grid(ds, metric)
+    grid = wide_grid(ds, metric)
     sigmas = sorted({float(c.config["sigma_h"]) for c in cells})
     panels = []
     for p in priors_of(cells):
@@ -92,7 +92,7 @@ def fig6(ds: Dataset, cells: Sequence[Cell], metric: str = SUCCESS) -> tuple[lis
 
 def fig7(ds: Dataset, cells: Sequence[Cell], metric: str = SUCCESS) -> list[Panel]:
     """A panel per prior, a curve per σ_h (runs without prior decay, β = 0)."""
-    grid = on_grid(ds, metric)
+    grid = wide_grid(ds, metric)
     return [
         Panel(
             paper.FIG7_TITLE.format(letter=LETTERS[i], prior=paper.prior_name(p)),
@@ -108,14 +108,14 @@ def fig8(ds: Dataset, cells: Sequence[Cell]) -> tuple[list[Panel], int]:
     priors = priors_of(cells)
     panels = []
     for metric, ylabel, ylim in ((SUCCESS, SUCCESS_LABEL, (-0.02, 1.02)), (RETURN, RETURN_LABEL, None)):
-        grid = on_grid(ds, metric)
+        grid = wide_grid(ds, metric)
         for p in priors:
             title = paper.FIG8_TITLE.format(
                 letter=LETTERS[len(panels)], what=paper.FIG8_TITLES[metric], prior=paper.prior_name(p)
             )
-            panels.append(
-                Panel(title, _panel_curves(ds, _in_prior(cells, p), metric, ["algo"], grid), ylabel, ylim)
-            )
+            curves_ = _panel_curves(ds, _in_prior(cells, p), metric, ["algo"], grid)
+            loc = "center right" if metric == SUCCESS else "lower right"
+            panels.append(Panel(title, curves_, ylabel, ylim, legend_loc=loc))
     return panels, max(1, len(priors))
 
 
@@ -151,13 +151,16 @@ def task_of(params: dict[str, str], episode: int) -> tuple[Any, Any]:
     return env.scenario(episode), nav
 
 
-def _pick_cell(cells: Sequence[Cell]) -> Cell:
-    # The preset's own runs (tagged with their sweep cell) first, then the most finished seeds.
-    def rank(c: Cell) -> tuple:
-        tagged = (c.runs["sweep_cell"] != MISSING).sum()
-        return (-tagged, -(c.runs["status"] == "FINISHED").sum())
+def _candidates(cells: Sequence[Cell]) -> list[Cell]:
+    """Cells to take flights from, best first: the preset's own runs (tagged with their sweep
+    cell), the paper's setting (σ_h 0.4, β 5e-5), the most finished seeds."""
 
-    return sorted(cells, key=rank)[0]
+    def rank(c: Cell) -> tuple:
+        tagged = int((c.runs["sweep_cell"] != MISSING).sum())
+        paper_setting = all(np.isclose(c.config[k], v) for k, v in paper.TABLE_I_LWH.items())
+        return (-tagged, not paper_setting, -int((c.runs["status"] == "FINISHED").sum()))
+
+    return sorted(cells, key=rank)
 
 
 def fig5(
@@ -166,7 +169,7 @@ def fig5(
     """The paper's Fig. 5: ``count`` evaluation flights of learned ``algo`` policies, the
     first from the first prior and the rest from the last (I: SenAvo-Pri; II-IV: Naive-Pri),
     successful episodes first, no task twice. Per prior the run is the lowest seed of the cell chosen by
-    :func:`_pick_cell` that has trajectories.
+    :func:`_candidates` that has trajectories.
 
     Returns:
         The flights and the run ids they come from.
@@ -182,9 +185,13 @@ def fig5(
     used: list[str] = []
     shown: set[int] = set()
     for prior, k in zip(priors, share, strict=False):
-        cell = _pick_cell([c for c in mine if c.config["prior"] == prior])
-        traj = ds.trajectories_of(cell.run_ids)
+        options = _candidates([c for c in mine if c.config["prior"] == prior])
+        for cell in options:  # the first with trajectories
+            traj = ds.trajectories_of(cell.run_ids)
+            if not traj.empty:
+                break
         if traj.empty:
+            cell = options[0]
             raise AnalysisError(
                 f"fig5 needs the final evaluation's trajectories ({TRAJECTORY_ARTIFACT}) of "
                 f"{paper.algo_name(algo)} with {paper.prior_name(prior)} "

@@ -58,6 +58,9 @@ class Panel:
     ylabel: str = SUCCESS_LABEL
     ylim: tuple[float, float] | None = (-0.02, 1.02)
     empty_text: str = "no runs"
+    #: Where the legend goes in a panel of more than 8 curves; fewer get "best", which searches
+    #: every point of every curve at draw time (seconds for panels of dozens of curves).
+    legend_loc: str = "center right"
 
 
 def _colors(panels: Sequence[Panel]) -> dict[str, str]:
@@ -111,7 +114,7 @@ def plot_panels(
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
         ax.grid(alpha=0.3)
         if panel.curves:
-            ax.legend(loc="best", fontsize=legend_size)
+            ax.legend(loc="best" if len(panel.curves) <= 8 else panel.legend_loc, fontsize=legend_size)
         else:
             ax.text(0.5, 0.5, panel.empty_text, ha="center", va="center", transform=ax.transAxes, color="0.4")
     for ax in list(axes.flat)[len(panels) :]:

@@ -37,15 +37,20 @@ def _jsonable(v: Any) -> Any:
 
 
 def analysis_commit() -> str:
-    """The commit of the analysis code itself (``git describe``), or "unknown"."""
+    """The commit of the analysis code itself, "+changes" if analysis/ differs from it, or
+    "unknown" outside a git checkout."""
     here = Path(__file__).resolve().parent
+
+    def git(*args: str) -> str:
+        done = subprocess.run(["git", *args], cwd=here, capture_output=True, text=True, timeout=10)
+        return done.stdout.strip()
+
     try:
-        out = subprocess.run(
-            ["git", "describe", "--always", "--dirty"], cwd=here, capture_output=True, text=True, timeout=10
-        )
-        return out.stdout.strip() or "unknown"
+        commit = git("rev-parse", "--short=7", "HEAD")
+        changed = git("status", "--porcelain", "--", str(here))
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+    return (commit or "unknown") + ("+changes" if changed else "")
 
 
 def _run_record(r: pd.Series, last: dict[str, int], reason: str | None = None) -> dict[str, Any]:
