@@ -40,6 +40,8 @@ def main(cfg: DictConfig) -> float:
         )
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
+        if hc.mode == RunMode.MULTIRUN:
+            raise  # the launcher fails this job alone; the sweep's others go on
         sys.exit(2)
     return result["eval/success_rate"]
 

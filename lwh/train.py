@@ -430,7 +430,7 @@ def _run_population(members: list[_Member], launch_dir: Path, label: str | None)
         if not isinstance(runner, Runner):
             raise TypeError(f"algo={s.algo_name}: its factory returned {type(runner).__name__}, not a Runner")
         _train_loop(members, runner, label)
-    except KeyboardInterrupt as err:
+    except (KeyboardInterrupt, SystemExit) as err:  # Ctrl-C, SIGTERM, a scheduler's exit
         for m in members:
             if m.status != "FINISHED" and m.error is None:
                 m.status, m.error = "KILLED", err
