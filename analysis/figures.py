@@ -113,9 +113,9 @@ def fig8(ds: Dataset, cells: Sequence[Cell]) -> tuple[list[Panel], int]:
             title = paper.FIG8_TITLE.format(
                 letter=LETTERS[len(panels)], what=paper.FIG8_TITLES[metric], prior=paper.prior_name(p)
             )
-            curves_ = _panel_curves(ds, _in_prior(cells, p), metric, ["algo"], grid)
-            loc = "center right" if metric == SUCCESS else "lower right"
-            panels.append(Panel(title, curves_, ylabel, ylim, legend_loc=loc))
+            panels.append(
+                Panel(title, _panel_curves(ds, _in_prior(cells, p), metric, ["algo"], grid), ylabel, ylim)
+            )
     return panels, max(1, len(priors))
 
 

@@ -20,8 +20,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.collections import LineCollection
 
-SUCCESS_LABEL = "success rate (mean action, eval tasks)"
-RETURN_LABEL = "expected return (eval tasks)"
+SUCCESS_LABEL = "mean success rate"  # over seeds, of the policy's mean action on the evaluation tasks
+RETURN_LABEL = "expected return"
 
 
 @dataclass
@@ -58,9 +58,6 @@ class Panel:
     ylabel: str = SUCCESS_LABEL
     ylim: tuple[float, float] | None = (-0.02, 1.02)
     empty_text: str = "no runs"
-    #: Where the legend goes in a panel of more than 8 curves; fewer get "best", which searches
-    #: every point of every curve at draw time (seconds for panels of dozens of curves).
-    legend_loc: str = "center right"
 
 
 def _colors(panels: Sequence[Panel]) -> dict[str, str]:
@@ -95,15 +92,17 @@ def plot_panels(
     if len(panels) > nrows * ncols:
         raise ValueError(f"{len(panels)} panels do not fit a {nrows} x {ncols} grid")
     footer_h = 0.0 if not footer else 0.35
+    layout = [_legend_layout(p) for p in panels]
+    legend_h = 0.16 * max((rows for rows, _ in layout), default=0) * nrows
     fig, axes = plt.subplots(
         nrows,
         ncols,
-        figsize=(panel_size[0] * ncols, panel_size[1] * nrows + footer_h),
+        figsize=(panel_size[0] * ncols, panel_size[1] * nrows + footer_h + legend_h),
         squeeze=False,
         layout="constrained",
     )
     colors = _colors(panels)
-    for ax, panel in zip(axes.flat, panels, strict=False):
+    for ax, panel, (_, legend_cols) in zip(axes.flat, panels, layout, strict=False):
         for curve in panel.curves:
             draw_curve(ax, curve, colors[curve.label])
         ax.set_title(panel.title, fontsize=10)
@@ -114,13 +113,27 @@ def plot_panels(
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
         ax.grid(alpha=0.3)
         if panel.curves:
-            ax.legend(loc="best" if len(panel.curves) <= 8 else panel.legend_loc, fontsize=legend_size)
+            # Under the panel: learning curves leave no free corner inside it.
+            ax.legend(
+                loc="upper center",
+                bbox_to_anchor=(0.5, -0.2),
+                ncols=legend_cols,
+                fontsize=legend_size,
+                frameon=False,
+            )
         else:
             ax.text(0.5, 0.5, panel.empty_text, ha="center", va="center", transform=ax.transAxes, color="0.4")
     for ax in list(axes.flat)[len(panels) :]:
         ax.set_visible(False)
     _footer(fig, footer)
     return fig, axes
+
+
+def _legend_layout(panel: Panel) -> tuple[int, int]:
+    """Rows and columns of a panel's legend: two columns for many short labels."""
+    n = len(panel.curves)
+    cols = 2 if n > 3 and max(len(c.legend()) for c in panel.curves) <= 32 else 1
+    return -(-n // cols), cols
 
 
 def _footer(fig: plt.Figure, footer: str | None) -> None:
