@@ -1,9 +1,9 @@
 """``python -m analysis <artifact> [--experiment NAME ...] [--tracking-uri URI] [--from FILE] [--out DIR]``
 
-Artifacts: table1, table2, fig4 ... fig9, ``all`` (every one into one folder with an
-index.html), ``export`` (the runs to one file, ``--out FILE``) and ``experiments`` (list the
-store's). Exit codes: 0 done; 1 the data cannot make the artifact (no runs of that kind,
-trajectories not exported); 2 a usage error, an experiment or a store that does not exist.
+Artifacts: table1, table2, fig4 ... fig9, all (every one into one folder with an index.html),
+export (the runs to one file, --out FILE) and experiments (list the store's). Exit codes:
+0 done; 1 the data cannot make the artifact (no runs of that kind, trajectories not
+exported); 2 a usage error, an experiment or a store that does not exist.
 """
 
 from __future__ import annotations
@@ -39,13 +39,20 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--experiment",
         nargs="+",
+        metavar="NAME",
         help="MLflow experiment(s) to read (default: the artifact's own, "
         + ", ".join(f"{k}: {v}" for k, v in DEFAULT_EXPERIMENT.items())
         + "; export: required)",
     )
-    p.add_argument("--tracking-uri", help="MLflow store (default: $MLFLOW_TRACKING_URI, else ./mlflow.db)")
-    p.add_argument("--from", dest="source", type=Path, help="read an export instead of the store")
-    p.add_argument("--out", type=Path, help="output folder (default: results); export: the file to write")
+    p.add_argument(
+        "--tracking-uri", metavar="URI", help="MLflow store (default: $MLFLOW_TRACKING_URI, else ./mlflow.db)"
+    )
+    p.add_argument(
+        "--from", dest="source", type=Path, metavar="FILE", help="read an export instead of the store"
+    )
+    p.add_argument(
+        "--out", type=Path, metavar="PATH", help="output folder (default: results); export: the file to write"
+    )
     p.add_argument("--finished-only", action="store_true", help="leave runs still training out (listed)")
     p.add_argument("--format", nargs="+", default=["png", "pdf"], choices=["png", "pdf", "svg"])
     p.add_argument(
@@ -56,16 +63,22 @@ def parser() -> argparse.ArgumentParser:
         nargs="+",
         type=Path,
         default=[],
+        metavar="CSV",
         help="table1: CSVs with run_id, final_success (each run's final policy on more tasks)",
     )
     p.add_argument(
         "--metrics",
         nargs="+",
         default=["eval/"],
+        metavar="PREFIX",
         help="export: metric-name prefixes to include (default: eval/; 'all' for every metric)",
     )
     p.add_argument(
-        "--trajectories", type=int, default=4, help="export: evaluation episodes per run (0: none)"
+        "--trajectories",
+        type=int,
+        default=4,
+        metavar="N",
+        help="export: evaluation episodes per run (0: none)",
     )
     p.add_argument("--via", choices=["auto", "sqlite", "client"], default="auto", help=argparse.SUPPRESS)
     return p

@@ -184,8 +184,11 @@ def list_experiments(uri: str) -> list[str]:
     """Names of the active experiments in the store."""
     path = sqlite_path(uri)
     if path is not None:
-        with _connect(path) as con:
+        con = _connect(path)
+        try:
             return sorted(r[0] for r in con.execute(_EXPERIMENTS_SQL))
+        finally:
+            con.close()
     from mlflow.entities import ViewType
 
     client = _client(uri)
@@ -221,8 +224,6 @@ def load(
     if via == "sqlite" or (via == "auto" and path is not None):
         if path is None:
             raise ValueError(f"{uri!r} is not an sqlite store")
-        if not path.is_file():
-            raise FileNotFoundError(f"no MLflow store at {path} ({uri})")
         runs, params, tags, metric_rows = _read_sqlite(path, experiments, metrics)
     else:
         runs, params, tags, metric_rows = _read_client(uri, experiments, metrics, page_size, threads)
@@ -325,6 +326,8 @@ WHERE e.name IN ({names}) AND e.lifecycle_stage = 'active' AND r.lifecycle_stage
 
 
 def _connect(path: Path) -> sqlite3.Connection:
+    if not path.is_file():
+        raise FileNotFoundError(f"no MLflow store at {path}")
     # Read-only: the analysis never writes to a store (a running sweep may be writing to it).
     return sqlite3.connect(f"file:{path.resolve()}?mode=ro", uri=True, timeout=30)
 

@@ -111,8 +111,9 @@ def caption(rec: dict[str, Any]) -> str:
     """A short text of ``rec`` for a figure footer or a table caption."""
     src = rec["source"].get("export") or rec["source"].get("tracking_uri", "?")
     statuses = ", ".join(f"{n} {s.lower()}" for s, n in sorted(rec["statuses"].items()))
-    seeds = sorted({tuple(c["seeds"]) for c in rec["cells"]})
+    seeds = sorted({tuple(c["seeds"]) for c in rec["cells"] if c["seeds"]})
     seed_text = "; ".join(", ".join(map(str, s)) for s in seeds) if len(seeds) <= 3 else "various"
+    seed_text = seed_text or "none"
     commits = ", ".join(
         f"{c[:7] if c != MISSING else '?'} ({n})"
         for c, n in sorted(rec["git_commits"].items(), key=lambda x: -x[1])

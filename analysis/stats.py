@@ -54,6 +54,8 @@ def bootstrap_ci(
         ``(low, high)``, each of shape x.shape[1:]; NaN where fewer than 2 seeds.
     """
     x = np.asarray(x, dtype=float)
+    if x.size == 0:  # no seeds, or no steps
+        return np.full(x.shape[1:], np.nan), np.full(x.shape[1:], np.nan)
     flat = x.reshape(x.shape[0], -1)
     low = np.full(flat.shape[1], np.nan)
     high = np.full(flat.shape[1], np.nan)

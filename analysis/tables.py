@@ -28,6 +28,11 @@ def paper_value(config: dict[str, Any]) -> PaperValue | None:
     return entry
 
 
+def _budget(cell: Cell) -> int:
+    b = cell.config["budget"]
+    return 0 if b is None or pd.isna(b) else int(b)
+
+
 def sci(v: float) -> str:
     """Env steps as 1.4e7."""
     return f"{float(v):.1e}".replace("e+0", "e").replace("e+", "e")
@@ -70,7 +75,7 @@ def table1(ds: Dataset, cells: Sequence[Cell], final_evaluations: pd.DataFrame |
                     f"{r['run_id'][:8]} seed {r['seed']}: {r['reason']}" for _, r in cell.excluded.iterrows()
                 ),
                 "steps_reached": reached,
-                "partial": bool(cell.n_running) or reached < int(cell.config["budget"] or 0),
+                "partial": bool(cell.n_running) or reached < _budget(cell),
                 **{f"final_{k}": v for k, v in final.items() if k != "n"},
                 "final_per_seed": _seeds_text(f["final"]),
                 **{f"best_{k}": v for k, v in best.items() if k != "n"},
@@ -157,6 +162,8 @@ def paper_layout(table: pd.DataFrame, cells: Sequence[Cell]) -> pd.DataFrame:
 
 
 def _entry(r: pd.Series, which: str) -> str:
+    if r["n"] == 0:
+        return "no run averaged" + (f" ({r['not_averaged']})" if r["not_averaged"] else "")
     text = f"{r[f'{which}_mean']:.2f}"
     if np.isfinite(r[f"{which}_low"]):
         text += f" [{r[f'{which}_low']:.2f}, {r[f'{which}_high']:.2f}]"

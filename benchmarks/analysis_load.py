@@ -8,8 +8,9 @@ and loss/* metrics per run, as training logs them; trajectories for the seed-0 r
 
 - ``load`` of the experiment from sqlite, every metric and eval/* only (in process);
 - the same through MlflowClient (``--client``; the path a tracking server takes);
-- ``python -m analysis export`` and ``python -m analysis all --from <export>`` end to end, each a
-  fresh process (interpreter start and imports included).
+- ``python -m analysis fig6`` from the store, ``python -m analysis export`` and
+  ``python -m analysis all --from <export>`` end to end, each a fresh process (interpreter
+  start and imports included).
 
 Targets (the analysis issue): load <= 10 s, ``all`` from an export <= 30 s.
 """
@@ -76,6 +77,16 @@ def fig6_runs() -> list[SynthRun]:
     return runs
 
 
+def cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def timed(fn, repeat: int) -> tuple[float, object]:
     best, out = float("inf"), None
     for _ in range(repeat):
@@ -120,6 +131,11 @@ def main() -> None:
         rows.append(("load, every metric (MlflowClient)", t_client, f"{len(ds_c.metrics):,} points"))
     export = work / "fig6.zip"
     py = [sys.executable, "-m", "analysis"]
+    t_fig6 = min(
+        run([*py, "fig6", "--tracking-uri", uri, "--out", str(work / "fig6_store")])
+        for _ in range(args.repeat)
+    )
+    rows.append(("python -m analysis fig6 from the store (fresh process)", t_fig6, "png and pdf"))
     t_export = run([*py, "export", "--tracking-uri", uri, "--experiment", "fig6", "--out", str(export)])
     rows.append(
         ("python -m analysis export (fresh process)", t_export, f"{export.stat().st_size / 1024:.0f} KiB")
@@ -130,8 +146,8 @@ def main() -> None:
     ]
     made = sorted(p.name for p in (work / "report0").glob("*.png"))
     rows.append(("python -m analysis all --from export (fresh process)", min(times), ", ".join(made)))
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"load average {os.getloadavg()[0]:.1f}; store built in {build:.1f} s at {db}")  # fmt: skip
+    print(f"machine: {cpu()}, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at the end; "
+          f"store built in {build:.1f} s at {db}")  # fmt: skip
     print("\n| step | seconds (best of runs) | |\n|---|---:|---|")
     for name, secs, what in rows:
         print(f"| {name} | {secs:.2f} | {what} |")

@@ -67,3 +67,24 @@ def test_the_sql_writer_stores_what_the_client_stores(empty, tmp_path):
     write_sql(b, runs, tmp_path / "b")
     for x, y in zip(_by_config(load(str(a), ["big"])), _by_config(load(str(b), ["big"])), strict=True):
         pd.testing.assert_frame_equal(x, y)
+
+
+def test_a_cell_whose_runs_all_failed_is_listed_not_drawn(empty, tmp_path):
+    from analysis import figures, tables
+    from analysis.cells import make_cells
+
+    path = empty("failed.db")
+    steps = eval_steps(2_000_000, 500_000)
+    runs = [
+        SynthRun("e", params("lwh", "senavo", 0), metrics={"eval/success_rate": [(s, 0.5) for s in steps]}),
+        SynthRun("e", params("pofd", "senavo", 0), "FAILED", metrics={"eval/success_rate": [(0, 0.0)]}),
+    ]
+    write_sql(path, runs, tmp_path / "artifacts")
+    ds = load(str(path), ["e"])
+    cells = make_cells(ds)
+    t = tables.table1(ds, cells)
+    layout = tables.paper_layout(t, cells)
+    assert layout.loc[0, "POfD"].startswith("no run averaged (") and "FAILED" in layout.loc[0, "POfD"]
+    (panel,) = figures.fig4(ds, cells)
+    pofd = panel.curves[1]
+    assert pofd.legend() == "POfD (n=0; seed 0 missing, 1 failed, not shown)" and pofd.steps.size == 0

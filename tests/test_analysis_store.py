@@ -164,12 +164,16 @@ def test_load_reads_every_run_and_both_paths_agree(store):
     assert set(only_eval.metrics["metric"]) == {"eval/success_rate"}
 
 
-def test_unknown_experiment_fails_and_lists_the_others(store, capsys):
+def test_unknown_experiment_fails_and_lists_the_others(store, capsys, tmp_path):
     with pytest.raises(UnknownExperimentError, match=r"'nope'.*f6, f7, f8, t1"):
         load(store, ["t1", "nope"])
     assert main(["table1", "--tracking-uri", store, "--experiment", "nope"]) == 2
     err = capsys.readouterr().err
     assert "no experiment named 'nope'" in err and "Default, f6, f7, f8, t1" in err
+    assert main(["fig6", "--tracking-uri", store]) == 2  # its default experiment, fig6, is not there
+    assert "no experiment named 'fig6'" in capsys.readouterr().err
+    assert main(["table1", "--tracking-uri", str(tmp_path / "none.db")]) == 2
+    assert "no MLflow store at" in capsys.readouterr().err
 
 
 def test_grid_snaps_steps_and_fills_gaps_forward(t1):
