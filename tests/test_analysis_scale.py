@@ -27,8 +27,10 @@ def _runs(n: int, train_points: int = 50) -> list[SynthRun]:
 
 @pytest.fixture
 def empty(tmp_path, pytestconfig):
+    cache = getattr(pytestconfig, "cache", None)
+
     def make(name: str):
-        return empty_store(tmp_path / name, pytestconfig.cache.mkdir("analysis_mlflow"))
+        return empty_store(tmp_path / name, cache.mkdir("analysis_mlflow") if cache else None)
 
     return make
 

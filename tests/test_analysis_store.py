@@ -118,7 +118,8 @@ def _figure_runs():
 @pytest.fixture(scope="module")
 def store(tmp_path_factory, pytestconfig):
     root = tmp_path_factory.mktemp("analysis_store")
-    path = empty_store(root / "mlflow.db", pytestconfig.cache.mkdir("analysis_mlflow"))
+    cache = getattr(pytestconfig, "cache", None)  # MLflow's migrations take ~10 s: made once, then copied
+    path = empty_store(root / "mlflow.db", cache.mkdir("analysis_mlflow") if cache else None)
     uri = f"sqlite:///{path}"
     write_client(uri, _t1_runs(), root / "artifacts")
     write_sql(path, _figure_runs(), root / "artifacts")
@@ -339,7 +340,7 @@ def test_cli_all_writes_a_self_contained_report(store, tmp_path):
     prov = json.loads((out / "provenance.json").read_text())
     assert prov["table1"]["experiments"] == ["t1"] and prov["table1"]["statuses"]["RUNNING"] == 3
     assert {r["status"] for r in prov["table1"]["excluded"]} == {"FAILED", "KILLED"}
-    assert "c0ffee0" in prov["fig4"]["git_commits"].__repr__()
+    assert any(c.startswith("c0ffee") for c in prov["fig4"]["git_commits"])
     assert "\\begin{tabular}" in (out / "table1.tex").read_text()
 
 
