@@ -196,25 +196,7 @@ def _artifacts(args: argparse.Namespace, t0: float) -> int:
 
 def _part(ds: Dataset | None, experiments: Sequence[str], args: argparse.Namespace) -> Dataset:
     if ds is None or not experiments:
-        import pandas as pd
+        from analysis.load import empty_dataset
 
-        from analysis.load import assemble
-
-        empty = pd.DataFrame(
-            {
-                c: []
-                for c in [
-                    "experiment",
-                    "run_id",
-                    "run_name",
-                    "status",
-                    "start_time",
-                    "end_time",
-                    "artifact_uri",
-                ]
-            }
-        )
-        kv = pd.DataFrame({"run_id": [], "key": [], "value": []})
-        m = pd.DataFrame({"run_id": [], "metric": [], "step": [], "value": [], "timestamp": []})
-        return assemble(empty, kv, kv, m, {"tracking_uri": str(args.tracking_uri or default_uri())})
+        return empty_dataset({"tracking_uri": str(args.tracking_uri or default_uri())})
     return ds.subset(ds.runs.loc[ds.runs["experiment"].isin(experiments), "run_id"])

@@ -230,6 +230,17 @@ def load(
     return assemble(runs, params, tags, metric_rows, {"tracking_uri": uri, "experiments": list(experiments)})
 
 
+#: Columns of the raw runs table that :func:`assemble` takes.
+RAW_RUN_COLUMNS = ["experiment", "run_id", "run_name", "status", "start_time", "end_time", "artifact_uri"]
+
+
+def empty_dataset(source: dict[str, Any]) -> Dataset:
+    """A :class:`Dataset` with no runs (what an artifact is drawn from when nothing matches)."""
+    kv = pd.DataFrame({"run_id": [], "key": [], "value": []})
+    metrics = pd.DataFrame({"run_id": [], "metric": [], "step": [], "value": [], "timestamp": []})
+    return assemble(pd.DataFrame({c: [] for c in RAW_RUN_COLUMNS}), kv, kv, metrics, source)
+
+
 def assemble(
     runs: pd.DataFrame,
     params: pd.DataFrame,
@@ -406,7 +417,7 @@ def _read_client(
             }
             for r in found
         ],
-        columns=["experiment", "run_id", "run_name", "status", "start_time", "end_time", "artifact_uri"],
+        columns=RAW_RUN_COLUMNS,
     )
     params = _kv([(r.info.run_id, k, v) for r in found for k, v in r.data.params.items()])
     tags = _kv([(r.info.run_id, k, v) for r in found for k, v in r.data.tags.items()])
