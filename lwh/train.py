@@ -226,6 +226,7 @@ def _prepare(job: Job, launch_dir: Path) -> _Member:
     key = run_key(flat)
     name = f"{s.algo_name}-{s.prior}-s{s.seed}"
     ckpt_state: dict[str, Any] | None = None
+    resuming = False  # a sweep's job resuming its interrupted run
     if job.reuse and s.sweep_reuse and s.tracking_backend == "mlflow" and s.resume_from is None:
         action, where, why = _reuse(s, key, launch_dir)
         if action == "skip":
@@ -236,6 +237,7 @@ def _prepare(job: Job, launch_dir: Path) -> _Member:
             assert where is not None
             log.info("%s: resuming the interrupted run in %s", name, where)
             run_dir = where
+            resuming = True
     if s.resume_from is not None:
         try:
             ckpt_path = find_checkpoint(s.resume_from)
@@ -253,7 +255,9 @@ def _prepare(job: Job, launch_dir: Path) -> _Member:
         except CheckpointError as err:
             raise ConfigError(str(err)) from None
         _check_resumable(ckpt_state["config"], flat)
-    if ckpt_state is not None and ckpt_state.get("finished"):
+    if ckpt_state is not None and ckpt_state.get("finished") and not resuming:
+        # (A sweep resuming a run that was killed after its final checkpoint but before its
+        # MLflow run was closed repeats the final evaluation and closes it.)
         done = ckpt_state["runner"]["global_steps"]
         if done >= s.total_steps:
             raise ConfigError(

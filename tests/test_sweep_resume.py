@@ -159,8 +159,18 @@ def test_an_interrupted_run_resumes_under_another_launcher_and_failed_ones_rerun
     (run,) = runs(tmp_path, "lwh")
     assert run.info.status == "FINISHED" and run.data.tags["resumed"] == "1"
 
-    # A FAILED run is trained anew (a new run; the failed one stays, for its record).
+    # Killed after its final checkpoint but before its MLflow run was closed: the re-run
+    # repeats the final evaluation and closes it (no new run, no step written twice).
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    client.update_run(run.info.run_id, status="RUNNING")
+    out = sweep(tmp_path, *args, "hydra/launcher=basic", name="b2")
+    assert out.returncode == 0, out.stdout[-3000:]
+    (run,) = runs(tmp_path, "lwh")
+    assert run.info.status == "FINISHED" and run.data.tags["resumed"] == "2"
+    steps = [m.step for m in client.get_metric_history(run.info.run_id, "eval/success_rate")]
+    assert len(steps) == len(set(steps))
+
+    # A FAILED run is trained anew (a new run; the failed one stays, for its record).
     client.set_terminated(run.info.run_id, "FAILED")
     out = sweep(tmp_path, *args, "hydra/launcher=basic", name="c")
     assert out.returncode == 0, out.stdout[-3000:]
