@@ -24,7 +24,7 @@ register_configs()
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
-def main(cfg: DictConfig) -> float:
+def main(cfg: DictConfig) -> float | None:
     """Hydra entry point; returns the final success rate (for sweepers)."""
     from lwh.train import train
 
@@ -43,7 +43,7 @@ def main(cfg: DictConfig) -> float:
         if hc.mode == RunMode.MULTIRUN:
             raise  # the launcher fails this job alone; the sweep's others go on
         sys.exit(2)
-    return result["eval/success_rate"]
+    return result.get("eval/success_rate")
 
 
 if __name__ == "__main__":

@@ -201,6 +201,15 @@ class Section:
     rows: list[Row]
 
 
+def _args(text: str) -> list[str]:
+    """A run's recorded sweep command ([] if the tag is unreadable: the preset's own grid)."""
+    try:
+        args = json.loads(text)
+    except ValueError:
+        return []
+    return [str(a) for a in args] if isinstance(args, list) else []
+
+
 def _cells_of(preset: Preset, args: Sequence[str]) -> list[Cell]:
     from hydra_plugins.lwh_grid_sweeper.grid_sweeper import hydra_parser
 
@@ -221,7 +230,7 @@ def sections(preset: Preset, runs: list[RunRecord], overrides: Sequence[str], no
     else:
         for v, rs in sorted(by_variant.items()):
             seen = {r.tags.get("lwh.sweep_args", "[]") for r in rs}
-            commands[v] = [json.loads(a) for a in sorted(seen)]
+            commands[v] = [_args(a) for a in sorted(seen)]
         if not commands:
             commands[""] = [[]]
     out = []

@@ -9,9 +9,9 @@ every sub-grid.
 A command-line override ``key=values`` on a grid **axis** narrows it: each sub-grid with that
 axis keeps the cells whose value is among ``values`` and drops out when none is; if no
 sub-grid has any of the values, they replace the axis's values in every sub-grid (a change:
-``seed=5``). Sub-grids without that axis are left alone (``prior=naive`` keeps Table I's A3C
-seeds). An override on any other key applies to every cell, and a comma list there adds an
-axis to every sub-grid.
+``seed=5``); a mix of both is refused. Sub-grids without that axis are left alone
+(``prior=naive`` keeps Table I's A3C seeds). An override on any other key applies to every
+cell, and a comma list there adds an axis to every sub-grid.
 
 This module is pure: the sweeper plugin builds the jobs with it, and
 ``python -m experiments status`` expands the same cells without composing any config.
@@ -173,6 +173,17 @@ def expand(
             else:
                 fixed.append(f"{given.key}={given.strings[0]}")
             continue
+        on_grid = [
+            v
+            for v in given.values
+            if any(_among(v, a.values) for i in holders for a in grids[i] if _bare(a.key) == key)
+        ]
+        if on_grid and len(on_grid) < len(given.values):
+            off = [s for s, v in zip(given.strings, given.values, strict=True) if not _among(v, on_grid)]
+            raise GridError(
+                f"{given.key}={','.join(given.strings)}: {','.join(off)} is on no sub-grid of the preset "
+                "while the others are; give values all on its grid (to narrow it) or all off it (to change)"
+            )
         narrowed = {i: [a.narrowed(given) if _bare(a.key) == key else a for a in grids[i]] for i in holders}
         if all(any(not a.strings for a in g) for g in narrowed.values()):
             # None of the values is on the grid: they replace the axis (a change, not a narrowing).

@@ -36,7 +36,7 @@ from lwh.evaluation import eval_metrics, evaluate_run_policies
 from lwh.progress import ProgressLine
 from lwh.rollout import EpisodeStats
 from lwh.runlock import LOCK_NAME, STALE_S, RunLock, is_locked
-from lwh.sweep import run_key
+from lwh.sweep import KEY_EXCLUDED, KEY_EXCLUDED_PREFIXES, run_key
 from lwh.tracking import NullTracker, Tracker
 from lwh.viz import plot_trajectory
 
@@ -95,11 +95,16 @@ def make_tracker(
     )
 
 
-def _check_resumable(saved: dict[str, Any], now: dict[str, Any]) -> None:
+def _check_resumable(saved: dict[str, Any], now: dict[str, Any], sweep: bool = False) -> None:
+    """Raise ConfigError if the run cannot continue with config ``now``; a sweep's resume
+    (``sweep``) also ignores what the run key ignores (tracking, resume fields)."""
     diff = sorted(
         k
         for k in set(saved) | set(now)
-        if k not in RESUMABLE_KEYS and not k.startswith("sweep.") and saved.get(k) != now.get(k)
+        if k not in RESUMABLE_KEYS
+        and not k.startswith("sweep.")
+        and not (sweep and (k.startswith(KEY_EXCLUDED_PREFIXES) or k in KEY_EXCLUDED))
+        and saved.get(k) != now.get(k)
     )
     if diff:
         shown = ", ".join(f"{k}: {saved.get(k)!r} -> {now.get(k)!r}" for k in diff[:5])
@@ -179,42 +184,61 @@ def _tracking_uri(s: Settings, launch_dir: Path) -> str:
     return s.tracking_uri or default_tracking_uri(launch_dir)
 
 
-def _reuse(
-    s: Settings, key: str, launch_dir: Path, retire: bool = True
-) -> tuple[str, Path | None, str | None]:
-    """What a sweep's job does with the earlier runs of its key: ("train", None, None),
-    ("skip", run_dir, status) for one that finished or is being trained elsewhere, or
-    ("resume", run_dir, None) for an interrupted one with a checkpoint."""
+@dataclass(frozen=True)
+class _Earlier:
+    """What a sweep's job does with the earlier runs of its key: ``train``, ``skip`` (``why``:
+    "finished before", with its ``result``, or "running elsewhere") or ``resume`` (in
+    ``run_dir``)."""
+
+    action: str
+    run_dir: Path | None = None
+    why: str = ""
+    result: dict[str, float] | None = None
+
+
+def _reuse(s: Settings, key: str, launch_dir: Path, retire: bool = True) -> _Earlier:
+    """Look up the earlier runs of ``key`` (newest first) and decide (see docs/sweeps.md)."""
     from lwh.tracking.previous import previous_runs, retire_run
 
     uri = _tracking_uri(s, launch_dir)
     for prev in previous_runs(uri, s.experiment, key):
         if prev.status == "FINISHED":
-            return "skip", prev.run_dir, "finished before"
+            result = _earlier_result_in(prev.run_dir) if prev.run_dir is not None else None
+            if result is None and prev.success_rate is not None:  # its directory is elsewhere
+                result = {"eval/success_rate": prev.success_rate}
+            return _Earlier("skip", prev.run_dir, "finished before", result)
         if prev.status == "FAILED":
             log.info("run %s (key %s) failed before: training it anew", prev.run_id, key)
-            return "train", None, None  # the failed run stays, for its record
+            return _Earlier("train")  # the failed run stays, for its record
         # RUNNING or KILLED: alive elsewhere, or interrupted (kill -9 leaves RUNNING). The
         # run directory's lock tells; where there is none to see, a recent heartbeat.
         lock_seen = prev.run_dir is not None and (prev.run_dir / LOCK_NAME).is_file()
         if lock_seen and is_locked(prev.run_dir):
-            return "skip", prev.run_dir, "running elsewhere"
+            return _Earlier("skip", prev.run_dir, "running elsewhere")
         if not lock_seen and prev.status == "RUNNING" and time.time() - prev.last_seen_s < STALE_S:
-            return "skip", prev.run_dir, "running elsewhere"
-        if prev.run_dir is not None:
-            try:
-                path = find_checkpoint(prev.run_dir)
-                state, _ = load_checkpoint(path)
-            except (FileNotFoundError, CheckpointError) as err:
-                log.info("run %s (key %s) has no usable checkpoint (%s)", prev.run_id, key, err)
-            else:
-                if state.get("run_id") == prev.run_id:
-                    return "resume", prev.run_dir, None
+            return _Earlier("skip", prev.run_dir, "running elsewhere")
+        if prev.run_dir is None or not prev.run_dir.is_dir():
+            # Its directory (and any checkpoint) is not on this machine: train anew, and leave
+            # the earlier run alone (it may live on elsewhere).
+            log.info(
+                "run %s (key %s): its directory %s is not here; training it anew",
+                prev.run_id,
+                key,
+                prev.run_dir,
+            )
+            return _Earlier("train")
+        try:
+            state, _ = load_checkpoint(find_checkpoint(prev.run_dir))
+        except (FileNotFoundError, CheckpointError) as err:
+            log.info("run %s (key %s) has no usable checkpoint (%s)", prev.run_id, key, err)
+        else:
+            if state.get("run_id") == prev.run_id:
+                return _Earlier("resume", prev.run_dir)
         if retire:
             log.info("run %s (key %s) stopped before a checkpoint: training it anew", prev.run_id, key)
             retire_run(uri, prev.run_id, "interrupted before its first checkpoint; trained anew")
-        return "train", None, None
-    return "train", None, None
+        return _Earlier("train")
+    return _Earlier("train")
 
 
 def _prepare(job: Job, launch_dir: Path) -> _Member:
@@ -228,15 +252,16 @@ def _prepare(job: Job, launch_dir: Path) -> _Member:
     ckpt_state: dict[str, Any] | None = None
     resuming = False  # a sweep's job resuming its interrupted run
     if job.reuse and s.sweep_reuse and s.tracking_backend == "mlflow" and s.resume_from is None:
-        action, where, why = _reuse(s, key, launch_dir)
-        if action == "skip":
-            assert why is not None
-            log.info("%s: %s (%s), skipped", name, why, where)
-            return _Member(job, s, flat, where or run_dir, None, name=name, key=key, skipped=why)
-        if action == "resume":
-            assert where is not None
-            log.info("%s: resuming the interrupted run in %s", name, where)
-            run_dir = where
+        earlier = _reuse(s, key, launch_dir)
+        if earlier.action == "skip":
+            log.info("%s: %s (%s), skipped", name, earlier.why, earlier.run_dir)
+            member = _Member(job, s, flat, earlier.run_dir or run_dir, None, name=name, key=key)
+            member.skipped, member.result = earlier.why, earlier.result
+            return member
+        if earlier.action == "resume":
+            assert earlier.run_dir is not None
+            log.info("%s: resuming the interrupted run in %s", name, earlier.run_dir)
+            run_dir = earlier.run_dir
             resuming = True
     if s.resume_from is not None:
         try:
@@ -254,7 +279,7 @@ def _prepare(job: Job, launch_dir: Path) -> _Member:
             ckpt_state, _ = load_checkpoint(ckpt_path)
         except CheckpointError as err:
             raise ConfigError(str(err)) from None
-        _check_resumable(ckpt_state["config"], flat)
+        _check_resumable(ckpt_state["config"], flat, sweep=resuming)
     if ckpt_state is not None and ckpt_state.get("finished") and not resuming:
         # (A sweep resuming a run that was killed after its final checkpoint but before its
         # MLflow run was closed repeats the final evaluation and closes it.)
@@ -281,13 +306,12 @@ def earlier_outcome(job: Job, launch_dir: Path) -> Outcome | None:
         return None
     if not s.sweep_reuse or s.tracking_backend != "mlflow" or s.resume_from is not None:
         return None
-    action, where, why = _reuse(s, run_key(flatten(job.cfg)), launch_dir, retire=False)
-    if action != "skip":
+    earlier = _reuse(s, run_key(flatten(job.cfg)), launch_dir, retire=False)
+    if earlier.action != "skip":
         return None
-    if why == "finished before":
-        result = _earlier_result_in(where) if where is not None else None
-        return Outcome("FINISHED", where, result, skipped="finished before")
-    return Outcome("RUNNING", where, skipped="running elsewhere")
+    if earlier.why == "finished before":
+        return Outcome("FINISHED", earlier.run_dir, earlier.result, skipped=earlier.why)
+    return Outcome("RUNNING", earlier.run_dir, skipped=earlier.why)
 
 
 def train(
@@ -319,8 +343,7 @@ def train(
         raise outcome.error
     if outcome.skipped == "running elsewhere":
         raise ConfigError(f"the run in {outcome.run_dir} is being trained by another process now")
-    assert outcome.result is not None
-    return outcome.result
+    return outcome.result or {}  # a run skipped as finished whose result is not readable here
 
 
 def train_population(
@@ -351,8 +374,7 @@ def train_population(
             continue
         if member.skipped:
             status = "FINISHED" if member.skipped == "finished before" else "RUNNING"
-            result = _earlier_result_in(member.run_dir)
-            outcomes[i] = Outcome(status, member.run_dir, result, skipped=member.skipped)
+            outcomes[i] = Outcome(status, member.run_dir, member.result, skipped=member.skipped)
             continue
         spec = ALGOS[member.s.algo_name]
         key: tuple = (population_key(member.flat), member.resume_point)
@@ -363,7 +385,7 @@ def train_population(
         members = [m for _, m in group]
         _run_population(members, launch_dir, label)
         for i, m in group:
-            outcomes[i] = Outcome(m.status, m.run_dir, m.result, m.error)
+            outcomes[i] = Outcome(m.status, m.run_dir, m.result, m.error, skipped=m.skipped)
     return [o for o in outcomes if o is not None]
 
 
@@ -413,11 +435,16 @@ def _run_population(members: list[_Member], launch_dir: Path, label: str | None)
         previous = None
     runner: Runner | None = None
     try:
+        busy = []
         for m in members:
             m.lock = RunLock(m.run_dir)
-            if not m.lock.acquire():
-                m.lock = None
-                raise ConfigError(f"{m.run_dir} is in use: another process trains the run there")
+            if not m.lock.acquire():  # taken since it was planned (a sweep run twice at once)
+                m.lock, m.status, m.skipped = None, "RUNNING", "running elsewhere"
+                log.warning("%s: another process trains the run in %s now; left to it", m.name, m.run_dir)
+                busy.append(m)
+        members = [m for m in members if m not in busy]
+        if not members:
+            return
         for k, m in enumerate(members):
             member_tags = {
                 **tags,
@@ -454,7 +481,10 @@ def _run_population(members: list[_Member], launch_dir: Path, label: str | None)
                         m.tracker.set_tags({"failure": str(m.error)[:5000]})
                     except Exception:  # the tracker is what failed: still try to close it
                         log.exception("could not tag %s", m.name)
-                m.tracker.close(m.status)
+                try:
+                    m.tracker.close(m.status)
+                except Exception:  # the others still close, and every lock is released
+                    log.exception("could not close %s's tracked run", m.name)
             if m.lock is not None:
                 m.lock.release()
         if previous is not None:

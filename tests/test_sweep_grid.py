@@ -175,3 +175,19 @@ def test_run_py_refuses_a_bad_sweep_before_any_job(tmp_path):
     assert "error: presets fig6, fig7 each carry a grid" in out.stderr
     assert "Traceback" not in out.stderr
     assert not (tmp_path / "mlflow.db").exists(), "nothing is written"
+
+
+def test_a_list_partly_off_the_grid_is_refused():
+    with pytest.raises(GridError, match=r"seed=0,5: 5 is on no sub-grid of the preset"):
+        expand(TABLE1, None, ["seed=0,5"], PARSE)
+
+
+@pytest.mark.parametrize(
+    "text", ["a b", "it's", 'say "hi"', "x\\ y", "C:\\dir\\", '["tracking.experiment=\\"v 2\\""]']
+)
+def test_sweep_records_survive_hydras_quoting(text):
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from hydra_plugins.lwh_grid_sweeper.grid_sweeper import _quoted
+
+    assert OverridesParser.create().parse_override(f"sweep.variant={_quoted(text)}").value() == text

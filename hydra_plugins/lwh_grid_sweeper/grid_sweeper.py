@@ -15,6 +15,7 @@ run key, so it works with every launcher.
 
 import json
 import logging
+import re
 import sys
 import time
 from dataclasses import dataclass, field
@@ -134,7 +135,9 @@ def _refuse(message: str) -> NoReturn:
 
 def _quoted(text: str) -> str:
     """``text`` as a quoted override value (Hydra's grammar)."""
-    return "'" + text.replace("\\", "\\\\").replace("'", "\\'") + "'"
+    # The grammar reads a backslash as an escape only before a quote (or the closing quote).
+    text = re.sub(r"(\\+)(?='|$)", lambda m: m.group(1) * 2, text)
+    return "'" + text.replace("'", "\\'") + "'"
 
 
 class GridSweeper(Sweeper):
@@ -179,8 +182,9 @@ class GridSweeper(Sweeper):
             tic = time.perf_counter()
             self.validate_batch_is_legal(batch)
             log.debug("validated %d jobs in %.2f s", len(batch), time.perf_counter() - tic)
-            results = self.launcher.launch(batch, initial_job_idx=start)
+            returns.append(list(self.launcher.launch(batch, initial_job_idx=start)))
+        # Every batch ran; a failed job fails the sweep now (its error is raised).
+        for results in returns:
             for r in results:
-                _ = r.return_value  # raises if the job failed
-            returns.append(list(results))
+                _ = r.return_value
         return returns
