@@ -38,7 +38,7 @@ def multirun(overrides: list[str], work: Path, name: str) -> dict[str, float]:
     args = [
         sys.executable, str(ROOT / "run.py"), "-m", *overrides, f"hydra.sweep.dir={sweep}",
         f"tracking.tracking_uri=sqlite:///{work / 'mlflow.db'}", "tracking.experiment=throughput",
-        "eval.trajectories=0",
+        "eval.trajectories=0", "sweep.reuse=false",  # rows that share runs still train them all
     ]  # fmt: skip
     t0 = time.perf_counter()
     with open(work / f"{name}.log", "w") as log:
