@@ -109,21 +109,18 @@ def job_overrides(name: str | None, cells: list[Cell], arguments: list[str]) -> 
 
 
 def _prepare_store(config: DictConfig) -> None:
-    """Create the MLflow store and experiment before any job starts, whatever the launcher:
-    jobs that open a new sqlite store at the same moment race on its schema."""
-    tracking = config.get("tracking")
-    if tracking is None or tracking.get("backend") != "mlflow":
-        return
-    from lwh.tracking.mlflow_tracker import default_tracking_uri, prepare_store
+    """Create the MLflow store and experiment before any job starts, whatever the launcher
+    (``jobenv.prepare_tracking_stores``); a URI with credentials is refused first."""
+    from hydra_plugins.lwh_population_launcher.jobenv import prepare_tracking_stores
     from lwh.tracking.uri import CredentialsInUriError, refuse_credentials
 
-    launch_dir = Path.cwd()
     try:
-        uri = tracking.get("tracking_uri") or default_tracking_uri(launch_dir)
-        refuse_credentials(uri, "tracking.tracking_uri")
+        refuse_credentials(
+            OmegaConf.select(config, "tracking.tracking_uri", default=None), "tracking.tracking_uri"
+        )
+        prepare_tracking_stores([config], Path.cwd())  # $MLFLOW_TRACKING_URI is checked there
     except CredentialsInUriError as err:  # the message names the setting, not the URI
         _refuse(str(err))
-    prepare_store(uri, str(tracking.get("experiment")), launch_dir / "mlruns")
 
 
 def _refuse(message: str) -> NoReturn:
