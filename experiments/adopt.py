@@ -8,6 +8,12 @@ fields aside; a param the run lacks counts as equal only if the config's value i
 setting added later whose default keeps the old behaviour). The newest finished match (else
 the newest running one) is tagged as the cell's run, exactly as a sweep would have tagged
 it. Nothing else is changed; ``--dry-run`` only reports.
+
+``--from EXPERIMENT`` (repeatable) also looks in other experiments: a cell still without a
+run gets a copy (:func:`lwh.tracking.copy.copy_run`: params, metric histories, tags,
+artifacts) of the newest finished run there with the cell's run key (or, untagged, equal
+params), tagged as the cell's run and with ``lwh.copied_from``. Fig. 6's cells at σ_h = 0.4,
+β = 5e-5 are Table I's LwH runs: ``adopt fig6 --from table1`` saves training them twice.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from typing import Any
 
 from experiments.status import PRESET_DIR, default_uri, load_preset
 from lwh.sweep import KEY_EXCLUDED, KEY_EXCLUDED_PREFIXES, expand, run_key, variant
+from lwh.tracking.copy import copy_run
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 
@@ -55,9 +62,49 @@ def compose_flat(overrides: list[str]) -> dict[str, Any]:
         return flatten(compose("config", overrides=overrides))
 
 
+def _all_runs(client: Any, experiment_id: str) -> list[Any]:
+    """An experiment's active runs, every page."""
+    from mlflow.entities import ViewType
+
+    runs, token = [], None
+    while True:
+        page = client.search_runs(
+            [experiment_id], run_view_type=ViewType.ACTIVE_ONLY, max_results=1000, page_token=token
+        )
+        runs += list(page)
+        token = page.token
+        if not token:
+            return runs
+
+
+def _copy_from_sources(
+    client: Any, source_runs: list[Any], key: str, flat: dict[str, Any], taken: set[str]
+) -> Any | None:
+    """The newest finished run of the sources with run key ``key`` (else untagged with
+    params equal to ``flat``) not yet taken; None if there is none."""
+    finished = [r for r in source_runs if r.info.status == "FINISHED" and r.info.run_id not in taken]
+    keyed = [r for r in finished if r.data.tags.get("lwh.run_key") == key]
+    if not keyed:
+        keyed = [
+            r for r in finished if "lwh.run_key" not in r.data.tags and not differences(flat, r.data.params)
+        ]
+    if not keyed:
+        return None
+    run = max(keyed, key=lambda r: r.info.start_time or 0)
+    taken.add(run.info.run_id)
+    return run
+
+
+def _create_experiment(client: Any, uri: str, name: str) -> Any:
+    """Create the preset's experiment (artifacts under ./mlruns, as run.py places them)."""
+    from lwh.tracking.mlflow_tracker import prepare_store
+
+    prepare_store(uri, name, Path.cwd() / "mlruns")
+    return client.get_experiment_by_name(name)
+
+
 def main(argv: Sequence[str]) -> int:
     """``adopt <preset> [overrides ...] [--tracking-uri URI] [--dry-run]``."""
-    from mlflow.entities import ViewType
     from mlflow.tracking import MlflowClient
 
     from hydra_plugins.lwh_grid_sweeper.grid_sweeper import hydra_parser
@@ -67,23 +114,31 @@ def main(argv: Sequence[str]) -> int:
     parser.add_argument("overrides", nargs="*", help="the sweep command's overrides, if it had any")
     parser.add_argument("--tracking-uri", default=None)
     parser.add_argument("--dry-run", action="store_true", help="report what would be tagged; tag nothing")
+    parser.add_argument(
+        "--from",
+        dest="sources",
+        action="append",
+        default=[],
+        metavar="EXPERIMENT",
+        help="also copy in finished runs of the same config from this MLflow experiment (repeatable)",
+    )
     args = parser.parse_args(list(argv))
     preset = load_preset(args.preset)
     uri = args.tracking_uri or default_uri()
     client = MlflowClient(tracking_uri=uri)
+    names = sorted(e.name for e in client.search_experiments())
+    for source in args.sources:
+        if source == preset.experiment:
+            raise SystemExit(f"error: --from {source!r} is the preset's own experiment")
+        if client.get_experiment_by_name(source) is None:
+            raise SystemExit(f"error: --from: no MLflow experiment {source!r} at {uri}; there are {names}")
     exp = client.get_experiment_by_name(preset.experiment)
-    if exp is None:
-        names = sorted(e.name for e in client.search_experiments())
+    if exp is None and not args.sources:
         raise SystemExit(f"error: no MLflow experiment {preset.experiment!r} at {uri}; there are {names}")
-    runs, token = [], None
-    while True:
-        page = client.search_runs(
-            [exp.experiment_id], run_view_type=ViewType.ACTIVE_ONLY, max_results=1000, page_token=token
-        )
-        runs += list(page)
-        token = page.token
-        if not token:
-            break
+    runs = _all_runs(client, exp.experiment_id) if exp is not None else []
+    source_runs = []
+    for name in args.sources:
+        source_runs += _all_runs(client, client.get_experiment_by_name(name).experiment_id)
     command = [f"+experiment={args.preset}", *args.overrides]
     cells = expand(preset.subgrids, preset.params, command, hydra_parser())
     taken: set[str] = set()
@@ -97,6 +152,26 @@ def main(argv: Sequence[str]) -> int:
             continue
         free = [r for r in runs if "lwh.run_key" not in r.data.tags and r.info.run_id not in taken]
         matches = [r for r in free if not differences(flat, r.data.params)]
+        tags = {
+            "lwh.run_key": key,
+            "lwh.sweep": preset.name,
+            "lwh.variant": variant(cell.fixed),
+            "lwh.cell": cell.label,
+            "lwh.sweep_args": json.dumps(command),
+        }
+        if not matches and source_runs:
+            copied = _copy_from_sources(client, source_runs, key, flat, taken)
+            if copied is not None:
+                verb = "would copy" if args.dry_run else "copied"
+                where = f"{client.get_experiment(copied.info.experiment_id).name}/{copied.info.run_id}"
+                if not args.dry_run:
+                    if exp is None:
+                        exp = _create_experiment(client, uri, preset.experiment)
+                    new_id = copy_run(client, copied.info.run_id, exp.experiment_id, tags)
+                    where += f" as {new_id}"
+                print(f"{cell.label}: {verb} {where}")
+                adopted += 1
+                continue
         if not matches:
             closest = min(free, key=lambda r: len(differences(flat, r.data.params)), default=None)
             why = f"; the closest differs in {differences(flat, closest.data.params)[:6]}" if closest else ""
@@ -109,13 +184,6 @@ def main(argv: Sequence[str]) -> int:
             print(f"{cell.label}: only {run.info.status} matches ({run.info.run_id}); the sweep reruns it")
             continue
         taken.add(run.info.run_id)
-        tags = {
-            "lwh.run_key": key,
-            "lwh.sweep": preset.name,
-            "lwh.variant": variant(cell.fixed),
-            "lwh.cell": cell.label,
-            "lwh.sweep_args": json.dumps(command),
-        }
         verb = "would adopt" if args.dry_run else "adopted"
         print(f"{cell.label}: {verb} {run.info.run_id} ({run.info.status})")
         if not args.dry_run:

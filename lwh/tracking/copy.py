@@ -1,0 +1,70 @@
+"""Copy an MLflow run, whole, into another experiment: its params, every metric's full history
+(steps and timestamps kept), its tags, its artifacts, its status and times.
+
+``python -m experiments adopt <preset> --from <experiment>`` uses it to give a preset's cells
+the finished runs of another experiment trained with the same config (Fig. 6's σ_h = 0.4,
+β = 5e-5 cells are Table I's LwH runs), so that no finished run is trained twice and each
+experiment stays self-contained for ``status``, ``analysis`` and ``export``.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+from mlflow.entities import Metric, Param, RunTag
+from mlflow.tracking import MlflowClient
+
+#: The tag a copy carries: ``<experiment name>/<run id>`` of the run it was copied from.
+COPIED_FROM_TAG = "lwh.copied_from"
+
+# MLflow's limits on one log_batch call.
+_MAX_METRICS = 1000
+_MAX_PARAMS = 100
+_MAX_TAGS = 100
+
+
+def copy_run(
+    client: MlflowClient,
+    run_id: str,
+    experiment_id: str,
+    tags: dict[str, str] | None = None,
+) -> str:
+    """Copy run ``run_id`` into experiment ``experiment_id``; return the copy's run id.
+
+    ``tags`` are set on the copy over the original's (system ``mlflow.*`` tags other than the
+    run name are not copied); the copy also gets :data:`COPIED_FROM_TAG`. If any step fails
+    the partial copy is deleted (soft) and the error raised: the original is only read.
+    """
+    src = client.get_run(run_id)
+    src_exp = client.get_experiment(src.info.experiment_id)
+    new_tags = {k: v for k, v in src.data.tags.items() if not k.startswith("mlflow.")}
+    new_tags.update(tags or {})
+    new_tags[COPIED_FROM_TAG] = f"{src_exp.name}/{run_id}"
+    copy = client.create_run(
+        experiment_id, start_time=src.info.start_time, run_name=src.info.run_name or None
+    )
+    new_id = copy.info.run_id
+    try:
+        params = [Param(k, v) for k, v in sorted(src.data.params.items())]
+        for i in range(0, len(params), _MAX_PARAMS):
+            client.log_batch(new_id, params=params[i : i + _MAX_PARAMS], synchronous=True)
+        tag_list = [RunTag(k, v) for k, v in sorted(new_tags.items())]
+        for i in range(0, len(tag_list), _MAX_TAGS):
+            client.log_batch(new_id, tags=tag_list[i : i + _MAX_TAGS], synchronous=True)
+        metrics: list[Metric] = []
+        for key in sorted(src.data.metrics):
+            metrics += [
+                Metric(key, m.value, m.timestamp, m.step) for m in client.get_metric_history(run_id, key)
+            ]
+        for i in range(0, len(metrics), _MAX_METRICS):
+            client.log_batch(new_id, metrics=metrics[i : i + _MAX_METRICS], synchronous=True)
+        if client.list_artifacts(run_id):
+            with tempfile.TemporaryDirectory() as tmp:
+                local = client.download_artifacts(run_id, "", tmp)
+                client.log_artifacts(new_id, str(Path(local)))
+        client.set_terminated(new_id, status=src.info.status, end_time=src.info.end_time)
+    except BaseException:
+        client.delete_run(new_id)
+        raise
+    return new_id

@@ -1,0 +1,130 @@
+"""`python -m experiments adopt`: runs trained before run keys get tagged as their cells'
+runs; `--from` copies finished runs of the same config from another experiment, whole, so
+that a sweep skips those cells and the experiment stays self-contained."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from mlflow.entities import Metric
+from mlflow.tracking import MlflowClient
+
+from experiments.adopt import compose_flat
+from experiments.adopt import main as adopt
+from experiments.status import load_preset, read_runs, sections
+from lwh.sweep import expand, run_key
+from lwh.tracking.copy import COPIED_FROM_TAG
+from lwh.tracking.previous import previous_runs
+
+
+def cell_config(label: str) -> dict:
+    """The flat config of a fig7 cell, composed as the sweep composes it."""
+    from hydra_plugins.lwh_grid_sweeper.grid_sweeper import hydra_parser
+
+    preset = load_preset("fig7")
+    cells = expand(preset.subgrids, preset.params, ["+experiment=fig7"], hydra_parser())
+    return compose_flat(next(c for c in cells if c.label == label).overrides)
+
+
+def _source_run(client: MlflowClient, exp_id: str, flat: dict, tags: dict[str, str], status: str) -> str:
+    """A run as training leaves it: the config as params, curves, an artifact."""
+    run = client.create_run(exp_id, run_name="lwh-senavo-s0", tags=tags)
+    rid = run.info.run_id
+    params = sorted((k, str(v)) for k, v in flat.items())
+    for i in range(0, len(params), 100):
+        for k, v in params[i : i + 100]:
+            client.log_param(rid, k, v)
+    now = int(time.time() * 1000)
+    client.log_batch(
+        rid,
+        metrics=[Metric("eval/success_rate", 0.1 * i, now + i, 1000 * i) for i in range(1, 8)]
+        + [Metric("train/loss", 1.0 / i, now + i, 500 * i) for i in range(1, 1500)],
+    )
+    client.log_text(rid, '{"x": [1, 2]}', "trajectories/eval.json")
+    client.set_terminated(rid, status=status)
+    return rid
+
+
+@pytest.fixture
+def store(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    client = MlflowClient(tracking_uri=uri)
+    src = client.create_experiment("src", artifact_location=(tmp_path / "art").as_uri())
+    return uri, client, src
+
+
+def test_from_copies_the_finished_run_of_the_same_key_whole_and_only_once(store, capsys):
+    uri, client, src = store
+    flat = cell_config("prior=senavo sigma_h=0.2 seed=0")
+    key = run_key(flat)
+    rid = _source_run(
+        client, src, flat, {"lwh.run_key": key, "lwh.cell": "other", "run_dir": "/x"}, "FINISHED"
+    )
+    # An untagged finished run whose params equal the naive cell's config, and a failed
+    # run of the senavo key: the latter is never copied.
+    naive = cell_config("prior=naive sigma_h=0.2 seed=0")
+    untagged = _source_run(client, src, naive, {}, "FINISHED")
+    _source_run(client, src, flat, {"lwh.run_key": key}, "FAILED")
+
+    assert adopt(["fig7", "sigma_h=0.2", "seed=0", "--from", "src", "--tracking-uri", uri, "--dry-run"]) == 0
+    assert "would copy src/" in capsys.readouterr().out
+    assert client.get_experiment_by_name("fig7") is None  # a dry run writes nothing
+
+    assert adopt(["fig7", "sigma_h=0.2", "seed=0", "--from", "src", "--tracking-uri", uri]) == 0
+    out = capsys.readouterr().out
+    assert f"prior=senavo sigma_h=0.2 seed=0: copied src/{rid} as " in out
+    assert f"prior=naive sigma_h=0.2 seed=0: copied src/{untagged} as " in out
+    assert "2 of 2 cells given an earlier run" in out
+
+    fig7 = client.get_experiment_by_name("fig7")
+    copies = client.search_runs([fig7.experiment_id])
+    assert len(copies) == 2
+    copy = next(r for r in copies if r.data.tags[COPIED_FROM_TAG] == f"src/{rid}")
+    orig = client.get_run(rid)
+    assert copy.info.status == "FINISHED"
+    assert copy.info.start_time == orig.info.start_time and copy.info.end_time == orig.info.end_time
+    assert copy.data.params == orig.data.params
+    for metric in ("eval/success_rate", "train/loss"):
+        want = [(m.step, m.value, m.timestamp) for m in client.get_metric_history(rid, metric)]
+        got = [(m.step, m.value, m.timestamp) for m in client.get_metric_history(copy.info.run_id, metric)]
+        assert got == want and len(got) in (7, 1499)
+    assert copy.data.tags["lwh.run_key"] == key
+    assert copy.data.tags["lwh.cell"] == "prior=senavo sigma_h=0.2 seed=0"
+    assert copy.data.tags["lwh.sweep"] == "fig7"
+    assert copy.data.tags["run_dir"] == "/x"
+    assert copy.info.run_name == "lwh-senavo-s0"
+    assert [a.path for a in client.list_artifacts(copy.info.run_id, "trajectories")] == [
+        "trajectories/eval.json"
+    ]
+    # The source experiment is untouched.
+    assert len(client.search_runs([src])) == 3
+    assert client.get_run(rid).data.tags["lwh.cell"] == "other"
+
+    # What a sweep's reuse check and `status` see: the cell is done.
+    assert [p.status for p in previous_runs(uri, "fig7", key)] == ["FINISHED"]
+    preset = load_preset("fig7")
+    secs = sections(preset, read_runs(uri, "fig7", "fig7"), ["sigma_h=0.2", "seed=0"], time.time())
+    assert [r.state for r in secs[0].rows] == ["done", "done"]
+
+    # Again: nothing more is copied.
+    assert adopt(["fig7", "sigma_h=0.2", "seed=0", "--from", "src", "--tracking-uri", uri]) == 0
+    assert "already has its run" in capsys.readouterr().out
+    assert len(client.search_runs([fig7.experiment_id])) == 2
+
+
+def test_from_refuses_an_unknown_or_the_same_experiment(store):
+    uri, _, _ = store
+    with pytest.raises(
+        SystemExit, match=r"--from: no MLflow experiment 'nope' .* there are \['Default', 'src'\]"
+    ):
+        adopt(["fig7", "--from", "nope", "--tracking-uri", uri])
+    with pytest.raises(SystemExit, match="--from 'fig7' is the preset's own experiment"):
+        adopt(["fig7", "--from", "fig7", "--tracking-uri", uri])
+
+
+def test_without_from_a_missing_experiment_is_named(store):
+    uri, _, _ = store
+    with pytest.raises(SystemExit, match=r"no MLflow experiment 'fig7' at .*there are \['Default', 'src'\]"):
+        adopt(["fig7", "--tracking-uri", uri])
