@@ -1,4 +1,4 @@
-"""``python -m analysis <artifact> [--experiment NAME ...] [--tracking-uri URI] [--from FILE] [--out DIR]``
+"""``python -m analysis <artifact> [--experiment NAME ...] [--tracking-uri URI] [--from FILE ...]``
 
 Artifacts: table1, table2, fig4 ... fig9, all (every one into one folder with an index.html),
 export (the runs to one file, --out FILE) and experiments (list the store's). Exit codes:
@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from analysis.artifacts import ARTIFACTS, DEFAULT_EXPERIMENT, Options, Output, final_evaluations, make
-from analysis.export import export, read_export
+from analysis.export import export, read_exports
 from analysis.load import AnalysisError, Dataset, UnknownExperimentError, default_uri, list_experiments, load
 
 EXAMPLES = """
@@ -48,7 +48,12 @@ def parser() -> argparse.ArgumentParser:
         "--tracking-uri", metavar="URI", help="MLflow store (default: $MLFLOW_TRACKING_URI, else ./mlflow.db)"
     )
     p.add_argument(
-        "--from", dest="source", type=Path, metavar="FILE", help="read an export instead of the store"
+        "--from",
+        dest="source",
+        type=Path,
+        nargs="+",
+        metavar="FILE",
+        help="read one or more exports instead of the store",
     )
     p.add_argument(
         "--out", type=Path, metavar="PATH", help="output folder (default: results); export: the file to write"
@@ -84,6 +89,13 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _where(args: argparse.Namespace) -> str:
+    """The data's source, as messages name it."""
+    if args.source:
+        return ", ".join(str(p) for p in args.source)
+    return str(args.tracking_uri or default_uri())
+
+
 def _fail(code: int, message: str) -> int:
     print(f"python -m analysis: {message}", file=sys.stderr)
     return code
@@ -91,13 +103,13 @@ def _fail(code: int, message: str) -> int:
 
 def _read(args: argparse.Namespace, experiments: Sequence[str], metrics: Sequence[str] | None) -> Dataset:
     if args.source is not None:
-        return read_export(args.source, experiments or None)
+        return read_exports(args.source, experiments or None)
     return load(args.tracking_uri or default_uri(), experiments, metrics, via=args.via)
 
 
 def _available(args: argparse.Namespace) -> list[str]:
     if args.source is not None:
-        return read_export(args.source).experiments
+        return read_exports(args.source).experiments
     return list_experiments(args.tracking_uri or default_uri())
 
 
@@ -156,9 +168,7 @@ def _artifacts(args: argparse.Namespace, t0: float) -> int:
             elif args.artifact == "all":
                 missing[n] = f"no experiment {exp!r} (there: {', '.join(sorted(available))})"
             else:
-                raise UnknownExperimentError(
-                    [exp], sorted(available), args.source or args.tracking_uri or default_uri()
-                )
+                raise UnknownExperimentError([exp], sorted(available), _where(args))
     experiments = sorted({e for v in wanted.values() for e in v})
     ds = _read(args, experiments, ["eval/"]) if experiments else None
     made: list[Output] = []
@@ -184,7 +194,7 @@ def _artifacts(args: argparse.Namespace, t0: float) -> int:
     if args.artifact == "all":
         from analysis.report import write_index
 
-        source = str(args.source or args.tracking_uri or default_uri())
+        source = _where(args)
         print(write_index(out, made, missing, source))
         for n, why in missing.items():
             print(f"not made: {n}: {why}", file=sys.stderr)

@@ -1,7 +1,8 @@
 """Export: a :class:`~analysis.load.Dataset` to one compact file, and back.
 
 The file is a zip archive of CSV tables (any tool reads it: ``unzip -p FILE runs.csv``), so
-that every artifact can be rebuilt without the MLflow store (``--from FILE``):
+that every artifact can be rebuilt without the MLflow store (``--from FILE [FILE ...]``: a
+grid trained over several sessions or machines is several exports, read as one):
 
 =====================  ===========================================================================
 ``runs.csv``           one row per run: ``analysis.load.RUN_COLUMNS`` (config, status, commit)
@@ -101,4 +102,40 @@ def read_export(path: Path, experiments: Sequence[str] | None = None) -> Dataset
         if missing:
             raise UnknownExperimentError(missing, ds.experiments, str(path))
         ds = ds.subset(runs.loc[runs["experiment"].isin(experiments), "run_id"])
+    return ds
+
+
+def read_exports(paths: Sequence[Path], experiments: Sequence[str] | None = None) -> Dataset:
+    """Several exports read as one :class:`Dataset` (see :func:`read_export`).
+
+    A run found in more than one file (an experiment exported again as it grew) is taken
+    from the file exported last; ``experiments`` may come from any of the files.
+    """
+    from analysis.load import UnknownExperimentError
+
+    if len(paths) == 1:
+        return read_export(paths[0], experiments)
+    parts = sorted((read_export(p) for p in paths), key=lambda d: str(d.source.get("exported_at", "")))
+    taken: set[str] = set()
+    keep: list[Dataset] = []
+    for ds in reversed(parts):  # the newest export first: its copy of a run wins
+        ids = [r for r in ds.runs["run_id"] if r not in taken]
+        taken.update(ids)
+        keep.append(ds.subset(ids))
+    keep.reverse()
+
+    def cat(name: str) -> pd.DataFrame:
+        return pd.concat([getattr(d, name) for d in keep], ignore_index=True)
+
+    source = {
+        "export": ", ".join(str(p) for p in paths),
+        "exported_at": max(str(d.source.get("exported_at", "")) for d in parts),
+        "tracking_uri": ", ".join(sorted({str(d.source.get("tracking_uri", "?")) for d in parts})),
+    }
+    ds = Dataset(cat("runs"), cat("params"), cat("tags"), cat("metrics"), source, cat("trajectories"))
+    if experiments:
+        missing = [e for e in experiments if e not in ds.experiments]
+        if missing:
+            raise UnknownExperimentError(missing, ds.experiments, source["export"])
+        ds = ds.subset(ds.runs.loc[ds.runs["experiment"].isin(experiments), "run_id"])
     return ds

@@ -19,7 +19,7 @@ import pytest
 from analysis import figures, plots, stats, tables
 from analysis.cells import make_cells
 from analysis.cli import main
-from analysis.export import read_export
+from analysis.export import read_export, read_exports
 from analysis.load import UnknownExperimentError, load, on_grid
 from analysis.synthetic import SynthRun, empty_store, eval_steps, flight, params, write_client, write_sql
 
@@ -393,3 +393,32 @@ def test_export_round_trip_gives_the_same_artifacts(store, tmp_path, capsys):
     )
     assert main(["fig5", "--from", str(bare), "--experiment", "t1", "--out", str(tmp_path / "x")]) == 1
     assert "fig5 needs the final evaluation's trajectories" in capsys.readouterr().err
+
+
+def test_several_exports_read_as_one_the_newest_copy_of_a_run_wins(store, tmp_path, capsys):
+    # A grid exported in parts (per experiment, per session): --from takes them all.
+    t1, f6, both = (tmp_path / f"{n}.zip" for n in ("t1", "f6", "both"))
+    for path, exps in ((t1, ["t1"]), (f6, ["f6"]), (both, ["t1", "f6"])):
+        assert main(["export", "--tracking-uri", store, "--experiment", *exps, "--out", str(path)]) == 0
+    whole = read_export(both)
+    parts = read_exports([t1, f6])
+    assert sorted(parts.experiments) == ["f6", "t1"]
+    for name in ("runs", "params", "tags", "metrics", "trajectories"):
+        a = getattr(parts, name).sort_values(list(getattr(parts, name).columns)).reset_index(drop=True)
+        b = getattr(whole, name).sort_values(list(getattr(whole, name).columns)).reset_index(drop=True)
+        pd.testing.assert_frame_equal(a, b, check_dtype=False)
+    assert parts.source["export"] == f"{t1}, {f6}"
+    # The same runs in two files: each run once, from the file exported last.
+    again = read_exports([both, t1])
+    assert len(again.runs) == len(whole.runs) and again.runs["run_id"].is_unique
+    assert len(again.metrics) == len(whole.metrics)
+    assert read_exports([t1, f6], ["f6"]).experiments == ["f6"]
+    with pytest.raises(UnknownExperimentError, match="nope"):
+        read_exports([t1, f6], ["nope"])
+    # The CLI: a table from two files equals the one from the file holding both.
+    for name, src in (("two", [str(t1), str(f6)]), ("one", [str(both)])):
+        assert main(["table1", "--experiment", "t1", "--out", str(tmp_path / name), "--from", *src]) == 0
+    pd.testing.assert_frame_equal(*(pd.read_csv(tmp_path / d / "table1.csv") for d in ("two", "one")))
+    capsys.readouterr()
+    assert main(["fig6", "--from", str(t1), str(f6), "--experiment", "nope"]) == 2
+    assert "f6, t1" in capsys.readouterr().err
