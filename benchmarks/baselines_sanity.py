@@ -49,11 +49,17 @@ MOUNTAINCAR = {
     # lambda_1 scaled with the task's success reward (100 here, 1 on the UAV task): the
     # default bonus, 1e-3 * -log D a step, is a hundredth of MountainCar's action cost.
     "pofd (lambda_1=0.1)": ["algo=pofd", "prior=momentum", "algo.lambda_1=0.1"],
+    # The same on PPO's clipped surrogate (SPEC section 5's option; Kang et al. used TRPO/PPO):
+    # rollouts of 16 x 64 steps, 16 minibatches of 64, 4 epochs.
+    "pofd ppo (lambda_1=0.1)": [
+        "algo=pofd", "prior=momentum", "algo.lambda_1=0.1", "algo.policy_loss=ppo", "algo.t_max=64",
+        "algo.minibatches=16",
+    ],
     "lwh": ["algo=lwh", "prior=momentum"],
     "ddpg": ["algo=ddpg"],
     "a3c": ["algo=a3c"],
 }
-LONGER = ("lwh", "pofd (lambda_1=0.1)", "a3c")
+LONGER = ("lwh", "pofd (lambda_1=0.1)", "pofd ppo (lambda_1=0.1)", "a3c")
 #: (task, algorithm label, env steps) -> overrides.
 CELLS = {("Pendulum-v1", "ddpg", 50_000): PENDULUM}
 for _name, _extra in MOUNTAINCAR.items():
@@ -103,11 +109,13 @@ def _runs(uri: str):
 
 
 def _cell(run) -> tuple[str, str, int]:
-    """(task, algorithm label, env steps): POfD runs off its default lambda_1 are labelled
-    with it."""
+    """(task, algorithm label, env steps): POfD runs on PPO, or off its default lambda_1,
+    are labelled so."""
     p = run.data.params
     label = p.get("algo", "?")
-    if label == "pofd" and p.get("algo.lambda_1") not in (None, "0.001"):
+    if p.get("algo.policy_loss") == "ppo":
+        label += " ppo"
+    if label.startswith("pofd") and p.get("algo.lambda_1") not in (None, "0.001"):
         label += f" (lambda_1={p['algo.lambda_1']})"
     return p.get("env.id", "?"), label, int(p.get("train.total_steps", 0))
 

@@ -5,7 +5,8 @@ For each cell of the preset (as ``run.py -m +experiment=<preset> [overrides]`` w
 it composes the config, computes the run key, and looks in the preset's MLflow experiment
 for runs without a key whose logged params equal that config (the tracking, sweep and resume
 fields aside; a param the run lacks counts as equal only if the config's value is null, a
-setting added later whose default keeps the old behaviour). The newest finished match (else
+setting added later whose default keeps the old behaviour, or one of
+``lwh.sweep.KEY_NEUTRAL`` at its neutral value). The newest finished match (else
 the newest running one) is tagged as the cell's run, exactly as a sweep would have tagged
 it. Nothing else is changed; ``--dry-run`` only reports.
 
@@ -26,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from experiments.status import PRESET_DIR, default_uri, load_preset
-from lwh.sweep import KEY_EXCLUDED, KEY_EXCLUDED_PREFIXES, expand, run_key, variant
+from lwh.sweep import KEY_EXCLUDED, KEY_EXCLUDED_PREFIXES, KEY_NEUTRAL, expand, run_key, variant
 from lwh.tracking.copy import copy_run
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
@@ -43,7 +44,7 @@ def differences(flat: dict[str, Any], params: dict[str, str]) -> list[str]:
         if not _kept(key):
             continue
         if key not in params:
-            if flat[key] is not None:
+            if flat[key] is not None and not (key in KEY_NEUTRAL and flat[key] == KEY_NEUTRAL[key]):
                 out.append(key)
         elif key not in flat or str(flat[key]) != params[key]:
             out.append(key)

@@ -32,6 +32,17 @@ from typing import Any
 KEY_EXCLUDED_PREFIXES = ("tracking.", "sweep.")
 KEY_EXCLUDED = ("train.resume_from",)
 
+#: Settings added after runs were first keyed, with the value that keeps the behaviour those
+#: runs had: at that value a setting is left out of the key, so that the earlier runs keep
+#: their keys (and a re-run sweep still finds them); any other value changes the key. A new
+#: setting that could change what an existing config computes belongs here.
+KEY_NEUTRAL: dict[str, Any] = {
+    "algo.policy_loss": "a2c",
+    "algo.ppo_epochs": 4,
+    "algo.ppo_clip": 0.2,
+    "algo.ppo_normalize_advantages": True,
+}
+
 #: Override keys that select a preset: sweeping over them would lose the presets' own grids.
 PRESET_KEYS = ("experiment",)
 
@@ -225,10 +236,15 @@ def variant(fixed: Iterable[str]) -> str:
 
 def run_key(flat: Mapping[str, Any]) -> str:
     """A run's identity: a hash of its resolved, flattened config without the tracking,
-    sweep and resume fields (16 hex digits). Two runs with the same key compute the same
+    sweep and resume fields, and without the later settings at their neutral values
+    (:data:`KEY_NEUTRAL`) (16 hex digits). Two runs with the same key compute the same
     thing."""
     kept = {
-        k: v for k, v in flat.items() if not k.startswith(KEY_EXCLUDED_PREFIXES) and k not in KEY_EXCLUDED
+        k: v
+        for k, v in flat.items()
+        if not k.startswith(KEY_EXCLUDED_PREFIXES)
+        and k not in KEY_EXCLUDED
+        and not (k in KEY_NEUTRAL and v == KEY_NEUTRAL[k])
     }
     blob = json.dumps(kept, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]

@@ -36,7 +36,7 @@ from lwh.evaluation import eval_metrics, evaluate_run_policies
 from lwh.progress import ProgressLine
 from lwh.rollout import EpisodeStats
 from lwh.runlock import LOCK_NAME, STALE_S, RunLock, is_locked
-from lwh.sweep import KEY_EXCLUDED, KEY_EXCLUDED_PREFIXES, run_key
+from lwh.sweep import KEY_EXCLUDED, KEY_EXCLUDED_PREFIXES, KEY_NEUTRAL, run_key
 from lwh.tracking import NullTracker, Tracker
 from lwh.viz import plot_trajectory
 
@@ -97,7 +97,10 @@ def make_tracker(
 
 def _check_resumable(saved: dict[str, Any], now: dict[str, Any], sweep: bool = False) -> None:
     """Raise ConfigError if the run cannot continue with config ``now``; a sweep's resume
-    (``sweep``) also ignores what the run key ignores (tracking, resume fields)."""
+    (``sweep``) also ignores what the run key ignores (tracking, resume fields). A setting
+    added since the checkpoint was written counts as its neutral value there
+    (``lwh.sweep.KEY_NEUTRAL``)."""
+    saved = {**{k: v for k, v in KEY_NEUTRAL.items() if k in now}, **saved}
     diff = sorted(
         k
         for k in set(saved) | set(now)

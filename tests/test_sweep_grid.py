@@ -126,6 +126,28 @@ def test_run_key_ignores_tracking_sweep_and_resume_only():
 
 
 @pytest.mark.parametrize(
+    ("overrides", "key"),
+    [
+        # Keys the runs of this project's store carry (Table I, Fig. 7): settings added since
+        # must leave them alone (lwh.sweep.KEY_NEUTRAL), or re-run sweeps retrain everything.
+        (["+experiment=table1", "algo=lwh", "prior=senavo", "seed=0"], "7caadacc2418ae3b"),
+        (["+experiment=table1", "algo=pofd", "prior=naive", "seed=1"], "4865a34b22979c3b"),
+        (["+experiment=table1", "algo=a3c", "prior=none", "seed=2"], "ea598cf33bf6c0fd"),
+        (["+experiment=table1", "algo=ddpgfd", "prior=naive", "seed=0"], "017e1a728b7be4b2"),
+        (["+experiment=fig7", "prior=senavo", "sigma_h=0.2", "seed=0"], "e42ca98751ede167"),
+    ],
+)
+def test_run_keys_of_trained_runs_stay_the_same(overrides, key):
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        flat = flatten(compose("config", overrides=overrides))
+    assert run_key(flat) == key
+    if "algo.policy_loss" in flat:
+        assert flat["algo.policy_loss"] == "a2c"
+        assert run_key(dict(flat, **{"algo.policy_loss": "ppo"})) != key
+        assert run_key(dict(flat, **{"algo.ppo_epochs": 8})) != key
+
+
+@pytest.mark.parametrize(
     ("preset", "n", "first", "last"),
     [
         ("table1", 21, "algo=lwh prior=senavo seed=0", "algo=a3c seed=2"),
@@ -191,3 +213,14 @@ def test_sweep_records_survive_hydras_quoting(text):
     from hydra_plugins.lwh_grid_sweeper.grid_sweeper import _quoted
 
     assert OverridesParser.create().parse_override(f"sweep.variant={_quoted(text)}").value() == text
+
+
+def test_a_checkpoint_written_before_a_neutral_setting_existed_resumes():
+    from lwh.train import ConfigError, _check_resumable
+
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        now = flatten(compose("config", overrides=["algo=pofd", "prior=naive"]))
+    saved = {k: v for k, v in now.items() if not k.startswith("algo.ppo") and k != "algo.policy_loss"}
+    _check_resumable(saved, now)  # the new settings at their neutral values: the same run
+    with pytest.raises(ConfigError, match=r"algo.policy_loss: 'a2c' -> 'ppo'"):
+        _check_resumable(saved, dict(now, **{"algo.policy_loss": "ppo"}))

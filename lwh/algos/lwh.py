@@ -51,6 +51,15 @@ class LwHConfig:
         logprob: the policy gradient uses log pi_b (``behaviour``, released code) or
             log pi_theta (``learned``, eq. 19 as printed).
         max_grad_norm: clip each step's gradient to this L2 norm; 0: no clipping (released code).
+        policy_loss: ``a2c``: the released code's policy gradient, one pass over each rollout
+            (LwH, A3C); ``ppo``: PPO's clipped surrogate (Schulman et al. 2017), the
+            learner SPEC section 5 offers POfD as an option (Kang et al. used TRPO/PPO):
+            ``ppo_epochs`` passes over each rollout, each in ``minibatches`` shuffled
+            minibatches, ratio ``pi/pi_old`` clipped to ``1 +- ppo_clip``.
+        ppo_epochs: PPO's passes over each rollout [SB3's default 10; here 4].
+        ppo_clip: PPO's clip range epsilon [0.2, Schulman et al.].
+        ppo_normalize_advantages: PPO standardises each minibatch's advantages [true, as
+            SB3 and the PPO baselines do].
     """
 
     name: str = "lwh"
@@ -69,6 +78,10 @@ class LwHConfig:
     decay_target: str = "variance"
     decay_clock: str = "worker"
     logprob: str = "behaviour"
+    policy_loss: str = "a2c"
+    ppo_epochs: int = 4
+    ppo_clip: float = 0.2
+    ppo_normalize_advantages: bool = True
 
     def __post_init__(self) -> None:
         choices = {
@@ -77,6 +90,7 @@ class LwHConfig:
             "decay_target": ("variance", "std"),
             "decay_clock": ("worker", "global"),
             "logprob": ("behaviour", "learned"),
+            "policy_loss": ("a2c", "ppo"),
         }
         for key, allowed in choices.items():
             if getattr(self, key) not in allowed:
@@ -84,7 +98,7 @@ class LwHConfig:
                     f"algo.{key}={getattr(self, key)!r} is not allowed; choose one of {sorted(allowed)}"
                 )
         lows = {"lr": 0.0, "t_max": 1, "minibatches": 1}
-        lows |= {"max_grad_norm": 0.0, "entropy_coef": 0.0, "value_coef": 0.0}
+        lows |= {"max_grad_norm": 0.0, "entropy_coef": 0.0, "value_coef": 0.0, "ppo_epochs": 1}
         for key, low in lows.items():
             value = getattr(self, key)
             if value is not None and (value < low or (key == "lr" and value == low)):
@@ -92,6 +106,8 @@ class LwHConfig:
         for key in ("gamma", "gae_lambda"):
             if not 0.0 <= getattr(self, key) <= 1.0:
                 raise ValueError(f"algo.{key}={getattr(self, key)!r} must lie in [0, 1]")
+        if not 0.0 < self.ppo_clip < 1.0:
+            raise ValueError(f"algo.ppo_clip={self.ppo_clip!r} must lie in (0, 1)")
 
 
 def check(cfg: LwHConfig, ctx: RunContext) -> None:
@@ -113,6 +129,18 @@ def check(cfg: LwHConfig, ctx: RunContext) -> None:
         raise ValueError(
             f"algo.minibatches={cfg.minibatches} must be <= train.num_envs ({ctx.num_envs}): "
             "one step per worker segment at most"
+        )
+    if cfg.policy_loss == "ppo" and cfg.runner == "async":
+        raise ValueError("algo.policy_loss=ppo runs on the sync runner; drop algo.runner=async")
+    if cfg.policy_loss == "ppo" and cfg.update == "a3c":
+        raise ValueError(
+            "algo.policy_loss=ppo makes its own minibatches (algo.minibatches, algo.ppo_epochs); "
+            "drop algo.update=a3c"
+        )
+    if cfg.policy_loss == "ppo" and ctx.num_envs * cfg.t_max < num_groups(cfg, ctx.num_envs):
+        raise ValueError(
+            f"algo.minibatches={num_groups(cfg, ctx.num_envs)} exceeds the rollout's "
+            f"{ctx.num_envs * cfg.t_max} samples (train.num_envs x algo.t_max)"
         )
     groups = num_groups(cfg, ctx.num_envs)
     if cfg.runner == "sync" and cfg.update == "a3c" and ctx.num_envs % groups:
@@ -160,6 +188,7 @@ class Batch(NamedTuple):
     prior_var: np.ndarray | None  # (K, B, A)
     advantages: np.ndarray  # (K, B) GAE of pi_b
     returns: np.ndarray  # (K, B) value targets
+    old_logp: np.ndarray | None = None  # (K, B) log pi_old(a|s), the collecting policy's (PPO)
 
 
 def segment_major(rollout: Rollout, cfg: LwHConfig) -> Batch:
@@ -180,6 +209,30 @@ def segment_major(rollout: Rollout, cfg: LwHConfig) -> Batch:
     )  # fmt: skip
 
 
+def _log_prob(
+    mu: np.ndarray, var: np.ndarray, batch: Batch, cfg: LwHConfig
+) -> tuple[bool, np.ndarray, np.ndarray, np.ndarray]:
+    """The policy-gradient's distribution (pi_b with ``logprob=behaviour`` and a prior, else
+    pi_theta) and its log density per action dimension: (use_b, its variance, a - its mean,
+    log p), (K, B, A) each."""
+    if batch.prior_mu is not None and batch.prior_var is not None:
+        mu_b, var_b = gaussian_product(mu, var, batch.prior_mu, batch.prior_var)
+    else:
+        mu_b, var_b = mu, var
+    use_b = cfg.logprob == "behaviour" and batch.prior_mu is not None
+    m, v = (mu_b, var_b) if use_b else (mu, var)
+    diff = batch.actions - m
+    return use_b, v, diff, -0.5 * (diff * diff / v + np.log(v) + LOG_2PI)
+
+
+def log_prob(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> np.ndarray:
+    """log pi(a|s) of the batch's actions under the network output ``out``, (K, B): the
+    density the policy gradient uses (PPO's pi_old when ``out`` is the collecting
+    parameters')."""
+    _, mu, var = split_heads(out)
+    return _log_prob(mu, var, batch, cfg)[3].sum(-1)
+
+
 def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The released code's loss over each member's batch and its gradient with respect to
     the network's output (sums over samples, no means).
@@ -187,24 +240,31 @@ def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.nda
     ``policy = -sum(log pi_b(a|s) * A) - entropy_coef * sum(H(pi_theta))``,
     ``value = 0.5 * sum((R - V)^2)``, ``total = policy + value_coef * value``;
     pi_b = pi_theta * pi_h normalised (eq. 22-24), pi_b = pi_theta without a prior.
+    With ``batch.old_logp`` (``policy_loss=ppo``) the policy term is PPO's clipped
+    surrogate, ``-sum(min(r A, clip(r, 1 - eps, 1 + eps) A))``, r = pi / pi_old: its
+    gradient is the policy gradient's with A replaced by ``r A`` where the unclipped term
+    is the smaller, 0 elsewhere.
 
     Returns:
         d total / d out, (K, B, 1 + 2A); and the ``loss/...`` metrics, (K,) each.
     """
     value, mu, var = split_heads(out)
-    a, adv = batch.actions, batch.advantages[..., None]
-    if batch.prior_mu is not None and batch.prior_var is not None:
-        mu_h, var_h = batch.prior_mu, batch.prior_var
-        mu_b, var_b = gaussian_product(mu, var, mu_h, var_h)
-    else:
-        mu_b, var_b = mu, var
-    use_b = cfg.logprob == "behaviour" and batch.prior_mu is not None
-    m, v = (mu_b, var_b) if use_b else (mu, var)
-    diff = a - m
-    logp = -0.5 * (diff * diff / v + np.log(v) + LOG_2PI)  # (K, B, A)
+    adv = batch.advantages[..., None]
+    use_b, v, diff, logp = _log_prob(mu, var, batch, cfg)
+    mu_h, var_h = batch.prior_mu, batch.prior_var
     entropy = 0.5 * (np.log(var) + LOG_2PI + 1.0)  # (K, B, A) of pi_theta
     err = value - batch.returns
-    policy_loss = -(logp.sum(-1) * batch.advantages).sum(-1, dtype=np.float64)
+    info: dict[str, np.ndarray] = {}
+    if batch.old_logp is None:
+        policy_loss = -(logp.sum(-1) * batch.advantages).sum(-1, dtype=np.float64)
+    else:
+        ratio = np.exp(logp.sum(-1) - batch.old_logp)  # (K, B)
+        eps = cfg.ppo_clip
+        surrogate = np.minimum(ratio * batch.advantages, np.clip(ratio, 1 - eps, 1 + eps) * batch.advantages)
+        policy_loss = -surrogate.sum(-1, dtype=np.float64)
+        unclipped = np.where(batch.advantages >= 0, ratio <= 1 + eps, ratio >= 1 - eps)
+        adv = (batch.advantages * ratio * unclipped)[..., None]
+        info["train/ppo_clip_fraction"] = 1.0 - unclipped.mean(-1, dtype=np.float64)
     policy_loss -= cfg.entropy_coef * entropy.sum((-2, -1), dtype=np.float64)
     value_loss = 0.5 * (err * err).sum(-1, dtype=np.float64)
 
@@ -221,7 +281,7 @@ def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.nda
         d_mu, d_var = d_m, d_v
     d_var = d_var - cfg.entropy_coef * 0.5 / var
     d_out = heads_backward(out, cfg.value_coef * err, d_mu, d_var)
-    info = {
+    info |= {
         "loss/policy": policy_loss,
         "loss/value": value_loss,
         "loss/entropy": entropy.sum(-1).mean(-1, dtype=np.float64),
@@ -266,6 +326,50 @@ def update(
     return {k: np.mean([i[k] for i in infos], axis=0) for k in infos[0]}
 
 
+def ppo_update(
+    net: ActorCritic,
+    opt: FlatAdam,
+    batch: Batch,
+    cfg: LwHConfig,
+    groups: int,
+    rngs: list[np.random.Generator],
+) -> dict[str, np.ndarray]:
+    """PPO (``policy_loss=ppo``): ``ppo_epochs`` passes over each member's rollout, each a
+    fresh permutation (member k's from ``rngs[k]``) cut into ``groups`` minibatches, one
+    Adam step each; pi_old is the collecting parameters' policy. Value loss and entropy
+    bonus as in :func:`lwh_loss_grad`.
+
+    Returns:
+        The ``loss/...`` and ``train/ppo_clip_fraction`` metrics, (K,) each, averaged over
+        the steps.
+    """
+    old = log_prob(net.forward_train(batch.obs).out, batch, cfg)
+    n = batch.obs.shape[1]
+    bounds = np.linspace(0, n, groups + 1).astype(int)
+    infos: list[dict[str, np.ndarray]] = []
+    full = batch._replace(old_logp=old)
+    for _ in range(cfg.ppo_epochs):
+        order = np.stack([rng.permutation(n) for rng in rngs])  # (K, n)
+        for lo, hi in itertools.pairwise(bounds):
+            idx = order[:, lo:hi]
+            part = Batch(*(None if x is None else _take(x, idx) for x in full))
+            if cfg.ppo_normalize_advantages:
+                adv = part.advantages.astype(np.float64)
+                std = adv.std(-1, keepdims=True) if adv.shape[1] > 1 else np.ones_like(adv[:, :1])
+                adv = (adv - adv.mean(-1, keepdims=True)) / (std + 1e-8)
+                part = part._replace(advantages=adv.astype(part.advantages.dtype))
+            cache = net.forward_train(part.obs)
+            d_out, info = lwh_loss_grad(cache.out, part, cfg)
+            opt.step(net.backward(cache, d_out, 1)[0])
+            infos.append(info)
+    return {k: np.mean([i[k] for i in infos], axis=0) for k in infos[0]}
+
+
+def _take(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Each member's rows ``idx[k]`` of ``x`` (K, n, ...), a contiguous (K, m, ...) copy."""
+    return np.ascontiguousarray(np.take_along_axis(x, idx.reshape(idx.shape + (1,) * (x.ndim - 2)), axis=1))
+
+
 # -------------------------------------------------------------------------- runner
 class LwHRunner(PopulationBase):
     """Synchronous runner of a population of K runs: each member's J envs in one vector env
@@ -307,7 +411,12 @@ class LwHRunner(PopulationBase):
         rollout = self.collector.collect(self.net, self.cfg.t_max)
         self.steps += rollout.rewards[:, 0].size
         rollout, extra = self.prepare(rollout)
-        info = update(self.net, self.opt, segment_major(rollout, self.cfg), self.cfg, self.groups)
+        batch = segment_major(rollout, self.cfg)
+        if self.cfg.policy_loss == "ppo":
+            rngs = [seed_stream(c.seed, 0x990, self.steps) for c in self.ctxs]
+            info = ppo_update(self.net, self.opt, batch, self.cfg, self.groups, rngs)
+        else:
+            info = update(self.net, self.opt, batch, self.cfg, self.groups)
         info.update(extra)
         broken = ~np.isfinite(self.net.params).all(axis=1) | self.collector.broken
         out = [{k: float(v[m]) for k, v in info.items()} for m in range(self.members)]
