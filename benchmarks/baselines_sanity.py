@@ -52,7 +52,11 @@ MOUNTAINCAR = {
     # The same on PPO's clipped surrogate (SPEC section 5's option; Kang et al. used TRPO/PPO):
     # rollouts of 16 x 64 steps, 16 minibatches of 64, 4 epochs.
     "pofd ppo (lambda_1=0.1)": [
-        "algo=pofd", "prior=momentum", "algo.lambda_1=0.1", "algo.policy_loss=ppo", "algo.t_max=64",
+        "algo=pofd",
+        "prior=momentum",
+        "algo.lambda_1=0.1",
+        "algo.policy_loss=ppo",
+        "algo.t_max=64",
         "algo.minibatches=16",
     ],
     "lwh": ["algo=lwh", "prior=momentum"],
