@@ -62,12 +62,16 @@ MOUNTAINCAR = {
     "lwh": ["algo=lwh", "prior=momentum"],
     "ddpg": ["algo=ddpg"],
     "a3c": ["algo=a3c"],
+    # The control for POfD on PPO: the same learner and settings without the demonstrations.
+    "a3c ppo": ["algo=a3c", "algo.policy_loss=ppo", "algo.t_max=64", "algo.minibatches=16"],
 }
 LONGER = ("lwh", "pofd (lambda_1=0.1)", "pofd ppo (lambda_1=0.1)", "a3c")
+ONLY_LONGER = ("a3c ppo",)
 #: (task, algorithm label, env steps) -> overrides.
 CELLS = {("Pendulum-v1", "ddpg", 50_000): PENDULUM}
 for _name, _extra in MOUNTAINCAR.items():
-    for _steps in (500_000, 2_000_000) if _name in LONGER else (500_000,):
+    _budgets = (500_000, 2_000_000) if _name in LONGER else (500_000,)
+    for _steps in (2_000_000,) if _name in ONLY_LONGER else _budgets:
         CELLS[("MountainCarContinuous-v0", _name, _steps)] = [
             *MOUNTAINCAR_BASE,
             *_extra,
