@@ -35,7 +35,7 @@ def parser() -> argparse.ArgumentParser:
         epilog=EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("artifact", choices=[*ARTIFACTS, "all", "export", "experiments"])
+    p.add_argument("artifact", nargs="?", choices=[*ARTIFACTS, "all", "export", "experiments"])
     p.add_argument(
         "--experiment",
         nargs="+",
@@ -114,7 +114,15 @@ def _available(args: argparse.Namespace) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    p = parser()
+    args = p.parse_args(argv)
+    if args.artifact is None:
+        # `--from FILE ... table1`: the files' list took the artifact along.
+        names = [*ARTIFACTS, "all", "export", "experiments"]
+        if args.source and args.source[-1].name in names and not args.source[-1].exists():
+            args.artifact, args.source = args.source[-1].name, args.source[:-1] or None
+        if args.artifact is None:
+            p.error("the following arguments are required: artifact")
     t0 = time.perf_counter()
     try:
         if args.artifact == "experiments":

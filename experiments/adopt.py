@@ -160,7 +160,8 @@ def main(argv: Sequence[str]) -> int:
             "lwh.cell": cell.label,
             "lwh.sweep_args": json.dumps(command),
         }
-        if not matches and source_runs:
+        usable = [r for r in matches if r.info.status in ("FINISHED", "RUNNING")]
+        if not usable and source_runs:
             copied = _copy_from_sources(client, source_runs, key, flat, taken)
             if copied is not None:
                 verb = "would copy" if args.dry_run else "copied"

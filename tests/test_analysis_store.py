@@ -422,3 +422,12 @@ def test_several_exports_read_as_one_the_newest_copy_of_a_run_wins(store, tmp_pa
     capsys.readouterr()
     assert main(["fig6", "--from", str(t1), str(f6), "--experiment", "nope"]) == 2
     assert "f6, t1" in capsys.readouterr().err
+
+
+def test_from_before_the_artifact_still_parses(store, tmp_path):
+    path = tmp_path / "t1.zip"
+    assert main(["export", "--tracking-uri", store, "--experiment", "t1", "--out", str(path)]) == 0
+    assert main(["--from", str(path), "table1", "--experiment", "t1", "--out", str(tmp_path / "a")]) == 0
+    assert (tmp_path / "a" / "table1.csv").is_file()
+    with pytest.raises(SystemExit):
+        main(["--from", str(path)])

@@ -5,6 +5,7 @@ that a sweep skips those cells and the experiment stays self-contained."""
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import pytest
 from mlflow.entities import Metric
@@ -128,3 +129,35 @@ def test_without_from_a_missing_experiment_is_named(store):
     uri, _, _ = store
     with pytest.raises(SystemExit, match=r"no MLflow experiment 'fig7' at .*there are \['Default', 'src'\]"):
         adopt(["fig7", "--tracking-uri", uri])
+
+
+def test_a_failed_own_run_does_not_stop_a_copy_and_a_cut_copy_is_not_the_cells(store, capsys, monkeypatch):
+    uri, client, src = store
+    flat = cell_config("prior=senavo sigma_h=0.2 seed=0")
+    key = run_key(flat)
+    rid = _source_run(client, src, flat, {"lwh.run_key": key}, "FINISHED")
+    own = client.create_experiment("fig7", artifact_location=(Path.cwd() / "own").as_uri())
+    _source_run(client, own, flat, {}, "FAILED")  # untagged, equal params, but FAILED
+
+    # A copy that dies half-way leaves no run tagged with the key.
+    import lwh.tracking.copy as copy_module
+
+    real = copy_module.MlflowClient.log_artifacts
+
+    def broken(self, *a, **k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(copy_module.MlflowClient, "log_artifacts", broken)
+    with pytest.raises(OSError, match="disk full"):
+        adopt(["fig7", "prior=senavo", "sigma_h=0.2", "seed=0", "--from", "src", "--tracking-uri", uri])
+    active = client.search_runs([own])
+    assert [r.info.status for r in active] == ["FAILED"]
+    assert not [r for r in active if r.data.tags.get("lwh.run_key")]
+
+    monkeypatch.setattr(copy_module.MlflowClient, "log_artifacts", real)
+    capsys.readouterr()
+    args = ["fig7", "prior=senavo", "sigma_h=0.2", "seed=0", "--from", "src", "--tracking-uri", uri]
+    assert adopt(args) == 0
+    assert f"copied src/{rid} as " in capsys.readouterr().out
+    keyed = [r for r in client.search_runs([own]) if r.data.tags.get("lwh.run_key") == key]
+    assert [r.info.status for r in keyed] == ["FINISHED"]

@@ -84,10 +84,13 @@ def test_one_epoch_one_minibatch_without_normalisation_is_the_policy_gradient_st
     ppo_update(a, opt_a, b, ppo, 1, [np.random.default_rng(s) for s in (5, 6)])
     update(c, opt_c, b, LwHConfig(t_max=64), 1)
     # The same samples summed in another order: Adam's first step (lr 1e-3 per weight) is
-    # the same to float32 rounding.
+    # the same to float32 rounding, which Adam's normalisation magnifies only for weights
+    # whose gradient is near its epsilon (a few in 243,584).
     step_a, step_c = a.flat - start, c.flat - start
     assert np.abs(step_c).max() == pytest.approx(1e-3, rel=1e-3)
-    np.testing.assert_allclose(step_a, step_c, atol=1e-5)
+    close = np.isclose(step_a, step_c, atol=1e-6, rtol=0)
+    assert close.mean() > 0.9999
+    np.testing.assert_allclose(step_a, step_c, atol=3e-5)
 
 
 def test_epochs_and_minibatches_give_that_many_steps_and_the_clip_binds():
@@ -148,3 +151,25 @@ def test_ppo_refuses_what_it_cannot_run(changes, message):
     cfg = dataclasses.replace(ALGOS["a3c"].defaults, policy_loss="ppo", **changes)
     with pytest.raises(ValueError, match=message):
         check(cfg, _ctxs()[0])
+
+
+def test_a_far_off_ratio_gives_a_zero_not_a_nan_gradient():
+    rng = np.random.default_rng(15)
+    net = ActorCritic(22, rng=rng)
+    b = _batch(rng, 8, with_prior=False)
+    b = b._replace(advantages=np.abs(b.advantages) + 0.1)  # A > 0: a huge ratio is clipped
+    cfg = LwHConfig(policy_loss="ppo", entropy_coef=0.0, value_coef=0.0)
+    cache = net.forward_train(b.obs)
+    old = log_prob(cache.out, b, cfg) - 100.0  # pi / pi_old = e^100, beyond float32
+    d_out, info = lwh_loss_grad(cache.out, b._replace(old_logp=old), cfg)
+    assert np.isfinite(d_out).all() and not d_out.any()
+    assert info["train/ppo_clip_fraction"][0] == 1.0
+
+
+def test_ppo_minibatches_may_exceed_the_envs_but_not_the_samples():
+    cfg = dataclasses.replace(ALGOS["a3c"].defaults, policy_loss="ppo", t_max=64, minibatches=32)
+    check(cfg, _ctxs(16)[0])  # 32 minibatches of 32 from 16 x 64 samples
+    with pytest.raises(ValueError, match=r"algo.minibatches=2000 exceeds the rollout's 1024 samples"):
+        check(dataclasses.replace(cfg, minibatches=2000), _ctxs(16)[0])
+    with pytest.raises(ValueError, match=r"must be <= train.num_envs \(16\)"):
+        check(dataclasses.replace(cfg, policy_loss="a2c"), _ctxs(16)[0])

@@ -125,7 +125,7 @@ def check(cfg: LwHConfig, ctx: RunContext) -> None:
             f"algo.minibatches={cfg.minibatches} applies to the sync runner; each async worker "
             "steps once per segment"
         )
-    if cfg.minibatches is not None and cfg.minibatches > ctx.num_envs:
+    if cfg.minibatches is not None and cfg.minibatches > ctx.num_envs and cfg.policy_loss != "ppo":
         raise ValueError(
             f"algo.minibatches={cfg.minibatches} must be <= train.num_envs ({ctx.num_envs}): "
             "one step per worker segment at most"
@@ -188,7 +188,7 @@ class Batch(NamedTuple):
     prior_var: np.ndarray | None  # (K, B, A)
     advantages: np.ndarray  # (K, B) GAE of pi_b
     returns: np.ndarray  # (K, B) value targets
-    old_logp: np.ndarray | None = None  # (K, B) log pi_old(a|s), the collecting policy's (PPO)
+    old_logp: np.ndarray | None = None  # (K, B) float64 log pi_old(a|s), the collecting policy's (PPO)
 
 
 def segment_major(rollout: Rollout, cfg: LwHConfig) -> Batch:
@@ -230,7 +230,7 @@ def log_prob(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> np.ndarray:
     density the policy gradient uses (PPO's pi_old when ``out`` is the collecting
     parameters')."""
     _, mu, var = split_heads(out)
-    return _log_prob(mu, var, batch, cfg)[3].sum(-1)
+    return _log_prob(mu, var, batch, cfg)[3].sum(-1, dtype=np.float64)
 
 
 def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -258,13 +258,16 @@ def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.nda
     if batch.old_logp is None:
         policy_loss = -(logp.sum(-1) * batch.advantages).sum(-1, dtype=np.float64)
     else:
-        ratio = np.exp(logp.sum(-1) - batch.old_logp)  # (K, B)
+        # float64: a far-off ratio overflows float32's exp (and inf * 0 would be NaN).
+        ratio = np.exp(logp.sum(-1, dtype=np.float64) - batch.old_logp)  # (K, B)
         eps = cfg.ppo_clip
-        surrogate = np.minimum(ratio * batch.advantages, np.clip(ratio, 1 - eps, 1 + eps) * batch.advantages)
-        policy_loss = -surrogate.sum(-1, dtype=np.float64)
-        unclipped = np.where(batch.advantages >= 0, ratio <= 1 + eps, ratio >= 1 - eps)
-        adv = (batch.advantages * ratio * unclipped)[..., None]
-        info["train/ppo_clip_fraction"] = 1.0 - unclipped.mean(-1, dtype=np.float64)
+        a64 = batch.advantages.astype(np.float64)
+        surrogate = np.minimum(ratio * a64, np.clip(ratio, 1 - eps, 1 + eps) * a64)
+        policy_loss = -surrogate.sum(-1)
+        unclipped = np.where(a64 >= 0, ratio <= 1 + eps, ratio >= 1 - eps)
+        adv = np.where(unclipped, a64 * ratio, 0.0).astype(logp.dtype)[..., None]
+        # As SB3 reports it: the share of samples whose ratio lies outside 1 +- eps.
+        info["train/ppo_clip_fraction"] = (np.abs(ratio - 1.0) > eps).mean(-1)
     policy_loss -= cfg.entropy_coef * entropy.sum((-2, -1), dtype=np.float64)
     value_loss = 0.5 * (err * err).sum(-1, dtype=np.float64)
 

@@ -1,5 +1,5 @@
-"""Copy an MLflow run, whole, into another experiment: its params, every metric's full history
-(steps and timestamps kept), its tags, its artifacts, its status and times.
+"""Copy an MLflow run into another experiment: its params, every metric's full history (steps
+and timestamps kept), its tags, its artifacts, its status and times.
 
 ``python -m experiments adopt <preset> --from <experiment>`` uses it to give a preset's cells
 the finished runs of another experiment trained with the same config (Fig. 6's σ_h = 0.4,
@@ -9,11 +9,16 @@ experiment stays self-contained for ``status``, ``analysis`` and ``export``.
 
 from __future__ import annotations
 
+import logging
 import tempfile
 from pathlib import Path
 
 from mlflow.entities import Metric, Param, RunTag
 from mlflow.tracking import MlflowClient
+
+from lwh.tracking.previous import RUN_KEY_TAG
+
+log = logging.getLogger(__name__)
 
 #: The tag a copy carries: ``<experiment name>/<run id>`` of the run it was copied from.
 COPIED_FROM_TAG = "lwh.copied_from"
@@ -33,8 +38,11 @@ def copy_run(
     """Copy run ``run_id`` into experiment ``experiment_id``; return the copy's run id.
 
     ``tags`` are set on the copy over the original's (system ``mlflow.*`` tags other than the
-    run name are not copied); the copy also gets :data:`COPIED_FROM_TAG`. If any step fails
-    the partial copy is deleted (soft) and the error raised: the original is only read.
+    run name are not copied; nor are logged dataset inputs); the copy also gets
+    :data:`COPIED_FROM_TAG`. The run key tag (``lwh.run_key``) is written last, once the
+    copy is complete and terminated, so a copy cut short is never taken for the cell's run.
+    If any step fails the partial copy is deleted (soft) and the error raised: the original
+    is only read.
     """
     src = client.get_run(run_id)
     src_exp = client.get_experiment(src.info.experiment_id)
@@ -49,6 +57,7 @@ def copy_run(
         params = [Param(k, v) for k, v in sorted(src.data.params.items())]
         for i in range(0, len(params), _MAX_PARAMS):
             client.log_batch(new_id, params=params[i : i + _MAX_PARAMS], synchronous=True)
+        run_key = new_tags.pop(RUN_KEY_TAG, None)
         tag_list = [RunTag(k, v) for k, v in sorted(new_tags.items())]
         for i in range(0, len(tag_list), _MAX_TAGS):
             client.log_batch(new_id, tags=tag_list[i : i + _MAX_TAGS], synchronous=True)
@@ -64,7 +73,12 @@ def copy_run(
                 local = client.download_artifacts(run_id, "", tmp)
                 client.log_artifacts(new_id, str(Path(local)))
         client.set_terminated(new_id, status=src.info.status, end_time=src.info.end_time)
+        if run_key is not None:
+            client.set_tag(new_id, RUN_KEY_TAG, run_key)
     except BaseException:
-        client.delete_run(new_id)
+        try:
+            client.delete_run(new_id)
+        except Exception as err:  # the original error matters more
+            log.warning("could not delete the partial copy %s: %s", new_id, err)
         raise
     return new_id
