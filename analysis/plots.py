@@ -112,6 +112,13 @@ def plot_panels(
             ax.set_ylim(*panel.ylim)
         ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
         ax.grid(alpha=0.3)
+        last = max((float(c.steps.max()) for c in panel.curves if c.steps.size), default=0.0)
+        if panel.curves and last <= 0:
+            # Runs that have not evaluated past step 0 (or none at all): an axis from 0, not
+            # matplotlib's +-0.05 around a single point.
+            ax.set_xlim(0.0, 1.0)
+            ax.text(0.5, 0.5, "no evaluation past step 0 yet", ha="center", va="center",
+                    transform=ax.transAxes, color="0.4")  # fmt: skip
         if panel.curves:
             # Under the panel: learning curves leave no free corner inside it.
             ax.legend(
