@@ -78,7 +78,6 @@ def export(ds: Dataset, path: Path, episodes: int = 4) -> dict[str, int]:
 def read_export(path: Path, experiments: Sequence[str] | None = None) -> Dataset:
     """A :class:`Dataset` from an export, optionally only ``experiments`` (one the file lacks
     raises :class:`~analysis.load.UnknownExperimentError`)."""
-    from analysis.load import UnknownExperimentError
 
     if not path.is_file():
         raise FileNotFoundError(f"no export at {path}")
@@ -96,13 +95,7 @@ def read_export(path: Path, experiments: Sequence[str] | None = None) -> Dataset
     traj = pd.read_csv(io.BytesIO(raw["trajectories"]), dtype={"run_id": str})
     traj["success"] = traj["success"].astype(str).str.lower().eq("true")
     source = {**meta["source"], "export": str(path), "exported_at": meta["exported_at"]}
-    ds = Dataset(runs, params, tags, metrics, source, traj)
-    if experiments:
-        missing = [e for e in experiments if e not in ds.experiments]
-        if missing:
-            raise UnknownExperimentError(missing, ds.experiments, str(path))
-        ds = ds.subset(runs.loc[runs["experiment"].isin(experiments), "run_id"])
-    return ds
+    return _only(Dataset(runs, params, tags, metrics, source, traj), experiments, str(path))
 
 
 def read_exports(paths: Sequence[Path], experiments: Sequence[str] | None = None) -> Dataset:
@@ -111,7 +104,6 @@ def read_exports(paths: Sequence[Path], experiments: Sequence[str] | None = None
     A run found in more than one file (an experiment exported again as it grew) is taken
     from the file exported last; ``experiments`` may come from any of the files.
     """
-    from analysis.load import UnknownExperimentError
 
     if len(paths) == 1:
         return read_export(paths[0], experiments)
@@ -133,9 +125,17 @@ def read_exports(paths: Sequence[Path], experiments: Sequence[str] | None = None
         "tracking_uri": ", ".join(sorted({str(d.source.get("tracking_uri", "?")) for d in parts})),
     }
     ds = Dataset(cat("runs"), cat("params"), cat("tags"), cat("metrics"), source, cat("trajectories"))
-    if experiments:
-        missing = [e for e in experiments if e not in ds.experiments]
-        if missing:
-            raise UnknownExperimentError(missing, ds.experiments, source["export"])
-        ds = ds.subset(ds.runs.loc[ds.runs["experiment"].isin(experiments), "run_id"])
-    return ds
+    return _only(ds, experiments, source["export"])
+
+
+def _only(ds: Dataset, experiments: Sequence[str] | None, where: str) -> Dataset:
+    """``ds`` restricted to ``experiments`` (all if None); one it lacks raises
+    :class:`~analysis.load.UnknownExperimentError` naming ``where``."""
+    from analysis.load import UnknownExperimentError
+
+    if not experiments:
+        return ds
+    missing = [e for e in experiments if e not in ds.experiments]
+    if missing:
+        raise UnknownExperimentError(missing, ds.experiments, where)
+    return ds.subset(ds.runs.loc[ds.runs["experiment"].isin(experiments), "run_id"])
