@@ -218,7 +218,9 @@ def _cells_of(preset: Preset, args: Sequence[str]) -> list[Cell]:
 
 def sections(preset: Preset, runs: list[RunRecord], overrides: Sequence[str], now: float) -> list[Section]:
     """The preset's sweep settings with their cells: those of ``overrides`` alone if given,
-    else each setting found in ``runs`` (the preset as it is when there are none)."""
+    else each setting found in ``runs`` (the preset as it is when there are none). The
+    preset as it is lists its whole grid; another setting lists the cells its recorded
+    sweep commands asked for."""
     by_variant: dict[str, list[RunRecord]] = {}
     for r in runs:
         by_variant.setdefault(r.tags.get("lwh.variant", ""), []).append(r)
@@ -231,6 +233,10 @@ def sections(preset: Preset, runs: list[RunRecord], overrides: Sequence[str], no
         for v, rs in sorted(by_variant.items()):
             seen = {r.tags.get("lwh.sweep_args", "[]") for r in rs}
             commands[v] = [_args(a) for a in sorted(seen)]
+        # The preset as it is shows its whole grid, the cells no sweep has started yet
+        # included: sweeps that narrowed it (prior=senavo) are parts of the one grid.
+        if "" in commands and [] not in commands[""]:
+            commands[""].insert(0, [])
         if not commands:
             commands[""] = [[]]
     out = []

@@ -1,0 +1,47 @@
+"""``python -m experiments status``: which cells a report lists, from runs' recorded sweeps."""
+
+from __future__ import annotations
+
+import json
+
+from experiments.status import RunRecord, eta_line, load_preset, sections
+
+
+def record(cell: str, args: list[str], status: str = "FINISHED", variant: str = "") -> RunRecord:
+    tags = {"lwh.variant": variant, "lwh.cell": cell, "lwh.sweep_args": json.dumps(args)}
+    return RunRecord(run_id=cell, status=status, start_time_ms=0, tags=tags)
+
+
+def states(section) -> dict[str, str]:
+    return {row.cell: row.state for row in section.rows}
+
+
+def test_the_preset_as_it_is_lists_its_whole_grid_past_a_narrowed_sweep():
+    # Fig. 8 trained one prior at a time: the report is of all 27 cells, not the 15 its
+    # first sweep (prior=senavo, which also holds A3C's 3) asked for.
+    preset = load_preset("fig8")
+    done = record("algo=lwh prior=senavo sigma_h=0.2 seed=0", ["prior=senavo", "hydra.launcher.processes=1"])
+    (only,) = sections(preset, [done], [], now=0.0)
+    rows = states(only)
+    assert len(rows) == 27
+    assert rows["algo=lwh prior=senavo sigma_h=0.2 seed=0"] == "done"
+    assert rows["algo=lwh prior=naive sigma_h=0.5 seed=2"] == "missing"
+    assert list(rows.values()).count("missing") == 26
+    assert list(rows)[-3:] == ["algo=a3c seed=0", "algo=a3c seed=1", "algo=a3c seed=2"]
+    assert eta_line(only) == "364,000,000 env steps left; no measured rate yet"
+
+
+def test_another_setting_lists_the_cells_its_sweeps_asked_for():
+    preset = load_preset("fig7")
+    tiny = ["seed=0", "train.total_steps=2000"]
+    runs = [record("prior=senavo sigma_h=0.2 seed=0", tiny, variant="train.total_steps=2000")]
+    (only,) = sections(preset, runs, [], now=0.0)
+    assert only.variant == "train.total_steps=2000" and only.total_steps == 2000
+    assert len(only.rows) == 8  # 2 priors x 4 sigma_h at seed 0, not the grid's 24
+
+
+def test_explicit_overrides_report_that_sweep_only():
+    preset = load_preset("fig8")
+    runs = [record("algo=lwh prior=senavo sigma_h=0.2 seed=0", ["prior=senavo"])]
+    (only,) = sections(preset, runs, ["prior=naive"], now=0.0)
+    assert len(only.rows) == 15 and set(states(only).values()) == {"missing"}
