@@ -219,8 +219,8 @@ def _cells_of(preset: Preset, args: Sequence[str]) -> list[Cell]:
 def sections(preset: Preset, runs: list[RunRecord], overrides: Sequence[str], now: float) -> list[Section]:
     """The preset's sweep settings with their cells: those of ``overrides`` alone if given,
     else each setting found in ``runs`` (the preset as it is when there are none). The
-    preset as it is lists its whole grid; another setting lists the cells its recorded
-    sweep commands asked for."""
+    preset as it is lists its whole grid where its recorded sweeps only narrowed it; else,
+    and for another setting, the cells the recorded sweep commands asked for."""
     by_variant: dict[str, list[RunRecord]] = {}
     for r in runs:
         by_variant.setdefault(r.tags.get("lwh.variant", ""), []).append(r)
@@ -234,9 +234,12 @@ def sections(preset: Preset, runs: list[RunRecord], overrides: Sequence[str], no
             seen = {r.tags.get("lwh.sweep_args", "[]") for r in rs}
             commands[v] = [_args(a) for a in sorted(seen)]
         # The preset as it is shows its whole grid, the cells no sweep has started yet
-        # included: sweeps that narrowed it (prior=senavo) are parts of the one grid.
+        # included, when its sweeps only narrowed it (prior=senavo): they are parts of the
+        # one grid. A sweep that extends it (seed=3) keeps to the cells asked for.
         if "" in commands and [] not in commands[""]:
-            commands[""].insert(0, [])
+            grid = {c.label for c in _cells_of(preset, [])}
+            if all(c.label in grid for args in commands[""] for c in _cells_of(preset, args)):
+                commands[""].insert(0, [])
         if not commands:
             commands[""] = [[]]
     out = []

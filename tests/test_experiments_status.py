@@ -31,6 +31,31 @@ def test_the_preset_as_it_is_lists_its_whole_grid_past_a_narrowed_sweep():
     assert eta_line(only) == "364,000,000 env steps left; no measured rate yet"
 
 
+def test_a_sweep_that_extends_the_grid_keeps_to_its_cells():
+    # seed=3 is off fig7's grid: a change, not a narrowing, so the report is of its 8 cells
+    # (the grid's 24 at seeds 0-2 were never asked for).
+    preset = load_preset("fig7")
+    runs = [record("prior=senavo sigma_h=0.2 seed=3", ["seed=3"])]
+    (only,) = sections(preset, runs, [], now=0.0)
+    assert [r.cell for r in only.rows][:2] == [
+        "prior=senavo sigma_h=0.2 seed=3",
+        "prior=senavo sigma_h=0.3 seed=3",
+    ]
+    assert len(only.rows) == 8
+
+
+def test_only_the_preset_as_it_is_gets_the_whole_grid():
+    preset = load_preset("fig7")
+    runs = [
+        record("prior=senavo sigma_h=0.2 seed=0", ["prior=senavo"]),
+        record("prior=naive sigma_h=0.2 seed=0", ["seed=0", "algo.lr=0.0003"], variant="algo.lr=0.0003"),
+    ]
+    as_is, other = sections(preset, runs, [], now=0.0)
+    assert (as_is.variant, len(as_is.rows)) == ("", 24)
+    assert (other.variant, len(other.rows)) == ("algo.lr=0.0003", 8)
+    assert states(other)["prior=naive sigma_h=0.2 seed=0"] == "done"
+
+
 def test_another_setting_lists_the_cells_its_sweeps_asked_for():
     preset = load_preset("fig7")
     tiny = ["seed=0", "train.total_steps=2000"]
