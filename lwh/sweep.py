@@ -41,6 +41,7 @@ KEY_NEUTRAL: dict[str, Any] = {
     "algo.ppo_epochs": 4,
     "algo.ppo_clip": 0.2,
     "algo.ppo_normalize_advantages": True,
+    "algo.reward_scale": 1.0,
 }
 
 #: Override keys that select a preset: sweeping over them would lose the presets' own grids.

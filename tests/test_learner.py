@@ -11,8 +11,8 @@ from reference_lwh import flat_grad, torch_forward, torch_loss, torch_params
 
 from lwh.algos.actor_critic import ActorCritic
 from lwh.algos.adam import FlatAdam
-from lwh.algos.lwh import Batch, LwHConfig, lwh_loss_grad, prior_variance_scale, update
-from lwh.algos.onpolicy import gae, gaussian_product
+from lwh.algos.lwh import Batch, LwHConfig, lwh_loss_grad, prior_variance_scale, segment_major, update
+from lwh.algos.onpolicy import Rollout, gae, gaussian_product
 
 
 def test_gae_by_hand_with_terminal_and_truncation():
@@ -253,6 +253,35 @@ def test_config_switch_errors():
         LwHConfig(update="batched")
     with pytest.raises(ValueError, match=r"algo\.lr=0\.0 must be > 0"):
         LwHConfig(lr=0.0)
+    for bad in (0.0, -1.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match=r"algo\.reward_scale=.* must be a finite number > 0"):
+            LwHConfig(reward_scale=bad)
+
+
+def test_reward_scale_scales_the_advantages_and_value_targets_only():
+    rng = np.random.default_rng(3)
+    T, K, J, D, A = 4, 1, 2, 3, 2
+    end = np.zeros((T, K, J), dtype=bool)
+    end[1, 0, 0] = True
+    values = rng.normal(size=(T, K, J)).astype(np.float32)
+    next_values = rng.normal(size=(T, K, J)).astype(np.float32)
+    next_values[1, 0, 0] = 0.0  # V = 0 after a true terminal, as the collector sets it
+    rollout = Rollout(
+        rng.normal(size=(T, K, J, D)).astype(np.float32), rng.normal(size=(T, K, J, A)).astype(np.float32),
+        None, None, np.array([[[1.0, -2.0]], [[0.5, 3.0]], [[0.0, 1.0]], [[-1.0, 2.0]]], dtype=np.float32),
+        values, next_values, end,
+    )  # fmt: skip
+    plain = segment_major(rollout, LwHConfig())
+    scaled = segment_major(rollout, LwHConfig(reward_scale=0.25))
+    by_hand = segment_major(rollout._replace(rewards=rollout.rewards * 0.25), LwHConfig())
+    np.testing.assert_array_equal(scaled.advantages, by_hand.advantages)
+    np.testing.assert_array_equal(scaled.returns, by_hand.returns)
+    assert not np.allclose(scaled.advantages, plain.advantages)
+    np.testing.assert_array_equal(scaled.obs, plain.obs)
+    np.testing.assert_array_equal(scaled.actions, plain.actions)
+    # Value targets are scaled rewards plus the (unscaled) collecting values' bootstraps:
+    # env 0's episode ends at step 1 (terminal), so its step-1 target is the scaled reward.
+    assert scaled.returns[0, 1] == np.float32(0.5 * 0.25)
 
 
 @pytest.mark.parametrize("clip", [0.0, 5.0])

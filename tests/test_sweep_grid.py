@@ -145,6 +145,8 @@ def test_run_keys_of_trained_runs_stay_the_same(overrides, key):
         assert flat["algo.policy_loss"] == "a2c"
         assert run_key(dict(flat, **{"algo.policy_loss": "ppo"})) != key
         assert run_key(dict(flat, **{"algo.ppo_epochs": 8})) != key
+        assert flat["algo.reward_scale"] == 1.0
+        assert run_key(dict(flat, **{"algo.reward_scale": 0.01})) != key
 
 
 @pytest.mark.parametrize(

@@ -60,6 +60,11 @@ class LwHConfig:
         ppo_clip: PPO's clip range epsilon [0.2, Schulman et al.].
         ppo_normalize_advantages: PPO standardises each minibatch's advantages [true, as
             SB3 and the PPO baselines do].
+        reward_scale: every reward the learner learns from (POfD's bonus included) is
+            multiplied by this before the advantages and value targets; logged returns stay
+            in the task's units. 1 (default): the paper, which names no scaling. A dense
+            reward's returns (Fig. 8: -2095 to +1000) otherwise set the scale of the value
+            loss in the trunk the policy shares.
     """
 
     name: str = "lwh"
@@ -82,6 +87,7 @@ class LwHConfig:
     ppo_epochs: int = 4
     ppo_clip: float = 0.2
     ppo_normalize_advantages: bool = True
+    reward_scale: float = 1.0
 
     def __post_init__(self) -> None:
         choices = {
@@ -108,6 +114,8 @@ class LwHConfig:
                 raise ValueError(f"algo.{key}={getattr(self, key)!r} must lie in [0, 1]")
         if not 0.0 < self.ppo_clip < 1.0:
             raise ValueError(f"algo.ppo_clip={self.ppo_clip!r} must lie in (0, 1)")
+        if not (self.reward_scale > 0.0 and math.isfinite(self.reward_scale)):
+            raise ValueError(f"algo.reward_scale={self.reward_scale!r} must be a finite number > 0")
 
 
 def check(cfg: LwHConfig, ctx: RunContext) -> None:
@@ -194,7 +202,9 @@ class Batch(NamedTuple):
 def segment_major(rollout: Rollout, cfg: LwHConfig) -> Batch:
     """The rollout as a :class:`Batch` whose env columns (worker segments) are contiguous
     within each member, with targets from the collecting values, as the A3C worker computes
-    them."""
+    them (rewards times ``cfg.reward_scale``)."""
+    if cfg.reward_scale != 1.0:
+        rollout = rollout._replace(rewards=rollout.rewards * np.float32(cfg.reward_scale))
     adv, returns = rollout.targets(cfg.gamma, cfg.gae_lambda)
 
     def flat(x: np.ndarray | None) -> np.ndarray | None:
