@@ -37,6 +37,11 @@ PENDULUM = [
     "algo.updates_per_step=1", "algo.learning_starts=10000", "eval.every=5000", "eval.episodes=20",
     "train.log_every=5000",
 ]  # fmt: skip
+#: Pendulum, A3C: the UAV defaults (16 envs, t_max 20, lr 1e-4, gamma 0.99, entropy 0.01).
+PENDULUM_A3C = [
+    "env=gym", "env.id=Pendulum-v1", "algo=a3c", "train.total_steps=2000000", "eval.every=50000",
+    "eval.episodes=20", "train.log_every=20000",
+]  # fmt: skip
 #: MountainCar: every learner at its defaults (DDPGfD's update-to-data ratio 1/16, as on the
 #: UAV task), 16 envs, 5e5 steps; the on-policy learners (LwH, POfD, A3C) also at 2e6.
 MOUNTAINCAR_BASE = [
@@ -68,7 +73,11 @@ MOUNTAINCAR = {
 LONGER = ("lwh", "pofd (lambda_1=0.1)", "pofd ppo (lambda_1=0.1)", "a3c")
 ONLY_LONGER = ("a3c ppo",)
 #: (task, algorithm label, env steps) -> overrides.
-CELLS = {("Pendulum-v1", "ddpg", 50_000): PENDULUM}
+CELLS = {
+    ("Pendulum-v1", "ddpg", 50_000): PENDULUM,
+    ("Pendulum-v1", "a3c", 2_000_000): PENDULUM_A3C,
+    ("Pendulum-v1", "a3c (reward_scale=0.01)", 2_000_000): [*PENDULUM_A3C, "algo.reward_scale=0.01"],
+}
 for _name, _extra in MOUNTAINCAR.items():
     _budgets = (500_000, 2_000_000) if _name in LONGER else (500_000,)
     for _steps in (2_000_000,) if _name in ONLY_LONGER else _budgets:
@@ -117,14 +126,16 @@ def _runs(uri: str):
 
 
 def _cell(run) -> tuple[str, str, int]:
-    """(task, algorithm label, env steps): POfD runs on PPO, or off its default lambda_1,
-    are labelled so."""
+    """(task, algorithm label, env steps): runs on PPO, POfD off its default lambda_1 and
+    runs with a reward scale are labelled so."""
     p = run.data.params
     label = p.get("algo", "?")
     if p.get("algo.policy_loss") == "ppo":
         label += " ppo"
     if label.startswith("pofd") and p.get("algo.lambda_1") not in (None, "0.001"):
         label += f" (lambda_1={p['algo.lambda_1']})"
+    if p.get("algo.reward_scale") not in (None, "1.0"):
+        label += f" (reward_scale={p['algo.reward_scale']})"
     return p.get("env.id", "?"), label, int(p.get("train.total_steps", 0))
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 from mlflow.entities import Metric
+from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 
 from experiments.adopt import compose_flat
@@ -161,3 +162,28 @@ def test_a_failed_own_run_does_not_stop_a_copy_and_a_cut_copy_is_not_the_cells(s
     assert f"copied src/{rid} as " in capsys.readouterr().out
     keyed = [r for r in client.search_runs([own]) if r.data.tags.get("lwh.run_key") == key]
     assert [r.info.status for r in keyed] == ["FINISHED"]
+
+
+def test_copy_run_reads_another_store_and_writes_the_whole_run_into_this_one(store, tmp_path):
+    from lwh.tracking.copy import copy_run
+
+    _, source, src = store
+    rid = _source_run(source, src, {"algo": "a3c", "seed": 2}, {"lwh.run_key": "k"}, "FINISHED")
+    dest = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'other.db'}")
+    into = dest.create_experiment("sanity", artifact_location=(tmp_path / "art2").as_uri())
+    new = dest.get_run(copy_run(dest, rid, into, source=source))
+    orig = source.get_run(rid)
+    assert new.info.experiment_id == into and new.info.status == "FINISHED"
+    assert new.data.params == {"algo": "a3c", "seed": "2"}
+    assert new.data.tags["lwh.run_key"] == "k" and new.data.tags[COPIED_FROM_TAG] == f"src/{rid}"
+    for metric in ("eval/success_rate", "train/loss"):
+        want = [(m.step, m.value, m.timestamp) for m in source.get_metric_history(rid, metric)]
+        assert [
+            (m.step, m.value, m.timestamp) for m in dest.get_metric_history(new.info.run_id, metric)
+        ] == want
+    assert [a.path for a in dest.list_artifacts(new.info.run_id, "trajectories")] == [
+        "trajectories/eval.json"
+    ]
+    assert new.info.start_time == orig.info.start_time
+    with pytest.raises(MlflowException):  # the original is not in the destination store
+        dest.get_run(rid)

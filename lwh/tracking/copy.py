@@ -34,8 +34,12 @@ def copy_run(
     run_id: str,
     experiment_id: str,
     tags: dict[str, str] | None = None,
+    source: MlflowClient | None = None,
 ) -> str:
     """Copy run ``run_id`` into experiment ``experiment_id``; return the copy's run id.
+
+    The run is read through ``source`` (another store, such as a second machine's sqlite
+    file) or, by default, through ``client``, which writes the copy.
 
     ``tags`` are set on the copy over the original's (system ``mlflow.*`` tags other than the
     run name are not copied; nor are logged dataset inputs); the copy also gets
@@ -44,8 +48,9 @@ def copy_run(
     If any step fails the partial copy is deleted (soft) and the error raised: the original
     is only read.
     """
-    src = client.get_run(run_id)
-    src_exp = client.get_experiment(src.info.experiment_id)
+    source = source or client
+    src = source.get_run(run_id)
+    src_exp = source.get_experiment(src.info.experiment_id)
     new_tags = {k: v for k, v in src.data.tags.items() if not k.startswith("mlflow.")}
     new_tags.update(tags or {})
     new_tags[COPIED_FROM_TAG] = f"{src_exp.name}/{run_id}"
@@ -64,13 +69,13 @@ def copy_run(
         metrics: list[Metric] = []
         for key in sorted(src.data.metrics):
             metrics += [
-                Metric(key, m.value, m.timestamp, m.step) for m in client.get_metric_history(run_id, key)
+                Metric(key, m.value, m.timestamp, m.step) for m in source.get_metric_history(run_id, key)
             ]
         for i in range(0, len(metrics), _MAX_METRICS):
             client.log_batch(new_id, metrics=metrics[i : i + _MAX_METRICS], synchronous=True)
-        if client.list_artifacts(run_id):
+        if source.list_artifacts(run_id):
             with tempfile.TemporaryDirectory() as tmp:
-                local = client.download_artifacts(run_id, "", tmp)
+                local = source.download_artifacts(run_id, "", tmp)
                 client.log_artifacts(new_id, str(Path(local)))
         client.set_terminated(new_id, status=src.info.status, end_time=src.info.end_time)
         if run_key is not None:
