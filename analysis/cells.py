@@ -24,6 +24,7 @@ import pandas as pd
 
 from analysis.load import MISSING, Dataset, on_grid
 from analysis.paper import ALGO_ORDER, PRIOR_ORDER, algo_name, prior_name
+from lwh.sweep import KEY_NEUTRAL
 
 #: Config columns that identify a cell, with the experiment; the seed is what varies inside.
 CELL_COLUMNS = ["algo", "prior", "sigma_h", "beta", "reward", "env", "update", "budget"]
@@ -79,8 +80,10 @@ class Cell:
 
 
 def _variant(params: dict[str, str]) -> dict[str, str]:
-    """The params besides the cell columns. A null value counts as not logged: a setting added
-    later whose default keeps the old behaviour (``env.id``) leaves older runs in the cell."""
+    """The params besides the cell columns. A null value, or a later setting at the value that
+    keeps the old behaviour (``lwh.sweep.KEY_NEUTRAL``: ``algo.policy_loss=a2c``,
+    ``algo.reward_scale=1.0``), counts as not logged, so that runs trained before the setting
+    existed share a cell with those trained after."""
     return {
         k: v
         for k, v in params.items()
@@ -88,7 +91,12 @@ def _variant(params: dict[str, str]) -> dict[str, str]:
         and not k.startswith(IGNORED_PREFIXES)
         and k not in _CELL_PARAMS
         and v not in ("None", "null")
+        and _NEUTRAL_TEXT.get(k) != v
     }
+
+
+#: :data:`lwh.sweep.KEY_NEUTRAL` as MLflow holds the values (``str`` of each).
+_NEUTRAL_TEXT = {k: str(v) for k, v in KEY_NEUTRAL.items()}
 
 
 #: The params of the cell columns, and their copies under the group's name.
@@ -223,7 +231,7 @@ def label_cells(cells: Sequence[Cell], shown: Sequence[str]) -> None:
 def distinguish(items: Sequence[tuple[dict[str, Any], dict[str, str]]], shown: Sequence[str]) -> list[str]:
     """Labels for ``(config, variant)`` pairs: the ``shown`` columns, then the config columns,
     variant params and experiment that differ among pairs with the same shown values
-    ("LwH, update=a3c")."""
+    ("LwH, update=a3c"; a later setting a variant leaves out shows its neutral value)."""
     by_shown: dict[tuple, list[int]] = {}
     for i, (config, _) in enumerate(items):
         by_shown.setdefault(tuple(_hashable(config[s]) for s in shown), []).append(i)
@@ -242,7 +250,7 @@ def distinguish(items: Sequence[tuple[dict[str, Any], dict[str, str]]], shown: S
         for i, config, variant in zip(group, configs, variants, strict=True):
             parts = [describe(s, config[s]) for s in shown]
             details = [describe(col, config[col]) for col in extra]
-            details += [f"{k}={variant.get(k, MISSING)}" for k in varying]
+            details += [f"{k}={variant.get(k, _NEUTRAL_TEXT.get(k, MISSING))}" for k in varying]
             if several_experiments:
                 details.append(f"experiment {config['experiment']}")
             labels[i] = ", ".join(parts + details)

@@ -112,6 +112,17 @@ def _figure_runs():
                 )
     p = params("a3c", "none", 0, reward="dense", budget=2_000_000)
     runs.append(SynthRun("f8", p, metrics=_curve([0.0, 0.6, 0.8, 0.9, 0.9], eval_steps(2_000_000, 500_000))))
+    # Experiment rs: seed 0 trained before algo.policy_loss and algo.reward_scale existed,
+    # seeds 1 and 2 after, at their neutral values; and a cell at reward_scale 0.01.
+    later = {"algo.policy_loss": "a2c", "algo.reward_scale": 1.0}
+    for seed, extra in ((0, {}), (1, later), (2, later)):
+        p = params("a3c", "none", seed, reward="dense", budget=2_000_000, **extra)
+        runs.append(SynthRun("rs", p, metrics=_curve([0.0, 0.1 * seed] * 2, eval_steps(2_000_000, 500_000))))
+    for seed in (0, 1, 2):
+        p = params(
+            "a3c", "none", seed, reward="dense", budget=2_000_000, **(later | {"algo.reward_scale": 0.01})
+        )
+        runs.append(SynthRun("rs", p, metrics=_curve([0.0, 0.5] * 2, eval_steps(2_000_000, 500_000))))
     return runs
 
 
@@ -166,11 +177,11 @@ def test_load_reads_every_run_and_both_paths_agree(store):
 
 
 def test_unknown_experiment_fails_and_lists_the_others(store, capsys, tmp_path):
-    with pytest.raises(UnknownExperimentError, match=r"'nope'.*f6, f7, f8, t1"):
+    with pytest.raises(UnknownExperimentError, match=r"'nope'.*f6, f7, f8, rs, t1"):
         load(store, ["t1", "nope"])
     assert main(["table1", "--tracking-uri", store, "--experiment", "nope"]) == 2
     err = capsys.readouterr().err
-    assert "no experiment named 'nope'" in err and "Default, f6, f7, f8, t1" in err
+    assert "no experiment named 'nope'" in err and "Default, f6, f7, f8, rs, t1" in err
     assert main(["fig6", "--tracking-uri", store]) == 2  # its default experiment, fig6, is not there
     assert "no experiment named 'fig6'" in capsys.readouterr().err
     assert main(["table1", "--tracking-uri", str(tmp_path / "none.db")]) == 2
@@ -221,6 +232,17 @@ def test_table1_values_intervals_and_paper_columns(t1):
         == stats.probability_of_improvement(x, np.array([0.2, 0.4]))
         == 1.0
     )
+
+
+def test_settings_added_later_at_their_neutral_value_keep_older_runs_in_the_cell(store):
+    ds = load(store, ["rs"])
+    cells = make_cells(ds)
+    assert sorted((c.seeds, c.variant.get("algo.reward_scale", "-")) for c in cells) == [
+        ([0, 1, 2], "-"),
+        ([0, 1, 2], "0.01"),
+    ]
+    legends = sorted(c.label for p in figures.fig8(ds, cells)[0] for c in p.curves)
+    assert legends == ["A3C, algo.reward_scale=0.01"] * 2 + ["A3C, algo.reward_scale=1.0"] * 2  # 2 panels
 
 
 def test_partial_missing_and_failed_runs_are_shown_not_averaged(t1):
