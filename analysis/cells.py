@@ -91,12 +91,12 @@ def _variant(params: dict[str, str]) -> dict[str, str]:
         and not k.startswith(IGNORED_PREFIXES)
         and k not in _CELL_PARAMS
         and v not in ("None", "null")
-        and _NEUTRAL_TEXT.get(k) != v
+        and NEUTRAL_TEXT.get(k) != v
     }
 
 
 #: :data:`lwh.sweep.KEY_NEUTRAL` as MLflow holds the values (``str`` of each).
-_NEUTRAL_TEXT = {k: str(v) for k, v in KEY_NEUTRAL.items()}
+NEUTRAL_TEXT = {k: str(v) for k, v in KEY_NEUTRAL.items()}
 
 
 #: The params of the cell columns, and their copies under the group's name.
@@ -250,7 +250,7 @@ def distinguish(items: Sequence[tuple[dict[str, Any], dict[str, str]]], shown: S
         for i, config, variant in zip(group, configs, variants, strict=True):
             parts = [describe(s, config[s]) for s in shown]
             details = [describe(col, config[col]) for col in extra]
-            details += [f"{k}={variant.get(k, _NEUTRAL_TEXT.get(k, MISSING))}" for k in varying]
+            details += [f"{k}={variant.get(k, NEUTRAL_TEXT.get(k, MISSING))}" for k in varying]
             if several_experiments:
                 details.append(f"experiment {config['experiment']}")
             labels[i] = ", ".join(parts + details)

@@ -58,6 +58,7 @@ TABLE_II = [
     Hyperparameter("GAE λ (τ)", "algo.gae_lambda", 1.0, "SPEC §4 [released code]"),
     Hyperparameter("Entropy bonus", "algo.entropy_coef", 0.01, "SPEC §4"),
     Hyperparameter("Value-loss weight", "algo.value_coef", 0.5, "SPEC §4"),
+    Hyperparameter("Reward scale", "algo.reward_scale", 1.0, "none named (SPEC §4)"),
     Hyperparameter("Evaluation tasks", "eval.episodes", 100, "Fig. 4 caption"),
 ]
 

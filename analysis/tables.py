@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from analysis import stats
-from analysis.cells import Cell, distinguish, finals, label_cells, without_prior
+from analysis.cells import NEUTRAL_TEXT, Cell, distinguish, finals, label_cells, without_prior
 from analysis.load import Dataset
 from analysis.paper import TABLE_I, TABLE_I_LWH, TABLE_I_SETTING, TABLE_II, PaperValue, prior_name
 
@@ -192,11 +192,17 @@ def _same(logged: str, paper: object) -> bool:
 def table2(ds: Dataset, run_ids: Sequence[str]) -> pd.DataFrame:
     """The hyperparameters logged by ``run_ids`` beside Table II (and SPEC section 4):
     ``hyperparameter, param, paper, source, logged, runs, match`` where ``logged`` lists each
-    value with its number of runs and ``match`` is "yes", "DIFFERS" or "not logged"."""
+    value with its number of runs and ``match`` is "yes", "DIFFERS" or "not logged". A run
+    that lacks a setting added later (``lwh.sweep.KEY_NEUTRAL``) ran at its neutral value,
+    and counts so ("1.0 (3 runs, 2 from before the setting)")."""
     p = ds.params[ds.params["run_id"].isin(run_ids)]
     rows = []
     for h in TABLE_II:
         values = Counter(p.loc[p["key"] == h.param, "value"])
+        lacking = len(run_ids) - sum(values.values())
+        implied = lacking if h.param in NEUTRAL_TEXT and lacking else 0
+        if implied:
+            values[NEUTRAL_TEXT[h.param]] += implied
         n = sum(values.values())
         if not values:
             match = "not logged"
@@ -210,12 +216,20 @@ def table2(ds: Dataset, run_ids: Sequence[str]) -> pd.DataFrame:
                 "param": h.param,
                 "paper": _fmt(h.value),
                 "source": h.source,
-                "logged": ", ".join(f"{v} ({c} runs)" for v, c in sorted(values.items())),
+                "logged": ", ".join(
+                    _count(v, c, implied, NEUTRAL_TEXT.get(h.param)) for v, c in sorted(values.items())
+                ),
                 "runs": n,
                 "match": match,
             }
         )
     return pd.DataFrame(rows)
+
+
+def _count(value: str, runs: int, implied: int, neutral: str | None) -> str:
+    """``"1.0 (12 runs)"``, saying how many ran before the setting existed."""
+    before = f", {implied} from before the setting" if implied and value == neutral else ""
+    return f"{value} ({runs} runs{before})"
 
 
 def _fmt(v: object) -> str:

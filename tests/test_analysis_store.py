@@ -245,6 +245,27 @@ def test_settings_added_later_at_their_neutral_value_keep_older_runs_in_the_cell
     assert legends == ["A3C, algo.reward_scale=0.01"] * 2 + ["A3C, algo.reward_scale=1.0"] * 2  # 2 panels
 
 
+def test_table2_logged_values_beside_the_papers_and_settings_added_later(t1, store):
+    ds, cells = t1
+    lwh = [rid for c in cells if c.config["algo"] == "lwh" for rid in c.run_ids]
+    t = tables.table2(ds, lwh).set_index("param")
+    assert len(lwh) == 6
+    assert t.loc["algo.lr", ["logged", "match"]].tolist() == ["0.0001 (6 runs)", "yes"]
+    assert t.loc["eval.episodes", ["paper", "logged", "match"]].tolist() == ["100", "8 (6 runs)", "DIFFERS"]
+    # Logged by none of these runs: they ran at its neutral value, 1.0, the paper's.
+    assert t.loc["algo.reward_scale", ["logged", "runs", "match"]].tolist() == [
+        "1.0 (6 runs, 6 from before the setting)",
+        6,
+        "yes",
+    ]
+    rs = load(store, ["rs"])
+    t = tables.table2(rs, list(rs.runs["run_id"])).set_index("param")
+    assert t.loc["algo.reward_scale", ["logged", "match"]].tolist() == [
+        "0.01 (3 runs), 1.0 (3 runs, 1 from before the setting)",
+        "DIFFERS",
+    ]
+
+
 def test_partial_missing_and_failed_runs_are_shown_not_averaged(t1):
     ds, cells = t1
     pofd = _cell(cells, "pofd", "naive")
