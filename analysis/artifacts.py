@@ -262,7 +262,8 @@ def table2(ds: Dataset, out: Path, options: Options) -> Output:
     flagged = t[t["match"] == "DIFFERS"]
     intro = (
         f"Values logged by the {len(run_ids)} {paper.algo_name(options.algo)} runs averaged in the tables "
-        f"and figures, beside the paper's Table II and the settings SPEC.md fixes; "
+        f"and figures, beside the paper's Table II and the settings SPEC.md fixes (a run from before "
+        f"a setting existed ran at, and counts at, its neutral value); "
         f"{len(flagged)} differ{'s' if len(flagged) == 1 else ''}."
     )
     md = f"# {TITLES['table2']}\n\n{intro}\n\n{tables.markdown(t)}\n\nProvenance: {caption}\n"

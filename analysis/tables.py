@@ -13,7 +13,15 @@ import pandas as pd
 from analysis import stats
 from analysis.cells import NEUTRAL_TEXT, Cell, distinguish, finals, label_cells, without_prior
 from analysis.load import Dataset
-from analysis.paper import TABLE_I, TABLE_I_LWH, TABLE_I_SETTING, TABLE_II, PaperValue, prior_name
+from analysis.paper import (
+    LWH_LEARNER,
+    TABLE_I,
+    TABLE_I_LWH,
+    TABLE_I_SETTING,
+    TABLE_II,
+    PaperValue,
+    prior_name,
+)
 
 SUCCESS = "eval/success_rate"
 
@@ -194,13 +202,16 @@ def table2(ds: Dataset, run_ids: Sequence[str]) -> pd.DataFrame:
     ``hyperparameter, param, paper, source, logged, runs, match`` where ``logged`` lists each
     value with its number of runs and ``match`` is "yes", "DIFFERS" or "not logged". A run
     that lacks a setting added later (``lwh.sweep.KEY_NEUTRAL``) ran at its neutral value,
-    and counts so ("1.0 (3 runs, 2 from before the setting)")."""
+    and counts so ("1.0 (3 runs, 2 from before the setting)"), if its algorithm has it
+    (``analysis.paper.LWH_LEARNER``)."""
     p = ds.params[ds.params["run_id"].isin(run_ids)]
+    algos = ds.runs.set_index("run_id")["algo"]
+    on_lwh_learner = {r for r in run_ids if algos.get(r) in LWH_LEARNER}
     rows = []
     for h in TABLE_II:
         values = Counter(p.loc[p["key"] == h.param, "value"])
-        lacking = len(run_ids) - sum(values.values())
-        implied = lacking if h.param in NEUTRAL_TEXT and lacking else 0
+        logged = set(p.loc[p["key"] == h.param, "run_id"])
+        implied = len(on_lwh_learner - logged) if h.param in NEUTRAL_TEXT else 0
         if implied:
             values[NEUTRAL_TEXT[h.param]] += implied
         n = sum(values.values())

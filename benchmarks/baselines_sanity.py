@@ -4,6 +4,10 @@ task means something.
 
 - Pendulum-v1, plain DDPG (DDPGfD with demonstrations off): mean return >= -250 within 50k
   steps (RL Baselines3 Zoo's DDPG: -152 +- 94 at 20k steps).
+- Pendulum-v1, A3C (the LwH learner without a prior, at its UAV defaults, 16 envs) at 2e6
+  steps, the same mark: as it is, and with ``algo.reward_scale=0.01`` (Pendulum's returns,
+  down to about -1600, otherwise dominate the loss of the trunk the value and policy heads
+  share; RL Baselines3 Zoo's A2C normalises rewards and scores -163 +- 103 at 1e6 steps).
 - MountainCarContinuous-v0 with the scripted prior (push along the velocity): DDPGfD, POfD
   and LwH reach >= 90 (the task's solved mark); DDPG and A3C, without help, do not. The
   prior's own return is measured first.

@@ -258,6 +258,9 @@ def test_table2_logged_values_beside_the_papers_and_settings_added_later(t1, sto
         6,
         "yes",
     ]
+    ddpgfd = [rid for c in cells if c.config["algo"] == "ddpgfd" for rid in c.run_ids]
+    t = tables.table2(ds, ddpgfd).set_index("param")  # DDPGfD's learner has no reward scale
+    assert t.loc["algo.reward_scale", ["logged", "runs", "match"]].tolist() == ["", 0, "not logged"]
     rs = load(store, ["rs"])
     t = tables.table2(rs, list(rs.runs["run_id"])).set_index("param")
     assert t.loc["algo.reward_scale", ["logged", "match"]].tolist() == [

@@ -61,10 +61,12 @@ class LwHConfig:
         ppo_normalize_advantages: PPO standardises each minibatch's advantages [true, as
             SB3 and the PPO baselines do].
         reward_scale: every reward the learner learns from (POfD's bonus included) is
-            multiplied by this before the advantages and value targets; logged returns stay
-            in the task's units. 1 (default): the paper, which names no scaling. A dense
-            reward's returns (Fig. 8: -2095 to +1000) otherwise set the scale of the value
-            loss in the trunk the policy shares.
+            multiplied by this before the advantages and value targets. Logged returns stay
+            in the task's units; ``loss/value`` and ``loss/policy`` are in the scaled ones.
+            1 (default): the paper, which names no scaling. Scaling shrinks the value loss
+            and the policy gradient against the entropy bonus; with a dense reward
+            (Fig. 8: returns -2097 to +1038) the value loss otherwise dominates the trunk
+            the heads share.
     """
 
     name: str = "lwh"
