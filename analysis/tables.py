@@ -209,9 +209,9 @@ def table2(ds: Dataset, run_ids: Sequence[str]) -> pd.DataFrame:
     on_lwh_learner = {r for r in run_ids if algos.get(r) in LWH_LEARNER}
     rows = []
     for h in TABLE_II:
-        values = Counter(p.loc[p["key"] == h.param, "value"])
-        logged = set(p.loc[p["key"] == h.param, "run_id"])
-        implied = len(on_lwh_learner - logged) if h.param in NEUTRAL_TEXT else 0
+        mine = p[p["key"] == h.param]
+        values = Counter(mine["value"])
+        implied = len(on_lwh_learner - set(mine["run_id"])) if h.param in NEUTRAL_TEXT else 0
         if implied:
             values[NEUTRAL_TEXT[h.param]] += implied
         n = sum(values.values())
