@@ -117,7 +117,52 @@ def _curve_figure(name: str, ds: Dataset, cells: list[Cell], out: Path, options:
         panels, ncols = figures.fig8(ds, cells)
         fig, _ = plots.plot_fig8(panels, ncols, footer)
     files = save_figure(fig, out, name, options, caption)
-    return Output(name, files, rec, _figure_html(name, caption, files))
+    table = tables.curve_table(ds, cells, also=[figures.RETURN] if name == "fig8" else [])
+    view = _curve_view(table)
+    md = f"# {TITLES[name]}: the curves in numbers\n\n{CURVE_INTRO}\n\n{tables.markdown(view)}\n"
+    md += f"\nProvenance: {caption}\n"
+    files += [out / f"{name}_cells.md", out / f"{name}_cells.csv"]
+    files[-2].write_text(md)
+    table.to_csv(files[-1], index=False)
+    frag = _figure_html(name, caption, files) + (
+        f"<details><summary>The curves in numbers</summary><p>{html.escape(CURVE_INTRO)}</p>"
+        + view.to_html(index=False, na_rep="", float_format="{:.3f}".format)
+        + "</details>"
+    )
+    return Output(name, files, rec, frag, tables.markdown(view))
+
+
+CURVE_INTRO = (
+    "Per curve: the success rate's final (last evaluation) and best values per seed, the mean with "
+    "its 95% percentile bootstrap interval, the mean curve's peak (over the steps every seed reached) "
+    "and its step, and the first evaluation at which each seed reached 0.8. 'Steps reached' is how far "
+    "the least advanced seed got; the finals of runs still training are their latest evaluations."
+)
+_CURVE_TABLE = {
+    "cell": "curve",
+    "n": "n",
+    "n_running": "of them training",
+    "steps_reached": "steps reached",
+    "final_mean": "final, mean",
+    "final_low": "final, 95% low",
+    "final_high": "final, 95% high",
+    "final_per_seed": "final per seed",
+    "best_mean": "best, mean",
+    "best_per_seed": "best per seed",
+    "peak_of_mean": "peak of the mean",
+    "peak_step": "at step",
+    "reached_0.8": "reached 0.8",
+    "first_0.8_per_seed": "first at 0.8, per seed",
+    "return_final_mean": "return, final mean",
+    "return_final_per_seed": "return, final per seed",
+}
+
+
+def _curve_view(t: pd.DataFrame) -> pd.DataFrame:
+    view = t[[c for c in _CURVE_TABLE if c in t.columns]].rename(columns=_CURVE_TABLE)
+    for col in ("steps reached", "at step"):
+        view[col] = [tables.sci(v) if pd.notna(v) else "" for v in view[col]]
+    return view
 
 
 def fig4(ds: Dataset, out: Path, options: Options) -> Output:

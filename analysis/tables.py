@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from analysis import stats
-from analysis.cells import NEUTRAL_TEXT, Cell, distinguish, finals, label_cells, without_prior
+from analysis.cells import NEUTRAL_TEXT, Cell, curves, distinguish, finals, label_cells, without_prior
 from analysis.load import Dataset
 from analysis.paper import (
     LWH_LEARNER,
@@ -96,6 +96,70 @@ def table1(ds: Dataset, cells: Sequence[Cell], final_evaluations: pd.DataFrame |
                 "git_commits": " ".join(sorted({c[:7] for c in cell.runs["git_commit"]})),
             }
         )
+    return pd.DataFrame(rows)
+
+
+def _first_reach(ds: Dataset, cell: Cell, metric: str, threshold: float) -> np.ndarray:
+    """Per seed (S,), in ``cell.runs`` order: the first logged step at which ``metric`` is at
+    least ``threshold``; NaN where it never is."""
+    m = ds.metrics[(ds.metrics["metric"] == metric) & ds.metrics["run_id"].isin(cell.run_ids)]
+    first = m[m["value"] >= threshold].groupby("run_id")["step"].min().reindex(cell.run_ids)
+    return first.to_numpy(dtype=float)
+
+
+def _peak(ds: Dataset, cell: Cell, metric: str) -> tuple[float, float]:
+    """The maximum of the cell's mean curve and its step, over the grid points every averaged
+    seed has reached (all points with any seed, if none has all)."""
+    steps, values = curves(ds, cell, metric)
+    if values.size == 0:
+        return np.nan, np.nan
+    s = stats.curve_summary(values)
+    where = s["n"] == cell.n if (s["n"] == cell.n).any() else s["n"] > 0
+    i = int(np.nanargmax(np.where(where, s["mean"], -np.inf)))
+    return float(s["mean"][i]), float(steps[i])
+
+
+def curve_table(
+    ds: Dataset,
+    cells: Sequence[Cell],
+    metric: str = SUCCESS,
+    threshold: float = 0.8,
+    also: Sequence[str] = (),
+) -> pd.DataFrame:
+    """A row per curve of a figure: the cell's final and best ``metric`` per seed with the
+    mean's bootstrap interval, its mean curve's peak and where, and when each seed first
+    reached ``threshold`` (``reached`` counts the seeds that did); for each metric in ``also``,
+    the final value per seed and its mean."""
+    labels = distinguish([(c.config, c.variant) for c in cells], ["algo", "prior"])
+    rows = []
+    for cell, label in zip(cells, labels, strict=True):
+        f = finals(ds, cell, metric)
+        final, best = stats.summarise(f["final"]), stats.summarise(f["best"])
+        peak, peak_step = _peak(ds, cell, metric)
+        first = _first_reach(ds, cell, metric, threshold)
+        row = {
+            "cell": label,
+            "experiment": cell.config["experiment"],
+            **{k: cell.config.get(k) for k in ("algo", "prior", "sigma_h", "beta", "reward")},
+            "n": cell.n,
+            "n_running": cell.n_running,
+            "seeds": " ".join(map(str, cell.seeds)),
+            "steps_reached": int(np.nanmin(f["step"])) if np.isfinite(f["step"]).any() else 0,
+            **{f"final_{k}": v for k, v in final.items() if k not in ("n", "iqm")},
+            "final_per_seed": _seeds_text(f["final"]),
+            "best_mean": best["mean"],
+            "best_per_seed": _seeds_text(f["best"]),
+            "peak_of_mean": peak,
+            "peak_step": peak_step,
+            f"first_{threshold:g}_per_seed": " ".join("never" if np.isnan(v) else sci(v) for v in first),
+            f"reached_{threshold:g}": f"{int(np.isfinite(first).sum())} of {cell.n}",
+        }
+        for other in also:
+            g = finals(ds, cell, other)["final"]
+            name = other.split("/")[-1]
+            row[f"{name}_final_mean"] = float(np.nanmean(g)) if np.isfinite(g).any() else np.nan
+            row[f"{name}_final_per_seed"] = _seeds_text(g, 1)
+        rows.append(row)
     return pd.DataFrame(rows)
 
 

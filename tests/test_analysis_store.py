@@ -352,6 +352,31 @@ def test_fig7_and_fig8_layouts(store):
     plt.close(fig)
 
 
+def test_curve_table_gives_each_curves_finals_peak_and_first_reach(t1):
+    ds, cells = t1
+    t = tables.curve_table(ds, cells, also=["eval/return"]).set_index("cell")
+    lwh = t.loc["LwH, SenAvo-Pri"]
+    assert (lwh["n"], lwh["n_running"], lwh["steps_reached"]) == (3, 0, BUDGET)
+    assert lwh["final_mean"] == pytest.approx(0.9)
+    assert (lwh["final_low"], lwh["final_high"]) == pytest.approx((0.8, 1.0))
+    assert lwh["best_per_seed"] == "1.00 0.95 1.00"
+    # mean curve 0, 0.5, 0.9, 0.9667, 0.9: its peak at the 4th grid point (steps snapped to 3.5e6)
+    assert lwh["peak_of_mean"] == pytest.approx((0.95 + 0.95 + 1.0) / 3) and lwh["peak_step"] == 10_500_000
+    # seed 2 is at exactly 0.8 at 7e6: reaching the threshold counts
+    assert (lwh["first_0.8_per_seed"], lwh["reached_0.8"]) == ("7.0e6 7.0e6 7.0e6", "3 of 3")
+    assert lwh["return_final_per_seed"] == "8.0 7.0 9.0"
+    assert lwh["return_final_mean"] == pytest.approx(8.0)
+    pofd = t.loc["POfD, SenAvo-Pri"]
+    assert pofd["peak_of_mean"] == pytest.approx(0.7) and pofd["peak_step"] == 3_500_000
+    assert (pofd["first_0.8_per_seed"], pofd["reached_0.8"]) == ("3.5e6 never never", "1 of 3")
+    # still training: shown as far as the seeds got, the peak over the points all three reached
+    ddpgfd = t.loc["DDPGfD, SenAvo-Pri"]
+    assert (ddpgfd["n_running"], ddpgfd["steps_reached"]) == (3, 7_000_160)
+    assert ddpgfd["final_mean"] == pytest.approx(0.1)
+    assert ddpgfd["peak_of_mean"] == pytest.approx(0.1) and ddpgfd["peak_step"] == 7_000_000
+    assert ddpgfd["reached_0.8"] == "0 of 3"
+
+
 def test_fig5_flights_come_from_the_logged_trajectories(t1):
     ds, cells = t1
     flights, used = figures.fig5(ds, [c for c in cells if c.config["algo"] == "lwh"])
@@ -383,6 +408,10 @@ def test_cli_all_writes_a_self_contained_report(store, tmp_path):
         assert f'src="{name}.png"' in page and (out / f"{name}.png").is_file()
     assert "http://" not in page and "https://" not in page and "<script" not in page
     assert "not made: fig7" in page  # t1 has no runs without prior decay
+    assert "The curves in numbers" in page
+    assert "| LwH, SenAvo-Pri | 3 |" in (out / "fig4_cells.md").read_text()
+    assert len(pd.read_csv(out / "fig4_cells.csv")) == len(pd.read_csv(out / "table1.csv"))
+    assert list(pd.read_csv(out / "fig6_cells.csv")["cell"]) == ["LwH, SenAvo-Pri", "LwH, Naive-Pri"]
     prov = json.loads((out / "provenance.json").read_text())
     assert prov["table1"]["experiments"] == ["t1"] and prov["table1"]["statuses"]["RUNNING"] == 3
     assert {r["status"] for r in prov["table1"]["excluded"]} == {"FAILED", "KILLED"}
