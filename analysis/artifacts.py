@@ -134,9 +134,10 @@ def _curve_figure(name: str, ds: Dataset, cells: list[Cell], out: Path, options:
 
 CURVE_INTRO = (
     "Per curve: the success rate's final (last evaluation) and best values per seed, the mean with "
-    "its 95% percentile bootstrap interval, the mean curve's peak (over the steps every seed reached) "
-    "and its step, and the first evaluation at which each seed reached 0.8. 'Steps reached' is how far "
-    "the least advanced seed got; the finals of runs still training are their latest evaluations."
+    "its 95% percentile bootstrap interval, the mean curve's peak (up to the least advanced seed's "
+    "last point) and its step, and the first evaluation at which each seed reached 0.8. 'Steps "
+    "reached' is how far the least advanced seed got; the finals of runs still training are their "
+    "latest evaluations."
 )
 _CURVE_TABLE = {
     "cell": "curve",
@@ -161,7 +162,11 @@ _CURVE_TABLE = {
 def _curve_view(t: pd.DataFrame) -> pd.DataFrame:
     view = t[[c for c in _CURVE_TABLE if c in t.columns]].rename(columns=_CURVE_TABLE)
     for col in ("steps reached", "at step"):
-        view[col] = [tables.sci(v) if pd.notna(v) else "" for v in view[col]]
+        view[col] = [tables.millions(v) for v in view[col]]
+    col = "first at 0.8, per seed"
+    view[col] = [
+        " ".join(w if w == "never" else tables.millions(float(w)) for w in v.split()) for v in view[col]
+    ]
     return view
 
 

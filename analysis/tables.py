@@ -11,7 +11,16 @@ import numpy as np
 import pandas as pd
 
 from analysis import stats
-from analysis.cells import NEUTRAL_TEXT, Cell, curves, distinguish, finals, label_cells, without_prior
+from analysis.cells import (
+    NEUTRAL_TEXT,
+    Cell,
+    curves,
+    distinguish,
+    finals,
+    label_cells,
+    wide_grid,
+    without_prior,
+)
 from analysis.load import Dataset
 from analysis.paper import (
     LWH_LEARNER,
@@ -99,24 +108,27 @@ def table1(ds: Dataset, cells: Sequence[Cell], final_evaluations: pd.DataFrame |
     return pd.DataFrame(rows)
 
 
-def _first_reach(ds: Dataset, cell: Cell, metric: str, threshold: float) -> np.ndarray:
-    """Per seed (S,), in ``cell.runs`` order: the first logged step at which ``metric`` is at
-    least ``threshold``; NaN where it never is."""
-    m = ds.metrics[(ds.metrics["metric"] == metric) & ds.metrics["run_id"].isin(cell.run_ids)]
-    first = m[m["value"] >= threshold].groupby("run_id")["step"].min().reindex(cell.run_ids)
-    return first.to_numpy(dtype=float)
+def millions(v: float) -> str:
+    """Env steps as "10.5 M" (exact to the half-million evaluation grid); "" for NaN."""
+    return "" if v is None or not np.isfinite(v) else f"{float(v) / 1e6:.1f} M"
 
 
-def _peak(ds: Dataset, cell: Cell, metric: str) -> tuple[float, float]:
-    """The maximum of the cell's mean curve and its step, over the grid points every averaged
-    seed has reached (all points with any seed, if none has all)."""
-    steps, values = curves(ds, cell, metric)
-    if values.size == 0:
-        return np.nan, np.nan
-    s = stats.curve_summary(values)
-    where = s["n"] == cell.n if (s["n"] == cell.n).any() else s["n"] > 0
-    i = int(np.nanargmax(np.where(where, s["mean"], -np.inf)))
-    return float(s["mean"][i]), float(steps[i])
+def _on_grid(steps: np.ndarray, values: np.ndarray, threshold: float) -> tuple[float, float, np.ndarray]:
+    """From a cell's curves on the common grid (S, E): the mean curve's peak and its step, over
+    the grid points up to the least advanced seed's last one (the mean of the seeds with a
+    value there); and per seed the first grid step at which the value is at least
+    ``threshold`` (NaN where it never is). No peak if a seed has no point at all; no step
+    for a peak of 0 (a flat curve)."""
+    finite = np.isfinite(values)
+    reach = values >= threshold  # NaN compares False
+    first = np.where(reach.any(axis=1), steps[np.argmax(reach, axis=1)] if steps.size else np.nan, np.nan)
+    if values.size == 0 or not finite.any(axis=1).all():
+        return np.nan, np.nan, first.astype(float)
+    last = values.shape[1] - 1 - np.argmax(finite[:, ::-1], axis=1)
+    head = values[:, : int(last.min()) + 1]
+    avg = np.nanmean(head, axis=0)  # curves() drops the points no seed has
+    i = int(np.nanargmax(avg))
+    return float(avg[i]), float(steps[i]) if avg[i] > 0 else np.nan, first.astype(float)
 
 
 def curve_table(
@@ -129,14 +141,17 @@ def curve_table(
     """A row per curve of a figure: the cell's final and best ``metric`` per seed with the
     mean's bootstrap interval, its mean curve's peak and where, and when each seed first
     reached ``threshold`` (``reached`` counts the seeds that did); for each metric in ``also``,
-    the final value per seed and its mean."""
+    the final value per seed and its mean.
+
+    ``steps_reached`` is the least advanced seed's last logged step (0 if a seed has none);
+    ``peak_step`` and the first steps are grid steps (:func:`analysis.load.on_grid`)."""
     labels = distinguish([(c.config, c.variant) for c in cells], ["algo", "prior"])
+    wide = wide_grid(ds, metric)
     rows = []
     for cell, label in zip(cells, labels, strict=True):
         f = finals(ds, cell, metric)
         final, best = stats.summarise(f["final"]), stats.summarise(f["best"])
-        peak, peak_step = _peak(ds, cell, metric)
-        first = _first_reach(ds, cell, metric, threshold)
+        peak, peak_step, first = _on_grid(*curves(ds, cell, metric, wide), threshold)
         row = {
             "cell": label,
             "experiment": cell.config["experiment"],
@@ -144,14 +159,14 @@ def curve_table(
             "n": cell.n,
             "n_running": cell.n_running,
             "seeds": " ".join(map(str, cell.seeds)),
-            "steps_reached": int(np.nanmin(f["step"])) if np.isfinite(f["step"]).any() else 0,
+            "steps_reached": int(f["step"].min()) if len(f["step"]) and np.isfinite(f["step"]).all() else 0,
             **{f"final_{k}": v for k, v in final.items() if k not in ("n", "iqm")},
             "final_per_seed": _seeds_text(f["final"]),
             "best_mean": best["mean"],
             "best_per_seed": _seeds_text(f["best"]),
             "peak_of_mean": peak,
             "peak_step": peak_step,
-            f"first_{threshold:g}_per_seed": " ".join("never" if np.isnan(v) else sci(v) for v in first),
+            f"first_{threshold:g}_per_seed": " ".join("never" if np.isnan(v) else str(int(v)) for v in first),
             f"reached_{threshold:g}": f"{int(np.isfinite(first).sum())} of {cell.n}",
         }
         for other in also:

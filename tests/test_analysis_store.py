@@ -363,18 +363,32 @@ def test_curve_table_gives_each_curves_finals_peak_and_first_reach(t1):
     # mean curve 0, 0.5, 0.9, 0.9667, 0.9: its peak at the 4th grid point (steps snapped to 3.5e6)
     assert lwh["peak_of_mean"] == pytest.approx((0.95 + 0.95 + 1.0) / 3) and lwh["peak_step"] == 10_500_000
     # seed 2 is at exactly 0.8 at 7e6: reaching the threshold counts
-    assert (lwh["first_0.8_per_seed"], lwh["reached_0.8"]) == ("7.0e6 7.0e6 7.0e6", "3 of 3")
+    assert (lwh["first_0.8_per_seed"], lwh["reached_0.8"]) == ("7000000 7000000 7000000", "3 of 3")
     assert lwh["return_final_per_seed"] == "8.0 7.0 9.0"
     assert lwh["return_final_mean"] == pytest.approx(8.0)
     pofd = t.loc["POfD, SenAvo-Pri"]
     assert pofd["peak_of_mean"] == pytest.approx(0.7) and pofd["peak_step"] == 3_500_000
-    assert (pofd["first_0.8_per_seed"], pofd["reached_0.8"]) == ("3.5e6 never never", "1 of 3")
+    assert (pofd["first_0.8_per_seed"], pofd["reached_0.8"]) == ("3500000 never never", "1 of 3")
     # still training: shown as far as the seeds got, the peak over the points all three reached
     ddpgfd = t.loc["DDPGfD, SenAvo-Pri"]
     assert (ddpgfd["n_running"], ddpgfd["steps_reached"]) == (3, 7_000_160)
     assert ddpgfd["final_mean"] == pytest.approx(0.1)
     assert ddpgfd["peak_of_mean"] == pytest.approx(0.1) and ddpgfd["peak_step"] == 7_000_000
     assert ddpgfd["reached_0.8"] == "0 of 3"
+    # LwH SenAvo-Pri seed 2 stopped after 3.5e6 steps: the peak is over the first two points
+    seed2 = _cell(cells, "lwh", "senavo").run_ids[2]
+    cut = ds.subset(ds.runs["run_id"])
+    cut.metrics = cut.metrics[~((cut.metrics["run_id"] == seed2) & (cut.metrics["step"] > 4e6))]
+    row = tables.curve_table(cut, [_cell(make_cells(cut), "lwh", "senavo")]).iloc[0]
+    assert (row["steps_reached"], row["final_per_seed"]) == (3_500_160, "0.90 0.80 0.60")
+    assert row["peak_of_mean"] == pytest.approx(0.5) and row["peak_step"] == 3_500_000
+    # ... and with no evaluation at all: nothing reached, no peak, the other two seeds' first steps
+    cut.metrics = cut.metrics[cut.metrics["run_id"] != seed2]
+    row = tables.curve_table(cut, [_cell(make_cells(cut), "lwh", "senavo")]).iloc[0]
+    assert (row["n"], row["steps_reached"], row["reached_0.8"]) == (3, 0, "2 of 3")
+    assert np.isnan(row["peak_of_mean"]) and row["first_0.8_per_seed"] == "7000000 7000000 never"
+    # a flat curve's peak has no step
+    assert np.isnan(t.loc["A3C, no prior", "peak_step"]) and t.loc["A3C, no prior", "peak_of_mean"] == 0
 
 
 def test_fig5_flights_come_from_the_logged_trajectories(t1):
@@ -409,7 +423,9 @@ def test_cli_all_writes_a_self_contained_report(store, tmp_path):
     assert "http://" not in page and "https://" not in page and "<script" not in page
     assert "not made: fig7" in page  # t1 has no runs without prior decay
     assert "The curves in numbers" in page
-    assert "| LwH, SenAvo-Pri | 3 |" in (out / "fig4_cells.md").read_text()
+    cells_md = (out / "fig4_cells.md").read_text()
+    assert "| LwH, SenAvo-Pri | 3 | 0 | 14.0 M | 0.900 |" in cells_md
+    assert "| 0.967 | 10.5 M | 3 of 3 | 7.0 M 7.0 M 7.0 M |" in cells_md  # steps exact to the half million
     assert len(pd.read_csv(out / "fig4_cells.csv")) == len(pd.read_csv(out / "table1.csv"))
     assert list(pd.read_csv(out / "fig6_cells.csv")["cell"]) == ["LwH, SenAvo-Pri", "LwH, Naive-Pri"]
     prov = json.loads((out / "provenance.json").read_text())
