@@ -413,8 +413,9 @@ def sweep_tags(m: _Member) -> dict[str, str]:
 
 
 def _heartbeat(m: _Member, steps: int, fps: float, force: bool = False) -> None:
-    """``lwh.progress``: steps done, the run's rate and the time (what ``experiments status``
-    reads); at most every HEARTBEAT_S seconds."""
+    """``lwh.progress``: steps done, the run's rate since this process took it on (start or
+    resume, evaluations included) and the time (what ``experiments status`` reads); at most
+    every HEARTBEAT_S seconds."""
     now = time.time()
     if force or now - m.last_beat >= HEARTBEAT_S:
         progress = {"steps": int(steps), "total": m.s.total_steps, "fps": round(fps, 1), "time": round(now)}
@@ -540,9 +541,9 @@ def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> No
             shown = "; ".join(f"{k} " + ",".join(f"{getattr(m.s, k):g}" for m in members) for k in varied)
             label = f"{s.algo_name}/{s.prior} x{len(members)} ({shown or 'identical'})"
     progress = ProgressLine(label, total=s.total_steps, start=runner.global_steps, runs=len(alive))
-    t_start = time.perf_counter()
+    t_start, steps_start = time.perf_counter(), runner.global_steps
     last_eval = ""
-    t_window, steps_window = time.perf_counter(), runner.global_steps
+    t_window, steps_window = t_start, steps_start
     while alive and runner.global_steps < s.total_steps:
         if runner.global_steps >= next_eval:
             t0, at = time.perf_counter(), runner.global_steps  # the policy's step, taken first
@@ -587,7 +588,9 @@ def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> No
                 metrics["train/fps"] = fps
                 m.tracker.log_metrics(metrics, steps)
                 m.losses = []
-                _heartbeat(m, steps, fps)
+                # The rate since this process took the run on, evaluations included (what an
+                # ETA needs; a window's rate swings with evaluations and start-up).
+                _heartbeat(m, steps, (steps - steps_start) / max(time.perf_counter() - t_start, 1e-9))
             t_window, steps_window = time.perf_counter(), steps
             next_log += s.log_every
         if steps >= next_ckpt:

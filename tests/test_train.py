@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import time
 from pathlib import Path
 
 import numpy as np
@@ -275,3 +276,31 @@ def test_every_experiment_preset_composes_and_runs_tiny(tmp_path, name):
 def test_resume_from_a_missing_checkpoint_is_a_config_error(tmp_path):
     with pytest.raises(ConfigError, match=r"train\.resume_from: no checkpoint at"):
         train(make_cfg(*TINY, "tracking=none", f"train.resume_from={tmp_path / 'nope'}"), launch_dir=tmp_path)
+
+
+def test_progress_rate_is_the_rate_since_the_run_was_taken_on(tmp_path, monkeypatch):
+    # `experiments status` turns lwh.progress into an ETA: a slow evaluation must lower the
+    # rate from then on, not only in the window it fell in.
+    import lwh.train as train_module
+
+    beats = []
+    evaluate = train_module.evaluate_run_policies
+
+    def slow_evaluation(*args, **kwargs):
+        time.sleep(0.3)
+        return evaluate(*args, **kwargs)
+
+    def spy(m, steps, fps, force=False):
+        beats.append((time.perf_counter(), steps, fps, force))
+
+    monkeypatch.setattr(train_module, "evaluate_run_policies", slow_evaluation)
+    monkeypatch.setattr(train_module, "_heartbeat", spy)
+    train(make_cfg(*TINY, "tracking=none"), run_dir=tmp_path / "run", launch_dir=tmp_path)
+    periodic = [(t, steps, fps) for t, steps, fps, force in beats if not force]
+    assert (
+        len(periodic) >= 4 and periodic[0][1] < 1600 < periodic[-2][1]
+    )  # beats before and after an evaluation
+    # steps / fps is the time since the start for every beat: they all point at one start
+    starts = [t - steps / fps for t, steps, fps in periodic]
+    assert max(starts) - min(starts) < 0.05
+    assert beats[-1][3] and beats[-1][1] == 3200
