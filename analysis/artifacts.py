@@ -119,7 +119,10 @@ def _curve_figure(name: str, ds: Dataset, cells: list[Cell], out: Path, options:
     files = save_figure(fig, out, name, options, caption)
     table = tables.curve_table(ds, cells, also=[figures.RETURN] if name == "fig8" else [])
     view = _curve_view(table)
-    md = f"# {TITLES[name]}: the curves in numbers\n\n{CURVE_INTRO}\n\n{tables.markdown(view)}\n"
+    md = f"# {TITLES[name]}: the curves in numbers\n\n{CURVE_INTRO}\n\n"
+    if name == "fig6":
+        md += f"As the paper's grid:\n\n{tables.markdown(tables.grid_view(table))}\n\nPer curve:\n\n"
+    md += f"{tables.markdown(view)}\n"
     md += f"\nProvenance: {caption}\n"
     files += [out / f"{name}_cells.md", out / f"{name}_cells.csv"]
     files[-2].write_text(md)

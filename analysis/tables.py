@@ -15,6 +15,7 @@ from analysis.cells import (
     NEUTRAL_TEXT,
     Cell,
     curves,
+    describe,
     distinguish,
     finals,
     label_cells,
@@ -29,6 +30,7 @@ from analysis.paper import (
     TABLE_I_SETTING,
     TABLE_II,
     PaperValue,
+    algo_name,
     prior_name,
 )
 
@@ -159,6 +161,7 @@ def curve_table(
             "n": cell.n,
             "n_running": cell.n_running,
             "seeds": " ".join(map(str, cell.seeds)),
+            "missing_seeds": " ".join(map(str, cell.missing_seeds)),
             "steps_reached": int(f["step"].min()) if len(f["step"]) and np.isfinite(f["step"]).all() else 0,
             **{f"final_{k}": v for k, v in final.items() if k not in ("n", "iqm")},
             "final_per_seed": _seeds_text(f["final"]),
@@ -176,6 +179,50 @@ def curve_table(
             row[f"{name}_final_per_seed"] = _seeds_text(g, 1)
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _first_text(first: str, n: int) -> str:
+    """When the seeds first reached 0.8, from a ``first_0.8_per_seed`` text."""
+    steps = [float(w) for w in first.split() if w != "never"]
+    if not steps:
+        return "never reached 0.8"
+    low, high = min(steps), max(steps)
+    span = millions(low) if low == high else f"{low / 1e6:.1f}–{millions(high)}"
+    return f"reached 0.8 at {span}" + ("" if len(steps) == n else f" ({len(steps)} of {n} seeds)")
+
+
+def _grid_key(column: str, value: Any) -> str:
+    if column == "prior":
+        return prior_name(value)
+    if column == "algo":
+        return algo_name(value)
+    return f"{value:g}" if isinstance(value, float) else str(value)
+
+
+def grid_view(
+    table: pd.DataFrame, rows: Sequence[str] = ("prior", "sigma_h"), column: str = "beta"
+) -> pd.DataFrame:
+    """:func:`curve_table` as the paper lays out a grid (Fig. 6: a row per prior and σ_h, a
+    column per β): each entry the final mean with its 95% interval and when the seeds first
+    reached 0.8; "training" with how far where runs still train."""
+    entries: dict[tuple, dict[Any, list[str]]] = {}
+    for _, r in table.iterrows():
+        gone = str(r["missing_seeds"]).split() if isinstance(r["missing_seeds"], str) else []
+        missing = f"; seed{'s' * (len(gone) > 1)} {', '.join(gone)} missing" if gone else ""
+        if r["n_running"]:
+            text = f"training ({r['n'] - r['n_running']} of {r['n']} done{missing})"
+        else:
+            spread = f"[{r['final_low']:.2f}, {r['final_high']:.2f}]" if r["n"] > 1 else f"(n = {r['n']})"
+            first = _first_text(r["first_0.8_per_seed"], r["n"])
+            text = f"{r['final_mean']:.2f} {spread}; {first}{missing}"
+        entries.setdefault(tuple(r[k] for k in rows), {}).setdefault(r[column], []).append(text)
+    columns = sorted({c for e in entries.values() for c in e})
+    out = []
+    for key, by_col in entries.items():
+        row = {k: _grid_key(k, v) for k, v in zip(rows, key, strict=True)}
+        row.update({describe(column, c): "; ".join(by_col.get(c, ["—"])) for c in columns})
+        out.append(row)
+    return pd.DataFrame(out).rename(columns={"sigma_h": "σ_h"})
 
 
 def improvements(ds: Dataset, cells: Sequence[Cell], reference: str = "lwh") -> pd.DataFrame:

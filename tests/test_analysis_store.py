@@ -391,6 +391,20 @@ def test_curve_table_gives_each_curves_finals_peak_and_first_reach(t1):
     assert np.isnan(t.loc["A3C, no prior", "peak_step"]) and t.loc["A3C, no prior", "peak_of_mean"] == 0
 
 
+def test_grid_view_lays_the_curve_table_out_as_the_papers_grid(t1):
+    ds, cells = t1
+    grid = tables.grid_view(tables.curve_table(ds, cells), rows=("algo",), column="prior").set_index("algo")
+    assert list(grid.columns) == ["Naive-Pri", "no prior", "SenAvo-Pri"]
+    assert grid.loc["LwH", "SenAvo-Pri"] == "0.90 [0.80, 1.00]; reached 0.8 at 7.0 M"
+    # Naive-Pri: seeds 0 and 1 at 10.5 M, seed 2 only at its last evaluation (14 M)
+    assert grid.loc["LwH", "Naive-Pri"] == "0.80 [0.70, 0.90]; reached 0.8 at 10.5–14.0 M"
+    assert grid.loc["POfD", "SenAvo-Pri"] == "0.50 [0.40, 0.60]; reached 0.8 at 3.5 M (1 of 3 seeds)"
+    assert grid.loc["POfD", "Naive-Pri"] == "0.30 [0.20, 0.40]; never reached 0.8; seed 2 missing"
+    assert grid.loc["DDPGfD", "SenAvo-Pri"] == "training (0 of 3 done)"
+    assert grid.loc["A3C", "no prior"] == "0.00 [0.00, 0.00]; never reached 0.8"
+    assert grid.loc["A3C", "SenAvo-Pri"] == "—"  # no such cell
+
+
 def test_fig5_flights_come_from_the_logged_trajectories(t1):
     ds, cells = t1
     flights, used = figures.fig5(ds, [c for c in cells if c.config["algo"] == "lwh"])
