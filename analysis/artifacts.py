@@ -155,8 +155,8 @@ _CURVE_TABLE = {
     "best_per_seed": "best per seed",
     "peak_of_mean": "peak of the mean",
     "peak_step": "at step",
-    "reached_0.8": "reached 0.8",
-    "first_0.8_per_seed": "first at 0.8, per seed",
+    tables.REACHED_COLUMN: f"reached {tables.REACH:g}",
+    tables.FIRST_COLUMN: f"first at {tables.REACH:g}, per seed",
     "return_final_mean": "return, final mean",
     "return_final_per_seed": "return, final per seed",
 }
@@ -166,7 +166,7 @@ def _curve_view(t: pd.DataFrame) -> pd.DataFrame:
     view = t[[c for c in _CURVE_TABLE if c in t.columns]].rename(columns=_CURVE_TABLE)
     for col in ("steps reached", "at step"):
         view[col] = [tables.millions(v) for v in view[col]]
-    col = "first at 0.8, per seed"
+    col = _CURVE_TABLE[tables.FIRST_COLUMN]
     view[col] = [
         " ".join(w if w == "never" else tables.millions(float(w)) for w in v.split()) for v in view[col]
     ]

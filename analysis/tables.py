@@ -35,6 +35,10 @@ from analysis.paper import (
 )
 
 SUCCESS = "eval/success_rate"
+#: The success rate whose first crossing the curve tables report, and their columns for it.
+REACH = 0.8
+FIRST_COLUMN = f"first_{REACH:g}_per_seed"
+REACHED_COLUMN = f"reached_{REACH:g}"
 
 
 def paper_value(config: dict[str, Any]) -> PaperValue | None:
@@ -137,12 +141,11 @@ def curve_table(
     ds: Dataset,
     cells: Sequence[Cell],
     metric: str = SUCCESS,
-    threshold: float = 0.8,
     also: Sequence[str] = (),
 ) -> pd.DataFrame:
     """A row per curve of a figure: the cell's final and best ``metric`` per seed with the
     mean's bootstrap interval, its mean curve's peak and where, and when each seed first
-    reached ``threshold`` (``reached`` counts the seeds that did); for each metric in ``also``,
+    reached ``REACH`` (``reached`` counts the seeds that did); for each metric in ``also``,
     the final value per seed and its mean.
 
     ``steps_reached`` is the least advanced seed's last logged step (0 if a seed has none);
@@ -153,7 +156,7 @@ def curve_table(
     for cell, label in zip(cells, labels, strict=True):
         f = finals(ds, cell, metric)
         final, best = stats.summarise(f["final"]), stats.summarise(f["best"])
-        peak, peak_step, first = _on_grid(*curves(ds, cell, metric, wide), threshold)
+        peak, peak_step, first = _on_grid(*curves(ds, cell, metric, wide), REACH)
         row = {
             "cell": label,
             "experiment": cell.config["experiment"],
@@ -169,8 +172,8 @@ def curve_table(
             "best_per_seed": _seeds_text(f["best"]),
             "peak_of_mean": peak,
             "peak_step": peak_step,
-            f"first_{threshold:g}_per_seed": " ".join("never" if np.isnan(v) else str(int(v)) for v in first),
-            f"reached_{threshold:g}": f"{int(np.isfinite(first).sum())} of {cell.n}",
+            FIRST_COLUMN: " ".join("never" if np.isnan(v) else str(int(v)) for v in first),
+            REACHED_COLUMN: f"{int(np.isfinite(first).sum())} of {cell.n}",
         }
         for other in also:
             g = finals(ds, cell, other)["final"]
@@ -182,13 +185,13 @@ def curve_table(
 
 
 def _first_text(first: str, n: int) -> str:
-    """When the seeds first reached 0.8, from a ``first_0.8_per_seed`` text."""
+    """When the seeds first reached ``REACH``, from a ``FIRST_COLUMN`` text."""
     steps = [float(w) for w in first.split() if w != "never"]
     if not steps:
-        return "never reached 0.8"
+        return f"never reached {REACH:g}"
     low, high = min(steps), max(steps)
     span = millions(low) if low == high else f"{low / 1e6:.1f}–{millions(high)}"
-    return f"reached 0.8 at {span}" + ("" if len(steps) == n else f" ({len(steps)} of {n} seeds)")
+    return f"reached {REACH:g} at {span}" + ("" if len(steps) == n else f" ({len(steps)} of {n} seeds)")
 
 
 def _grid_key(column: str, value: Any) -> str:
@@ -213,7 +216,7 @@ def grid_view(
             text = f"training ({r['n'] - r['n_running']} of {r['n']} done{missing})"
         else:
             spread = f"[{r['final_low']:.2f}, {r['final_high']:.2f}]" if r["n"] > 1 else f"(n = {r['n']})"
-            first = _first_text(r["first_0.8_per_seed"], r["n"])
+            first = _first_text(r[FIRST_COLUMN], r["n"])
             text = f"{r['final_mean']:.2f} {spread}; {first}{missing}"
         entries.setdefault(tuple(r[k] for k in rows), {}).setdefault(r[column], []).append(text)
     columns = sorted({c for e in entries.values() for c in e})

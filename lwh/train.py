@@ -579,8 +579,11 @@ def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> No
         for m, x in zip(alive, out, strict=True):
             m.losses.append(x)
         if steps >= next_log:
-            elapsed = time.perf_counter() - t_window
-            fps = (steps - steps_window) / max(elapsed, 1e-9)
+            now = time.perf_counter()
+            fps = (steps - steps_window) / max(now - t_window, 1e-9)
+            # The heartbeat's rate is the one since this process took the run on, evaluations
+            # included (what an ETA needs; a window's rate swings with evaluations and start-up).
+            since_start = (steps - steps_start) / max(now - t_start, 1e-9)
             for m, extra in zip(alive, runner.log_metrics(), strict=True):
                 keys = sorted({k for x in m.losses for k in x})  # an iteration may report none
                 metrics = {k: float(np.mean([x[k] for x in m.losses if k in x])) for k in keys}
@@ -588,9 +591,7 @@ def _train_loop(members: list[_Member], runner: Runner, label: str | None) -> No
                 metrics["train/fps"] = fps
                 m.tracker.log_metrics(metrics, steps)
                 m.losses = []
-                # The rate since this process took the run on, evaluations included (what an
-                # ETA needs; a window's rate swings with evaluations and start-up).
-                _heartbeat(m, steps, (steps - steps_start) / max(time.perf_counter() - t_start, 1e-9))
+                _heartbeat(m, steps, since_start)
             t_window, steps_window = time.perf_counter(), steps
             next_log += s.log_every
         if steps >= next_ckpt:
