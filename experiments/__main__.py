@@ -4,7 +4,8 @@ import sys
 
 USAGE = """usage:
   python -m experiments status <preset> [overrides ...] [--tracking-uri URI]
-  python -m experiments adopt <preset> [overrides ...] [--tracking-uri URI] [--dry-run]"""
+  python -m experiments adopt <preset> [overrides ...] [--from EXPERIMENT] [--from-export FILE]
+                              [--tracking-uri URI] [--dry-run]"""
 
 
 def main(argv: list[str]) -> int:

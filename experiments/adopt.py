@@ -15,6 +15,12 @@ run gets a copy (:func:`lwh.tracking.copy.copy_run`: params, metric histories, t
 artifacts) of the newest finished run there with the cell's run key (or, untagged, equal
 params), tagged as the cell's run and with ``lwh.copied_from``. Fig. 6's cells at σ_h = 0.4,
 β = 5e-5 are Table I's LwH runs: ``adopt fig6 --from table1`` saves training them twice.
+
+``--from-export FILE`` (repeatable) does the same from analysis exports, for a grid that
+goes on on a new machine: a cell still without a run gets the newest FINISHED run of the
+files with the cell's run key, restored into the preset's experiment
+(:mod:`experiments.from_export`). ``adopt fig6 --from-export docs/results/fig6.zip`` before
+``run.py -m +experiment=fig6`` trains only the cells the export has not finished.
 """
 
 from __future__ import annotations
@@ -123,8 +129,28 @@ def main(argv: Sequence[str]) -> int:
         metavar="EXPERIMENT",
         help="also copy in finished runs of the same config from this MLflow experiment (repeatable)",
     )
+    parser.add_argument(
+        "--from-export",
+        dest="exports",
+        action="append",
+        default=[],
+        metavar="FILE",
+        type=Path,
+        help="also restore finished runs with the cell's run key from this analysis export (repeatable)",
+    )
     args = parser.parse_args(list(argv))
     preset = load_preset(args.preset)
+    exported = None
+    if args.exports:
+        from experiments.from_export import ExportRuns
+
+        missing = [str(p) for p in args.exports if not p.is_file()]
+        if missing:
+            raise SystemExit(f"error: --from-export: no file {', '.join(missing)}")
+        try:
+            exported = ExportRuns(args.exports)
+        except Exception as err:  # not a zip, not an export
+            raise SystemExit(f"error: --from-export: {err}") from None
     uri = args.tracking_uri or default_uri()
     client = MlflowClient(tracking_uri=uri)
     names = sorted(e.name for e in client.search_experiments())
@@ -134,7 +160,7 @@ def main(argv: Sequence[str]) -> int:
         if client.get_experiment_by_name(source) is None:
             raise SystemExit(f"error: --from: no MLflow experiment {source!r} at {uri}; there are {names}")
     exp = client.get_experiment_by_name(preset.experiment)
-    if exp is None and not args.sources:
+    if exp is None and not args.sources and exported is None:
         raise SystemExit(f"error: no MLflow experiment {preset.experiment!r} at {uri}; there are {names}")
     runs = _all_runs(client, exp.experiment_id) if exp is not None else []
     source_runs = []
@@ -171,6 +197,18 @@ def main(argv: Sequence[str]) -> int:
                         exp = _create_experiment(client, uri, preset.experiment)
                     new_id = copy_run(client, copied.info.run_id, exp.experiment_id, tags)
                     where += f" as {new_id}"
+                print(f"{cell.label}: {verb} {where}")
+                adopted += 1
+                continue
+        if not usable and exported is not None:
+            rid = exported.take(key, taken)
+            if rid is not None:
+                verb = "would restore" if args.dry_run else "restored"
+                where = f"{exported.describe(rid)}"
+                if not args.dry_run:
+                    if exp is None:
+                        exp = _create_experiment(client, uri, preset.experiment)
+                    where += f" as {exported.restore(client, rid, exp.experiment_id, tags)}"
                 print(f"{cell.label}: {verb} {where}")
                 adopted += 1
                 continue

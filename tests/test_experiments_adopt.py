@@ -187,3 +187,159 @@ def test_copy_run_reads_another_store_and_writes_the_whole_run_into_this_one(sto
     assert new.info.start_time == orig.info.start_time
     with pytest.raises(MlflowException):  # the original is not in the destination store
         dest.get_run(rid)
+
+
+def _trajectory_artifact(client: MlflowClient, rid: str, tmp: Path) -> None:
+    """A final evaluation's trajectories as training logs them (3 episodes, 2 successes)."""
+    import numpy as np
+
+    path = tmp / "final_trajectories.npz"
+    episodes = {f"episode_{k}": np.array([[0.0, 0.0, 1.0], [1.25 * k, 2.5, 3.125]]) for k in range(3)}
+    np.savez(path, success=np.array([True, False, True]), **episodes)
+    client.log_artifact(rid, str(path), "evaluation")
+
+
+def _export_of(uri: str, path: Path) -> Path:
+    from analysis.export import export
+    from analysis.load import load
+
+    export(load(uri, ["fig7"]), path)
+    return path
+
+
+def test_from_export_restores_the_finished_runs_of_missing_cells_only(tmp_path, monkeypatch, capsys):
+    """A grid going on on a new machine: the old machine's store is gone, its export is not."""
+    from analysis.export import read_export
+    from analysis.load import load
+
+    monkeypatch.chdir(tmp_path)
+    old_uri = f"sqlite:///{tmp_path / 'old.db'}"
+    old = MlflowClient(tracking_uri=old_uri)
+    exp = old.create_experiment("fig7", artifact_location=(tmp_path / "old_art").as_uri())
+    senavo = cell_config("prior=senavo sigma_h=0.2 seed=0")
+    naive = cell_config("prior=naive sigma_h=0.2 seed=0")
+    done = _source_run(old, exp, senavo, {"lwh.run_key": run_key(senavo), "run_dir": "/gone"}, "FINISHED")
+    _trajectory_artifact(old, done, tmp_path)
+    # The naive cell was still training when the old machine went: it is not restored.
+    _source_run(old, exp, naive, {"lwh.run_key": run_key(naive)}, "RUNNING")
+    file = _export_of(old_uri, tmp_path / "fig7.zip")
+
+    uri = f"sqlite:///{tmp_path / 'new.db'}"
+    args = ["fig7", "sigma_h=0.2", "seed=0", "--from-export", str(file), "--tracking-uri", uri]
+    assert adopt([*args, "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert f"prior=senavo sigma_h=0.2 seed=0: would restore {file}#{done}" in out
+    assert "prior=naive sigma_h=0.2 seed=0: no matching run" in out
+    assert MlflowClient(tracking_uri=uri).get_experiment_by_name("fig7") is None  # dry: nothing written
+
+    assert adopt(args) == 0
+    out = capsys.readouterr().out
+    assert f"prior=senavo sigma_h=0.2 seed=0: restored {file}#{done} as " in out
+    assert "1 of 2 cells given an earlier run" in out
+    client = MlflowClient(tracking_uri=uri)
+    fig7 = client.get_experiment_by_name("fig7")
+    (restored,) = client.search_runs([fig7.experiment_id])
+    orig = old.get_run(done)
+    assert restored.info.status == "FINISHED" and restored.info.run_name == "lwh-senavo-s0"
+    assert (restored.info.start_time, restored.info.end_time) == (orig.info.start_time, orig.info.end_time)
+    assert restored.data.params == orig.data.params
+    assert restored.data.tags["lwh.run_key"] == run_key(senavo)
+    assert restored.data.tags["lwh.cell"] == "prior=senavo sigma_h=0.2 seed=0"
+    assert restored.data.tags["run_dir"] == "/gone"
+    assert restored.data.tags[COPIED_FROM_TAG] == f"export:{file}#{done}"
+    for metric in ("eval/success_rate", "train/loss"):
+        want = [(m.step, m.value) for m in old.get_metric_history(done, metric)]
+        got = [(m.step, m.value) for m in client.get_metric_history(restored.info.run_id, metric)]
+        assert got == want and len(got) in (7, 1499)
+        assert {m.timestamp for m in client.get_metric_history(restored.info.run_id, metric)} == {
+            orig.info.end_time
+        }
+
+    # The analysis reads the restored run as the exported one, trajectories included.
+    again = load(uri, ["fig7"])
+    want = read_export(file)
+    rid = restored.info.run_id
+    assert (
+        again.trajectories_of([rid])
+        .drop(columns="run_id")
+        .equals(want.trajectories_of([done]).drop(columns="run_id"))
+    )
+    assert list(again.trajectories_of([rid]).groupby("episode")["success"].first()) == [True, False, True]
+    cols = ["status", "algo", "prior", "sigma_h", "seed", "budget", "start_time", "end_time", "run_dir"]
+    assert again.runs[cols].equals(want.runs[want.runs["run_id"] == done][cols].reset_index(drop=True))
+
+    # The sweep's reuse check skips the cell; status sees it done and the naive one missing.
+    assert [p.status for p in previous_runs(uri, "fig7", run_key(senavo))] == ["FINISHED"]
+    secs = sections(
+        load_preset("fig7"), read_runs(uri, "fig7", "fig7"), ["sigma_h=0.2", "seed=0"], time.time()
+    )
+    assert sorted(r.state for r in secs[0].rows) == ["done", "missing"]
+
+    # Again: the cell has its run; nothing is restored twice.
+    assert adopt(args) == 0
+    assert "prior=senavo sigma_h=0.2 seed=0: already has its run" in capsys.readouterr().out
+    assert len(client.search_runs([fig7.experiment_id])) == 1
+
+
+def test_from_export_takes_a_run_from_the_file_exported_last(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    old_uri = f"sqlite:///{tmp_path / 'old.db'}"
+    old = MlflowClient(tracking_uri=old_uri)
+    exp = old.create_experiment("fig7", artifact_location=(tmp_path / "old_art").as_uri())
+    senavo = cell_config("prior=senavo sigma_h=0.2 seed=0")
+    rid = _source_run(old, exp, senavo, {"lwh.run_key": run_key(senavo)}, "RUNNING")
+    first = _export_of(old_uri, tmp_path / "a.zip")  # exported while it trained
+    old.set_terminated(rid, status="FINISHED")
+    time.sleep(1.1)  # exported_at has one-second resolution
+    last = _export_of(old_uri, tmp_path / "b.zip")
+    uri = f"sqlite:///{tmp_path / 'new.db'}"
+    args = ["fig7", "prior=senavo", "sigma_h=0.2", "seed=0", "--tracking-uri", uri]
+    assert adopt([*args, "--from-export", str(first), "--dry-run"]) == 0
+    assert "no matching run" in capsys.readouterr().out  # a.zip has it RUNNING: not restored
+    assert adopt([*args, "--from-export", str(first), "--from-export", str(last)]) == 0
+    assert f"restored {last}#{rid} as " in capsys.readouterr().out
+
+
+def test_from_export_refuses_a_missing_file_or_one_that_is_not_an_export(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    uri = f"sqlite:///{tmp_path / 'new.db'}"
+    with pytest.raises(SystemExit, match=r"--from-export: no file .*nope\.zip"):
+        adopt(["fig7", "--from-export", str(tmp_path / "nope.zip"), "--tracking-uri", uri])
+    (tmp_path / "notes.zip").write_text("not a zip")
+    with pytest.raises(SystemExit, match=r"--from-export: .*notes\.zip is not an analysis export"):
+        adopt(["fig7", "--from-export", str(tmp_path / "notes.zip"), "--tracking-uri", uri])
+
+
+def test_a_restore_cut_short_leaves_no_run_for_the_cell(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    old_uri = f"sqlite:///{tmp_path / 'old.db'}"
+    old = MlflowClient(tracking_uri=old_uri)
+    exp = old.create_experiment("fig7", artifact_location=(tmp_path / "old_art").as_uri())
+    senavo = cell_config("prior=senavo sigma_h=0.2 seed=0")
+    rid = _source_run(old, exp, senavo, {"lwh.run_key": run_key(senavo)}, "FINISHED")
+    _trajectory_artifact(old, rid, tmp_path)
+    file = _export_of(old_uri, tmp_path / "fig7.zip")
+    uri = f"sqlite:///{tmp_path / 'new.db'}"
+    args = [
+        "fig7",
+        "prior=senavo",
+        "sigma_h=0.2",
+        "seed=0",
+        "--from-export",
+        str(file),
+        "--tracking-uri",
+        uri,
+    ]
+
+    def broken(self, *a, **k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(MlflowClient, "log_artifact", broken)
+    with pytest.raises(OSError, match="disk full"):
+        adopt(args)
+    assert previous_runs(uri, "fig7", run_key(senavo)) == []  # the partial run is deleted, untagged
+    monkeypatch.undo()
+    monkeypatch.chdir(tmp_path)
+    assert adopt(args) == 0
+    assert f"restored {file}#{rid} as " in capsys.readouterr().out
+    assert [p.status for p in previous_runs(uri, "fig7", run_key(senavo))] == ["FINISHED"]

@@ -1,0 +1,156 @@
+"""Finished runs brought back from analysis exports into an MLflow store.
+
+An export (``python -m analysis export``, :mod:`analysis.export`) is what outlives a
+machine: the MLflow store does not. ``python -m experiments adopt <preset> --from-export
+FILE`` gives each cell of the preset that has no run yet the newest FINISHED run of the
+exports with the cell's run key, written into the preset's experiment as a new run, so that
+the sweep skips the cell and ``status``, ``analysis`` and a later ``export`` see the grid
+whole. Runs that had not finished when the file was exported are never restored: their
+checkpoints stayed on the machine that is gone, and the sweep trains them anew.
+
+What a restored run holds is what the export holds: every param and tag (system ``mlflow.*``
+tags aside), the exported metric histories (each point timestamped with the run's end
+time: exports keep no timestamps), its status and times, and, when the export has them, the
+first episodes of its final evaluation as ``evaluation/final_trajectories.npz`` (x, y and
+speed rounded as exported; ``success`` for those episodes only). It is tagged
+:data:`~lwh.tracking.copy.COPIED_FROM_TAG` = ``export:<file>#<run id>``. Checkpoints and the
+other artifacts are not in an export and are not restored.
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from lwh.tracking.copy import COPIED_FROM_TAG
+from lwh.tracking.previous import RUN_KEY_TAG
+
+log = logging.getLogger(__name__)
+
+# MLflow's limits on one log_batch call.
+_MAX_METRICS = 1000
+_MAX_PARAMS = 100
+_MAX_TAGS = 100
+
+
+class ExportRuns:
+    """The FINISHED runs of one or more exports, found by run key.
+
+    Args:
+        paths: export files (``analysis.export`` zips); a run in several is taken from the
+            file exported last, as :func:`analysis.export.read_exports` reads them.
+    """
+
+    def __init__(self, paths: Sequence[Path]):
+        from analysis.export import read_export, read_exports
+
+        self.paths = [Path(p) for p in paths]
+        self.ds = read_exports(self.paths)
+        # Which file each run is taken from: the one exported last (read_exports' rule).
+        parts = sorted(
+            ((read_export(p), p) for p in self.paths), key=lambda d: str(d[0].source.get("exported_at", ""))
+        )
+        self.origin = {rid: str(path) for part, path in parts for rid in part.runs["run_id"]}
+        keys = self.ds.tags[self.ds.tags["key"] == RUN_KEY_TAG]
+        key_of = dict(zip(keys["run_id"], keys["value"], strict=True))
+        runs = self.ds.runs[self.ds.runs["status"] == "FINISHED"]
+        # Newest first, so that the first unused run of a key is the newest.
+        runs = runs.sort_values(["end_time", "run_id"], ascending=[False, True], na_position="last")
+        self.by_key: dict[str, list[str]] = {}
+        for rid in runs["run_id"]:
+            if rid in key_of:
+                self.by_key.setdefault(key_of[rid], []).append(rid)
+
+    def take(self, key: str, taken: set[str]) -> str | None:
+        """The newest finished run with run key ``key`` not in ``taken`` (then added to it)."""
+        for rid in self.by_key.get(key, []):
+            if rid not in taken:
+                taken.add(rid)
+                return rid
+        return None
+
+    def describe(self, run_id: str) -> str:
+        """``<file>#<run id>``: where a restored run came from."""
+        return f"{self.origin[run_id]}#{run_id}"
+
+    def restore(self, client: Any, run_id: str, experiment_id: str, tags: dict[str, str]) -> str:
+        """Write exported run ``run_id`` into ``experiment_id`` as a new run; its id.
+
+        ``tags`` are set over the exported ones; the run key tag is written last, once the
+        run is complete and terminated, so that a restore cut short is never taken for the
+        cell's run (the partial run is deleted, soft, and the error raised)."""
+        from mlflow.entities import Metric, Param, RunTag
+
+        ds = self.ds
+        row = ds.runs[ds.runs["run_id"] == run_id].iloc[0]
+        start = _ms(row["start_time"])
+        end = _ms(row["end_time"]) if not pd.isna(row["end_time"]) else start
+        old_tags = ds.tags[ds.tags["run_id"] == run_id]
+        new_tags = {
+            k: v
+            for k, v in zip(old_tags["key"], old_tags["value"], strict=True)
+            if not k.startswith("mlflow.")
+        }
+        new_tags.update(tags)
+        new_tags[COPIED_FROM_TAG] = f"export:{self.describe(run_id)}"
+        run_key = new_tags.pop(RUN_KEY_TAG, None)
+        name = row["run_name"] if row["run_name"] != "-" else None
+        new_id = client.create_run(experiment_id, start_time=start, run_name=name).info.run_id
+        try:
+            params = [Param(k, v) for k, v in sorted(ds.params_of(run_id).items())]
+            for i in range(0, len(params), _MAX_PARAMS):
+                client.log_batch(new_id, params=params[i : i + _MAX_PARAMS], synchronous=True)
+            tag_list = [RunTag(k, v) for k, v in sorted(new_tags.items())]
+            for i in range(0, len(tag_list), _MAX_TAGS):
+                client.log_batch(new_id, tags=tag_list[i : i + _MAX_TAGS], synchronous=True)
+            m = ds.metrics[ds.metrics["run_id"] == run_id]
+            metrics = [
+                Metric(k, float(v), end, int(s))
+                for k, s, v in zip(m["metric"], m["step"], m["value"], strict=True)
+            ]
+            for i in range(0, len(metrics), _MAX_METRICS):
+                client.log_batch(new_id, metrics=metrics[i : i + _MAX_METRICS], synchronous=True)
+            arrays = _trajectory_arrays(ds.trajectories_of([run_id]))
+            if arrays:
+                from analysis.load import TRAJECTORY_ARTIFACT
+
+                with tempfile.TemporaryDirectory() as tmp:
+                    path = Path(tmp) / Path(TRAJECTORY_ARTIFACT).name
+                    np.savez_compressed(path, **arrays)
+                    client.log_artifact(new_id, str(path), str(Path(TRAJECTORY_ARTIFACT).parent))
+            client.set_terminated(new_id, status="FINISHED", end_time=end)
+            if run_key is not None:
+                client.set_tag(new_id, RUN_KEY_TAG, run_key)
+        except BaseException:
+            try:
+                client.delete_run(new_id)
+            except Exception as err:  # the original error matters more
+                log.warning("could not delete the partial restore %s: %s", new_id, err)
+            raise
+        return new_id
+
+
+def _ms(value: Any) -> int:
+    return int(value) if not pd.isna(value) else 0
+
+
+def _trajectory_arrays(traj: pd.DataFrame) -> dict[str, np.ndarray]:
+    """The ``final_trajectories.npz`` arrays (``episode_<k>`` of shape (T + 1, 3) and
+    ``success`` of shape (K,)) of one run's exported episodes; {} if it has none."""
+    if traj.empty:
+        return {}
+    out: dict[str, np.ndarray] = {}
+    episodes = sorted(int(k) for k in traj["episode"].unique())
+    success = np.zeros(max(episodes) + 1, dtype=bool)
+    for k in episodes:
+        ep = traj[traj["episode"] == k].sort_values("t")
+        out[f"episode_{k}"] = ep[["x", "y", "speed_mps"]].to_numpy(dtype=np.float64)
+        success[k] = bool(ep["success"].iloc[0])
+    out["success"] = success
+    return out
