@@ -102,7 +102,9 @@ def read_exports(paths: Sequence[Path], experiments: Sequence[str] | None = None
     """Several exports read as one :class:`Dataset` (see :func:`read_export`).
 
     A run found in more than one file (an experiment exported again as it grew) is taken
-    from the file exported last; ``experiments`` may come from any of the files.
+    from the file exported last, and a run restored into another store and exported again
+    (its ``lwh.copied_from`` names the original) replaces the original of the same
+    experiment; ``experiments`` may come from any of the files.
     """
 
     if len(paths) == 1:
@@ -125,7 +127,26 @@ def read_exports(paths: Sequence[Path], experiments: Sequence[str] | None = None
         "tracking_uri": ", ".join(sorted({str(d.source.get("tracking_uri", "?")) for d in parts})),
     }
     ds = Dataset(cat("runs"), cat("params"), cat("tags"), cat("metrics"), source, cat("trajectories"))
-    return _only(ds, experiments, source["export"])
+    return _only(_without_copied_originals(ds), experiments, source["export"])
+
+
+def _without_copied_originals(ds: Dataset) -> Dataset:
+    """``ds`` without the runs that another run of the same experiment is a copy of: a run
+    restored from an export into a new store (``experiments adopt --from-export``,
+    ``lwh.copied_from`` = ``export:<file>#<run id>``) is exported again under a new id, and an
+    older export read beside the newer one must not count it twice."""
+    copies = ds.tags[ds.tags["key"] == "lwh.copied_from"]
+    if copies.empty:
+        return ds
+    experiment = dict(zip(ds.runs["run_id"], ds.runs["experiment"], strict=True))
+    originals = set()
+    for rid, value in zip(copies["run_id"], copies["value"], strict=True):
+        original = value.rsplit("#", 1)[-1] if value.startswith("export:") else value.rsplit("/", 1)[-1]
+        if original != rid and original in experiment and experiment[original] == experiment.get(rid):
+            originals.add(original)
+    if not originals:
+        return ds
+    return ds.subset(r for r in ds.runs["run_id"] if r not in originals)
 
 
 def _only(ds: Dataset, experiments: Sequence[str] | None, where: str) -> Dataset:

@@ -34,7 +34,8 @@ from typing import Any
 
 from experiments.status import PRESET_DIR, default_uri, load_preset
 from lwh.sweep import KEY_EXCLUDED, KEY_EXCLUDED_PREFIXES, KEY_NEUTRAL, expand, run_key, variant
-from lwh.tracking.copy import copy_run
+from lwh.tracking.copy import COPIED_FROM_TAG, copy_run
+from lwh.tracking.previous import previous_runs
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 
@@ -106,12 +107,14 @@ def _create_experiment(client: Any, uri: str, name: str) -> Any:
     """Create the preset's experiment (artifacts under ./mlruns, as run.py places them)."""
     from lwh.tracking.mlflow_tracker import prepare_store
 
+    print(f"creating MLflow experiment {name!r} at {uri} (artifacts under {Path.cwd() / 'mlruns'})")
     prepare_store(uri, name, Path.cwd() / "mlruns")
     return client.get_experiment_by_name(name)
 
 
 def main(argv: Sequence[str]) -> int:
-    """``adopt <preset> [overrides ...] [--tracking-uri URI] [--dry-run]``."""
+    """``adopt <preset> [overrides ...] [--from EXPERIMENT ...] [--from-export FILE ...]
+    [--tracking-uri URI] [--dry-run]``."""
     from mlflow.tracking import MlflowClient
 
     from hydra_plugins.lwh_grid_sweeper.grid_sweeper import hydra_parser
@@ -147,10 +150,7 @@ def main(argv: Sequence[str]) -> int:
         missing = [str(p) for p in args.exports if not p.is_file()]
         if missing:
             raise SystemExit(f"error: --from-export: no file {', '.join(missing)}")
-        try:
-            exported = ExportRuns(args.exports)
-        except Exception as err:  # not a zip, not an export
-            raise SystemExit(f"error: --from-export: {err}") from None
+        exported = ExportRuns(args.exports)  # SystemExit naming a file that is not an export
     uri = args.tracking_uri or default_uri()
     client = MlflowClient(tracking_uri=uri)
     names = sorted(e.name for e in client.search_experiments())
@@ -174,11 +174,6 @@ def main(argv: Sequence[str]) -> int:
         flat = compose_flat(cell.overrides)
         key = run_key(flat)
         tagged = [r for r in runs if r.data.tags.get("lwh.run_key") == key]
-        if tagged:
-            print(f"{cell.label}: already has its run ({tagged[0].info.run_id}, {tagged[0].info.status})")
-            continue
-        free = [r for r in runs if "lwh.run_key" not in r.data.tags and r.info.run_id not in taken]
-        matches = [r for r in free if not differences(flat, r.data.params)]
         tags = {
             "lwh.run_key": key,
             "lwh.sweep": preset.name,
@@ -186,8 +181,22 @@ def main(argv: Sequence[str]) -> int:
             "lwh.cell": cell.label,
             "lwh.sweep_args": json.dumps(command),
         }
+        done = [r for r in tagged if r.info.status == "FINISHED"]
+        if tagged and (done or exported is None or not exported.has(key, taken)):
+            run = (done or tagged)[0]
+            print(f"{cell.label}: already has its run ({run.info.run_id}, {run.info.status})")
+            continue
+        # Runs a copy or restore cut short (marked, never keyed) are no one's.
+        free = [
+            r
+            for r in runs
+            if "lwh.run_key" not in r.data.tags
+            and COPIED_FROM_TAG not in r.data.tags
+            and r.info.run_id not in taken
+        ]
+        matches = [r for r in free if not differences(flat, r.data.params)] if not tagged else []
         usable = [r for r in matches if r.info.status in ("FINISHED", "RUNNING")]
-        if not usable and source_runs:
+        if not tagged and not usable and source_runs:
             copied = _copy_from_sources(client, source_runs, key, flat, taken)
             if copied is not None:
                 verb = "would copy" if args.dry_run else "copied"
@@ -201,13 +210,18 @@ def main(argv: Sequence[str]) -> int:
                 adopted += 1
                 continue
         if not usable and exported is not None:
+            # A cell with only unfinished runs of its key (cut short, or training now) also
+            # takes the export's finished run: a finished run settles a sweep's job.
             rid = exported.take(key, taken)
             if rid is not None:
                 verb = "would restore" if args.dry_run else "restored"
-                where = f"{exported.describe(rid)}"
+                where = exported.describe(rid)
                 if not args.dry_run:
                     if exp is None:
                         exp = _create_experiment(client, uri, preset.experiment)
+                    if any(p.status == "FINISHED" for p in previous_runs(uri, preset.experiment, key)):
+                        print(f"{cell.label}: already has its run (finished while adopt ran)")
+                        continue
                     where += f" as {exported.restore(client, rid, exp.experiment_id, tags)}"
                 print(f"{cell.label}: {verb} {where}")
                 adopted += 1
@@ -215,6 +229,8 @@ def main(argv: Sequence[str]) -> int:
         if not matches:
             closest = min(free, key=lambda r: len(differences(flat, r.data.params)), default=None)
             why = f"; the closest differs in {differences(flat, closest.data.params)[:6]}" if closest else ""
+            if exported is not None:
+                why += exported.why_not(key)
             print(f"{cell.label}: no matching run{why}")
             continue
         order = {"FINISHED": 0, "RUNNING": 1}

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import tempfile
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -32,6 +33,9 @@ from lwh.tracking.copy import COPIED_FROM_TAG
 from lwh.tracking.previous import RUN_KEY_TAG
 
 log = logging.getLogger(__name__)
+
+#: On a restored run that was itself a copy: the original's ``lwh.copied_from``.
+EARLIER_COPY_TAG = "lwh.copied_from_earlier"
 
 # MLflow's limits on one log_batch call.
 _MAX_METRICS = 1000
@@ -51,21 +55,33 @@ class ExportRuns:
         from analysis.export import read_export, read_exports
 
         self.paths = [Path(p) for p in paths]
+        parts = []
+        for path in self.paths:
+            try:
+                parts.append((read_export(path), path))
+            except Exception as err:  # not a zip, not an export, a damaged table
+                raise SystemExit(f"error: --from-export: {path}: {err}") from None
         self.ds = read_exports(self.paths)
         # Which file each run is taken from: the one exported last (read_exports' rule).
-        parts = sorted(
-            ((read_export(p), p) for p in self.paths), key=lambda d: str(d[0].source.get("exported_at", ""))
-        )
+        parts.sort(key=lambda part: str(part[0].source.get("exported_at", "")))
         self.origin = {rid: str(path) for part, path in parts for rid in part.runs["run_id"]}
         keys = self.ds.tags[self.ds.tags["key"] == RUN_KEY_TAG]
         key_of = dict(zip(keys["run_id"], keys["value"], strict=True))
-        runs = self.ds.runs[self.ds.runs["status"] == "FINISHED"]
-        # Newest first, so that the first unused run of a key is the newest.
-        runs = runs.sort_values(["end_time", "run_id"], ascending=[False, True], na_position="last")
+        # Newest first (by start time, as a sweep orders a key's runs).
+        runs = self.ds.runs.sort_values(["start_time", "run_id"], ascending=[False, True], na_position="last")
         self.by_key: dict[str, list[str]] = {}
-        for rid in runs["run_id"]:
-            if rid in key_of:
+        self.unfinished: dict[str, list[str]] = {}
+        for rid, status in zip(runs["run_id"], runs["status"], strict=True):
+            if rid not in key_of:
+                continue
+            if status == "FINISHED":
                 self.by_key.setdefault(key_of[rid], []).append(rid)
+            else:
+                self.unfinished.setdefault(key_of[rid], []).append(status)
+
+    def has(self, key: str, taken: set[str]) -> bool:
+        """Whether a finished run with run key ``key`` not in ``taken`` is in the exports."""
+        return any(rid not in taken for rid in self.by_key.get(key, []))
 
     def take(self, key: str, taken: set[str]) -> str | None:
         """The newest finished run with run key ``key`` not in ``taken`` (then added to it)."""
@@ -74,6 +90,14 @@ class ExportRuns:
                 taken.add(rid)
                 return rid
         return None
+
+    def why_not(self, key: str) -> str:
+        """Why the exports give the key no run: "" if they have none of it, else the states
+        they have it in (a run exported while it trained is not restored)."""
+        states = self.unfinished.get(key, [])
+        if not states:
+            return ""
+        return f"; the export has it {'/'.join(sorted(set(states)))} only (not restored: the sweep trains it)"
 
     def describe(self, run_id: str) -> str:
         """``<file>#<run id>``: where a restored run came from."""
@@ -89,19 +113,21 @@ class ExportRuns:
 
         ds = self.ds
         row = ds.runs[ds.runs["run_id"] == run_id].iloc[0]
-        start = _ms(row["start_time"])
-        end = _ms(row["end_time"]) if not pd.isna(row["end_time"]) else start
+        now = int(time.time() * 1000)
+        start = int(row["start_time"]) if not pd.isna(row["start_time"]) else now
+        end = int(row["end_time"]) if not pd.isna(row["end_time"]) else now
         old_tags = ds.tags[ds.tags["run_id"] == run_id]
-        new_tags = {
-            k: v
-            for k, v in zip(old_tags["key"], old_tags["value"], strict=True)
-            if not k.startswith("mlflow.")
-        }
+        exported = dict(zip(old_tags["key"], old_tags["value"], strict=True))
+        new_tags = {k: v for k, v in exported.items() if not k.startswith("mlflow.")}
+        if COPIED_FROM_TAG in new_tags:  # it was a copy already (Table I's run in Fig. 6)
+            new_tags[EARLIER_COPY_TAG] = new_tags[COPIED_FROM_TAG]
         new_tags.update(tags)
-        new_tags[COPIED_FROM_TAG] = f"export:{self.describe(run_id)}"
+        mark = {COPIED_FROM_TAG: f"export:{self.describe(run_id)}"}
+        new_tags.update(mark)
         run_key = new_tags.pop(RUN_KEY_TAG, None)
-        name = row["run_name"] if row["run_name"] != "-" else None
-        new_id = client.create_run(experiment_id, start_time=start, run_name=name).info.run_id
+        name = row["run_name"] if row["run_name"] != "-" else exported.get("mlflow.runName") or None
+        # Marked from its first write, so that one cut short is never adopted by its params.
+        new_id = client.create_run(experiment_id, start_time=start, tags=mark, run_name=name).info.run_id
         try:
             params = [Param(k, v) for k, v in sorted(ds.params_of(run_id).items())]
             for i in range(0, len(params), _MAX_PARAMS):
@@ -134,10 +160,6 @@ class ExportRuns:
                 log.warning("could not delete the partial restore %s: %s", new_id, err)
             raise
         return new_id
-
-
-def _ms(value: Any) -> int:
-    return int(value) if not pd.isna(value) else 0
 
 
 def _trajectory_arrays(traj: pd.DataFrame) -> dict[str, np.ndarray]:

@@ -253,8 +253,9 @@ def sections(preset: Preset, runs: list[RunRecord], overrides: Sequence[str], no
             for item in args:
                 if item.split("=", 1)[0] == "train.total_steps":
                     total = int(float(item.split("=", 1)[1]))
+        # A cell's run: its newest finished run, else its newest (as a sweep decides).
         newest: dict[str, RunRecord] = {}
-        for r in sorted(by_variant.get(v, []), key=lambda r: r.start_time_ms):
+        for r in sorted(by_variant.get(v, []), key=lambda r: (r.status == "FINISHED", r.start_time_ms)):
             newest[r.tags.get("lwh.cell", "")] = r
         rows = []
         for label in labels:

@@ -204,12 +204,17 @@ def _reuse(s: Settings, key: str, launch_dir: Path, retire: bool = True) -> _Ear
     from lwh.tracking.previous import previous_runs, retire_run
 
     uri = _tracking_uri(s, launch_dir)
-    for prev in previous_runs(uri, s.experiment, key):
-        if prev.status == "FINISHED":
-            result = _earlier_result_in(prev.run_dir) if prev.run_dir is not None else None
-            if result is None and prev.success_rate is not None:  # its directory is elsewhere
-                result = {"eval/success_rate": prev.success_rate}
-            return _Earlier("skip", prev.run_dir, "finished before", result)
+    earlier = previous_runs(uri, s.experiment, key)
+    # A finished run of the key settles it, whatever came after it (a run restored from an
+    # export keeps its old start time; a later attempt may have been cut short).
+    finished = [prev for prev in earlier if prev.status == "FINISHED"]
+    if finished:
+        prev = finished[0]
+        result = _earlier_result_in(prev.run_dir) if prev.run_dir is not None else None
+        if result is None and prev.success_rate is not None:  # its directory is elsewhere
+            result = {"eval/success_rate": prev.success_rate}
+        return _Earlier("skip", prev.run_dir, "finished before", result)
+    for prev in earlier:
         if prev.status == "FAILED":
             log.info("run %s (key %s) failed before: training it anew", prev.run_id, key)
             return _Earlier("train")  # the failed run stays, for its record

@@ -209,7 +209,7 @@ def _export_of(uri: str, path: Path) -> Path:
 
 def test_from_export_restores_the_finished_runs_of_missing_cells_only(tmp_path, monkeypatch, capsys):
     """A grid going on on a new machine: the old machine's store is gone, its export is not."""
-    from analysis.export import read_export
+    from analysis.export import read_export, read_exports
     from analysis.load import load
 
     monkeypatch.chdir(tmp_path)
@@ -229,12 +229,16 @@ def test_from_export_restores_the_finished_runs_of_missing_cells_only(tmp_path, 
     assert adopt([*args, "--dry-run"]) == 0
     out = capsys.readouterr().out
     assert f"prior=senavo sigma_h=0.2 seed=0: would restore {file}#{done}" in out
-    assert "prior=naive sigma_h=0.2 seed=0: no matching run" in out
+    assert (
+        "prior=naive sigma_h=0.2 seed=0: no matching run; the export has it RUNNING only "
+        "(not restored: the sweep trains it)"
+    ) in out
     assert MlflowClient(tracking_uri=uri).get_experiment_by_name("fig7") is None  # dry: nothing written
 
     assert adopt(args) == 0
     out = capsys.readouterr().out
     assert f"prior=senavo sigma_h=0.2 seed=0: restored {file}#{done} as " in out
+    assert f"creating MLflow experiment 'fig7' at {uri}" in out
     assert "1 of 2 cells given an earlier run" in out
     client = MlflowClient(tracking_uri=uri)
     fig7 = client.get_experiment_by_name("fig7")
@@ -280,6 +284,55 @@ def test_from_export_restores_the_finished_runs_of_missing_cells_only(tmp_path, 
     assert "prior=senavo sigma_h=0.2 seed=0: already has its run" in capsys.readouterr().out
     assert len(client.search_runs([fig7.experiment_id])) == 1
 
+    # The new store exported again and read beside the old export: the restored run stands
+    # for its original (counted once); the run that had not finished stays as it was.
+    second = _export_of(uri, tmp_path / "fig7_again.zip")
+    both = read_exports([file, second])
+    assert sorted(both.runs["run_id"]) == sorted(
+        [rid, want.runs.loc[want.runs["status"] == "RUNNING", "run_id"].item()]
+    )
+
+
+def test_a_cell_whose_only_run_was_cut_short_takes_the_exported_finished_one(tmp_path, monkeypatch, capsys):
+    """A sweep started before adopt (or beside it) tagged the cell with a newer run that did
+    not finish: the restored run, older by its start time, still settles the cell."""
+    from types import SimpleNamespace
+
+    from lwh.train import _reuse
+
+    monkeypatch.chdir(tmp_path)
+    old_uri = f"sqlite:///{tmp_path / 'old.db'}"
+    old = MlflowClient(tracking_uri=old_uri)
+    exp = old.create_experiment("fig7", artifact_location=(tmp_path / "old_art").as_uri())
+    senavo = cell_config("prior=senavo sigma_h=0.2 seed=0")
+    key = run_key(senavo)
+    done = _source_run(old, exp, senavo, {"lwh.run_key": key}, "FINISHED")
+    file = _export_of(old_uri, tmp_path / "fig7.zip")
+    uri = f"sqlite:///{tmp_path / 'new.db'}"
+    client = MlflowClient(tracking_uri=uri)
+    own = client.create_experiment("fig7", artifact_location=(tmp_path / "art").as_uri())
+    cell = {"lwh.run_key": key, "lwh.cell": "prior=senavo sigma_h=0.2 seed=0", "run_dir": "/elsewhere"}
+    _source_run(client, own, senavo, cell, "KILLED")  # newer, cut short, its directory not here
+    args = ["fig7", "prior=senavo", "sigma_h=0.2", "seed=0", "--tracking-uri", uri]
+    s = SimpleNamespace(tracking_uri=uri, experiment="fig7")
+    assert _reuse(s, key, tmp_path, retire=False).action == "train"
+
+    assert adopt(args) == 0  # without an export: the cell has its (unfinished) run
+    assert "already has its run" in capsys.readouterr().out
+    assert adopt([*args, "--from-export", str(file)]) == 0
+    assert f"restored {file}#{done} as " in capsys.readouterr().out
+    assert [p.status for p in previous_runs(uri, "fig7", key)] == ["KILLED", "FINISHED"]  # newest first
+    assert _reuse(s, key, tmp_path, retire=False).action == "skip"
+    secs = sections(
+        load_preset("fig7"),
+        read_runs(uri, "fig7", "fig7"),
+        ["prior=senavo", "sigma_h=0.2", "seed=0"],
+        time.time(),
+    )
+    assert [r.state for r in secs[0].rows] == ["done"]
+    assert adopt([*args, "--from-export", str(file)]) == 0
+    assert "already has its run" in capsys.readouterr().out
+
 
 def test_from_export_takes_a_run_from_the_file_exported_last(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
@@ -296,6 +349,8 @@ def test_from_export_takes_a_run_from_the_file_exported_last(tmp_path, monkeypat
     args = ["fig7", "prior=senavo", "sigma_h=0.2", "seed=0", "--tracking-uri", uri]
     assert adopt([*args, "--from-export", str(first), "--dry-run"]) == 0
     assert "no matching run" in capsys.readouterr().out  # a.zip has it RUNNING: not restored
+    assert adopt([*args, "--from-export", str(last), "--from-export", str(first), "--dry-run"]) == 0
+    assert f"would restore {last}#{rid}" in capsys.readouterr().out  # the order given does not matter
     assert adopt([*args, "--from-export", str(first), "--from-export", str(last)]) == 0
     assert f"restored {last}#{rid} as " in capsys.readouterr().out
 
@@ -338,8 +393,20 @@ def test_a_restore_cut_short_leaves_no_run_for_the_cell(tmp_path, monkeypatch, c
     with pytest.raises(OSError, match="disk full"):
         adopt(args)
     assert previous_runs(uri, "fig7", run_key(senavo)) == []  # the partial run is deleted, untagged
+    # Cut short where even the delete fails (or by kill -9): the partial run stays active,
+    # never keyed, marked from its first write, and the next adopt restores past it.
+    monkeypatch.setattr(MlflowClient, "delete_run", broken)
+    with pytest.raises(OSError, match="disk full"):
+        adopt(args)
+    client = MlflowClient(tracking_uri=uri)
+    fig7 = client.get_experiment_by_name("fig7")
+    (partial,) = client.search_runs([fig7.experiment_id])
+    assert partial.info.status == "RUNNING" and "lwh.run_key" not in partial.data.tags
+    assert partial.data.tags[COPIED_FROM_TAG] == f"export:{file}#{rid}"
+    assert partial.data.params == old.get_run(rid).data.params  # equal params, yet not adopted
     monkeypatch.undo()
     monkeypatch.chdir(tmp_path)
     assert adopt(args) == 0
-    assert f"restored {file}#{rid} as " in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert f"restored {file}#{rid} as " in out and "adopted" not in out
     assert [p.status for p in previous_runs(uri, "fig7", run_key(senavo))] == ["FINISHED"]

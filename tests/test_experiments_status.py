@@ -70,3 +70,16 @@ def test_explicit_overrides_report_that_sweep_only():
     runs = [record("algo=lwh prior=senavo sigma_h=0.2 seed=0", ["prior=senavo"])]
     (only,) = sections(preset, runs, ["prior=naive"], now=0.0)
     assert len(only.rows) == 15 and set(states(only).values()) == {"missing"}
+
+
+def test_a_cells_finished_run_outranks_a_newer_one_that_did_not_finish():
+    # A run restored from an export keeps its old start time; a later attempt was cut short.
+    preset = load_preset("fig7")
+    cell = "prior=senavo sigma_h=0.2 seed=0"
+    restored = record(cell, [])
+    stale = RunRecord(run_id="later", status="KILLED", start_time_ms=10**12, tags=dict(restored.tags))
+    for runs in ([restored, stale], [stale, restored]):
+        (only,) = sections(preset, runs, [], now=0.0)
+        assert states(only)[cell] == "done"
+    (only,) = sections(preset, [stale], [], now=0.0)
+    assert states(only)[cell] == "killed"

@@ -54,8 +54,12 @@ def copy_run(
     new_tags = {k: v for k, v in src.data.tags.items() if not k.startswith("mlflow.")}
     new_tags.update(tags or {})
     new_tags[COPIED_FROM_TAG] = f"{src_exp.name}/{run_id}"
+    # Marked from its first write, so that a copy cut short is never adopted by its params.
     copy = client.create_run(
-        experiment_id, start_time=src.info.start_time, run_name=src.info.run_name or None
+        experiment_id,
+        start_time=src.info.start_time,
+        run_name=src.info.run_name or None,
+        tags={COPIED_FROM_TAG: new_tags[COPIED_FROM_TAG]},
     )
     new_id = copy.info.run_id
     try:
