@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +15,9 @@ import pandas as pd
 from analysis import stats
 from analysis.cells import Cell
 from analysis.load import MISSING, Dataset
+
+#: The tag naming the machine a run started on (``lwh.machine``: CPU, cores, torch's kernels).
+MACHINE_TAG = "host.machine"
 
 STATISTICS = {
     "interval": f"percentile bootstrap {stats.CONFIDENCE:.0%} interval of the mean over seeds",
@@ -100,11 +103,20 @@ def record(artifact: str, ds: Dataset, cells: Sequence[Cell], **extra: Any) -> d
         "runs": len(runs),
         "statuses": dict(Counter(runs["status"])),
         "git_commits": dict(Counter(runs["git_commit"])),
+        "machines": machines(ds, runs["run_id"]),
         "excluded": [_run_record(r, last, r["reason"]) for _, r in excluded.iterrows()],
         "cells": [cell_record(c, last) for c in cells],
         "statistics": STATISTICS,
         **extra,
     }
+
+
+def machines(ds: Dataset, run_ids: Iterable[str]) -> dict[str, int]:
+    """How many of ``run_ids`` started on each machine (the ``host.machine`` tag training
+    sets; runs from before it: "not recorded")."""
+    tags = ds.tags[ds.tags["key"] == MACHINE_TAG]
+    of = dict(zip(tags["run_id"], tags["value"], strict=True))
+    return dict(Counter(of.get(rid, "not recorded") for rid in run_ids))
 
 
 def caption(rec: dict[str, Any]) -> str:
@@ -127,6 +139,9 @@ def caption(rec: dict[str, Any]) -> str:
         f"95% percentile bootstrap of the mean over seeds ({stats.N_RESAMPLES:,} resamples, "
         f"seed {stats.SEED})",
     ]
+    known = [m for m in rec.get("machines", {}) if m != "not recorded"]
+    if len(known) > 1:
+        parts.append(f"trained on {len(known)} machines (provenance.json)")
     if rec["excluded"]:
         parts.append(f"{len(rec['excluded'])} runs not averaged (provenance.json)")
     parts.append(f"{src}, {rec['made_at'][:10]}, {rec['made_with']}")

@@ -33,6 +33,7 @@ from lwh.config import ConfigError, Settings, flatten, validate
 from lwh.envs.params import NavParams
 from lwh.envs.vector_env import UavNavVectorEnv
 from lwh.evaluation import eval_metrics, evaluate_run_policies
+from lwh.machine import MACHINE_TAG, RESUMED_ON_TAG, machine_tags
 from lwh.progress import ProgressLine
 from lwh.rollout import EpisodeStats
 from lwh.runlock import LOCK_NAME, STALE_S, RunLock, is_locked
@@ -437,7 +438,7 @@ def _run_population(members: list[_Member], launch_dir: Path, label: str | None)
     torch.set_num_threads(s.torch_threads)
     # numpy's BLAS (acting, evaluation) on tiny matrices: threads only contend.
     threadpool_limits(1, user_api="blas")
-    tags = git_tags(Path(__file__).resolve().parent)
+    tags = {**git_tags(Path(__file__).resolve().parent), **machine_tags()}
     try:
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     except ValueError:  # not the main thread (some launchers): leave signals alone
@@ -464,8 +465,9 @@ def _run_population(members: list[_Member], launch_dir: Path, label: str | None)
             }
             resume_id = m.ckpt.get("run_id") if m.ckpt else None
             m.tracker = _TimedTracker(make_tracker(m.s, launch_dir, m.name, member_tags, resume_id))
-            if resume_id is not None:
-                m.tracker.set_tags({k: v for k, v in member_tags.items() if k.startswith("lwh.")})
+            if resume_id is not None:  # its first machine stays in host.machine
+                resumed = {k: v for k, v in member_tags.items() if k.startswith("lwh.")}
+                m.tracker.set_tags({**resumed, RESUMED_ON_TAG: member_tags[MACHINE_TAG]})
         runner = ALGOS[s.algo_name].make(s.algo, [m.s.context for m in members])
         if not isinstance(runner, Runner):
             raise TypeError(f"algo={s.algo_name}: its factory returned {type(runner).__name__}, not a Runner")

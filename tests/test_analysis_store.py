@@ -446,6 +446,7 @@ def test_cli_all_writes_a_self_contained_report(store, tmp_path):
     assert prov["table1"]["experiments"] == ["t1"] and prov["table1"]["statuses"]["RUNNING"] == 3
     assert {r["status"] for r in prov["table1"]["excluded"]} == {"FAILED", "KILLED"}
     assert any(c.startswith("c0ffee") for c in prov["fig4"]["git_commits"])
+    assert prov["table1"]["machines"] == {"not recorded": prov["table1"]["runs"]}  # synthetic runs
     assert "\\begin{tabular}" in (out / "table1.tex").read_text()
 
 

@@ -124,6 +124,7 @@ def test_a_sweep_killed_with_sigkill_resumes_into_the_same_runs(tmp_path):
     for r in found:
         assert r.info.status == "FINISHED"
         assert r.data.tags["resumed"] == "1"
+        assert r.data.tags["host.resumed_on"] == r.data.tags["host.machine"]  # resumed here
         assert Path(r.data.tags["run_dir"]).parent == tmp_path / "a"  # it kept its directory
         history = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}").get_metric_history(
             r.info.run_id, "train/fps"

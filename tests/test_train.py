@@ -170,6 +170,16 @@ def test_mlflow_run_content(tmp_path, monkeypatch):
     assert tags["hydra.overrides"] == "prior=naive sigma_h=0.3"
     assert len(tags["git.commit"]) in (7, 40) or tags["git.commit"] == "unknown"
     assert tags["git.dirty"] in ("true", "false", "unknown")
+    import torch
+
+    from lwh.machine import machine_tags
+
+    # The machine it trained on, down to torch's CPU kernel level.
+    assert tags["host.machine"] == machine_tags()["host.machine"]
+    assert tags["host.machine"].endswith(
+        f"torch {torch.__version__} {torch.backends.cpu.get_cpu_capability()}"
+    )
+    assert "host.resumed_on" not in tags
     expected = {
         "eval/success_rate",
         "eval/crash_rate",
