@@ -19,7 +19,6 @@ other artifacts are not in an export and are not restored.
 
 from __future__ import annotations
 
-import logging
 import tempfile
 import time
 from collections.abc import Sequence
@@ -29,18 +28,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from lwh.tracking.copy import COPIED_FROM_TAG
+from lwh.tracking.copy import COPIED_FROM_TAG, write_run
 from lwh.tracking.previous import RUN_KEY_TAG
-
-log = logging.getLogger(__name__)
 
 #: On a restored run that was itself a copy: the original's ``lwh.copied_from``.
 EARLIER_COPY_TAG = "lwh.copied_from_earlier"
-
-# MLflow's limits on one log_batch call.
-_MAX_METRICS = 1000
-_MAX_PARAMS = 100
-_MAX_TAGS = 100
 
 
 class ExportRuns:
@@ -108,8 +100,9 @@ class ExportRuns:
 
         ``tags`` are set over the exported ones; the run key tag is written last, once the
         run is complete and terminated, so that a restore cut short is never taken for the
-        cell's run (the partial run is deleted, soft, and the error raised)."""
-        from mlflow.entities import Metric, Param, RunTag
+        cell's run (:func:`lwh.tracking.copy.write_run`: the partial run is deleted, soft,
+        and the error raised)."""
+        from mlflow.entities import Metric
 
         ds = self.ds
         row = ds.runs[ds.runs["run_id"] == run_id].iloc[0]
@@ -122,44 +115,36 @@ class ExportRuns:
         if COPIED_FROM_TAG in new_tags:  # it was a copy already (Table I's run in Fig. 6)
             new_tags[EARLIER_COPY_TAG] = new_tags[COPIED_FROM_TAG]
         new_tags.update(tags)
-        mark = {COPIED_FROM_TAG: f"export:{self.describe(run_id)}"}
-        new_tags.update(mark)
-        run_key = new_tags.pop(RUN_KEY_TAG, None)
-        name = row["run_name"] if row["run_name"] != "-" else exported.get("mlflow.runName") or None
-        # Marked from its first write, so that one cut short is never adopted by its params.
-        new_id = client.create_run(experiment_id, start_time=start, tags=mark, run_name=name).info.run_id
-        try:
-            params = [Param(k, v) for k, v in sorted(ds.params_of(run_id).items())]
-            for i in range(0, len(params), _MAX_PARAMS):
-                client.log_batch(new_id, params=params[i : i + _MAX_PARAMS], synchronous=True)
-            tag_list = [RunTag(k, v) for k, v in sorted(new_tags.items())]
-            for i in range(0, len(tag_list), _MAX_TAGS):
-                client.log_batch(new_id, tags=tag_list[i : i + _MAX_TAGS], synchronous=True)
-            m = ds.metrics[ds.metrics["run_id"] == run_id]
-            metrics = [
-                Metric(k, float(v), end, int(s))
-                for k, s, v in zip(m["metric"], m["step"], m["value"], strict=True)
-            ]
-            for i in range(0, len(metrics), _MAX_METRICS):
-                client.log_batch(new_id, metrics=metrics[i : i + _MAX_METRICS], synchronous=True)
-            arrays = _trajectory_arrays(ds.trajectories_of([run_id]))
-            if arrays:
-                from analysis.load import TRAJECTORY_ARTIFACT
+        new_tags[COPIED_FROM_TAG] = f"export:{self.describe(run_id)}"
+        m = ds.metrics[ds.metrics["run_id"] == run_id]
+        metrics = [
+            Metric(k, float(v), end, int(s))
+            for k, s, v in zip(m["metric"], m["step"], m["value"], strict=True)
+        ]
+        arrays = _trajectory_arrays(ds.trajectories_of([run_id]))
 
-                with tempfile.TemporaryDirectory() as tmp:
-                    path = Path(tmp) / Path(TRAJECTORY_ARTIFACT).name
-                    np.savez_compressed(path, **arrays)
-                    client.log_artifact(new_id, str(path), str(Path(TRAJECTORY_ARTIFACT).parent))
-            client.set_terminated(new_id, status="FINISHED", end_time=end)
-            if run_key is not None:
-                client.set_tag(new_id, RUN_KEY_TAG, run_key)
-        except BaseException:
-            try:
-                client.delete_run(new_id)
-            except Exception as err:  # the original error matters more
-                log.warning("could not delete the partial restore %s: %s", new_id, err)
-            raise
-        return new_id
+        def artifacts(new_id: str) -> None:
+            if not arrays:
+                return
+            from analysis.load import TRAJECTORY_ARTIFACT
+
+            with tempfile.TemporaryDirectory() as tmp:
+                path = Path(tmp) / Path(TRAJECTORY_ARTIFACT).name
+                np.savez_compressed(path, **arrays)
+                client.log_artifact(new_id, str(path), str(Path(TRAJECTORY_ARTIFACT).parent))
+
+        return write_run(
+            client,
+            experiment_id,
+            run_name=row["run_name"] if row["run_name"] != "-" else exported.get("mlflow.runName") or None,
+            start_time=start,
+            end_time=end,
+            status="FINISHED",
+            params=ds.params_of(run_id),
+            tags=new_tags,
+            metrics=metrics,
+            artifacts=artifacts,
+        )
 
 
 def _trajectory_arrays(traj: pd.DataFrame) -> dict[str, np.ndarray]:

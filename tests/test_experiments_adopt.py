@@ -199,6 +199,13 @@ def _trajectory_artifact(client: MlflowClient, rid: str, tmp: Path) -> None:
     client.log_artifact(rid, str(path), "evaluation")
 
 
+def _old_store(tmp_path: Path) -> tuple[str, MlflowClient, str]:
+    """The store of a machine that is gone: its URI, a client, its fig7 experiment's id."""
+    uri = f"sqlite:///{tmp_path / 'old.db'}"
+    client = MlflowClient(tracking_uri=uri)
+    return uri, client, client.create_experiment("fig7", artifact_location=(tmp_path / "old_art").as_uri())
+
+
 def _export_of(uri: str, path: Path) -> Path:
     from analysis.export import export
     from analysis.load import load
@@ -213,9 +220,7 @@ def test_from_export_restores_the_finished_runs_of_missing_cells_only(tmp_path, 
     from analysis.load import load
 
     monkeypatch.chdir(tmp_path)
-    old_uri = f"sqlite:///{tmp_path / 'old.db'}"
-    old = MlflowClient(tracking_uri=old_uri)
-    exp = old.create_experiment("fig7", artifact_location=(tmp_path / "old_art").as_uri())
+    old_uri, old, exp = _old_store(tmp_path)
     senavo = cell_config("prior=senavo sigma_h=0.2 seed=0")
     naive = cell_config("prior=naive sigma_h=0.2 seed=0")
     done = _source_run(old, exp, senavo, {"lwh.run_key": run_key(senavo), "run_dir": "/gone"}, "FINISHED")
@@ -301,9 +306,7 @@ def test_a_cell_whose_only_run_was_cut_short_takes_the_exported_finished_one(tmp
     from lwh.train import _reuse
 
     monkeypatch.chdir(tmp_path)
-    old_uri = f"sqlite:///{tmp_path / 'old.db'}"
-    old = MlflowClient(tracking_uri=old_uri)
-    exp = old.create_experiment("fig7", artifact_location=(tmp_path / "old_art").as_uri())
+    old_uri, old, exp = _old_store(tmp_path)
     senavo = cell_config("prior=senavo sigma_h=0.2 seed=0")
     key = run_key(senavo)
     done = _source_run(old, exp, senavo, {"lwh.run_key": key}, "FINISHED")
@@ -336,9 +339,7 @@ def test_a_cell_whose_only_run_was_cut_short_takes_the_exported_finished_one(tmp
 
 def test_from_export_takes_a_run_from_the_file_exported_last(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    old_uri = f"sqlite:///{tmp_path / 'old.db'}"
-    old = MlflowClient(tracking_uri=old_uri)
-    exp = old.create_experiment("fig7", artifact_location=(tmp_path / "old_art").as_uri())
+    old_uri, old, exp = _old_store(tmp_path)
     senavo = cell_config("prior=senavo sigma_h=0.2 seed=0")
     rid = _source_run(old, exp, senavo, {"lwh.run_key": run_key(senavo)}, "RUNNING")
     first = _export_of(old_uri, tmp_path / "a.zip")  # exported while it trained
@@ -367,9 +368,7 @@ def test_from_export_refuses_a_missing_file_or_one_that_is_not_an_export(tmp_pat
 
 def test_a_restore_cut_short_leaves_no_run_for_the_cell(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    old_uri = f"sqlite:///{tmp_path / 'old.db'}"
-    old = MlflowClient(tracking_uri=old_uri)
-    exp = old.create_experiment("fig7", artifact_location=(tmp_path / "old_art").as_uri())
+    old_uri, old, exp = _old_store(tmp_path)
     senavo = cell_config("prior=senavo sigma_h=0.2 seed=0")
     rid = _source_run(old, exp, senavo, {"lwh.run_key": run_key(senavo)}, "FINISHED")
     _trajectory_artifact(old, rid, tmp_path)
