@@ -18,6 +18,8 @@ from analysis.load import MISSING, Dataset
 
 #: The tag naming the machine a run started on (``lwh.machine``: CPU, cores, torch's kernels).
 MACHINE_TAG = "host.machine"
+#: The tag naming the machine a run was last resumed on.
+RESUMED_ON_TAG = "host.resumed_on"
 
 STATISTICS = {
     "interval": f"percentile bootstrap {stats.CONFIDENCE:.0%} interval of the mean over seeds",
@@ -112,11 +114,15 @@ def record(artifact: str, ds: Dataset, cells: Sequence[Cell], **extra: Any) -> d
 
 
 def machines(ds: Dataset, run_ids: Iterable[str]) -> dict[str, int]:
-    """How many of ``run_ids`` started on each machine (the ``host.machine`` tag training
-    sets; runs from before it: "not recorded")."""
-    tags = ds.tags[ds.tags["key"] == MACHINE_TAG]
-    of = dict(zip(tags["run_id"], tags["value"], strict=True))
-    return dict(Counter(of.get(rid, "not recorded") for rid in run_ids))
+    """How many of ``run_ids`` trained on each machine: the one a run started on (the
+    ``host.machine`` tag training sets) and the one it was last resumed on
+    (``host.resumed_on``), a run counted once per machine; runs from before the tag:
+    "not recorded"."""
+    tags = ds.tags[ds.tags["key"].isin([MACHINE_TAG, RESUMED_ON_TAG])]
+    of: dict[str, set[str]] = {}
+    for rid, value in zip(tags["run_id"], tags["value"], strict=True):
+        of.setdefault(rid, set()).add(value)
+    return dict(Counter(m for rid in run_ids for m in sorted(of.get(rid, {"not recorded"}))))
 
 
 def caption(rec: dict[str, Any]) -> str:
@@ -139,9 +145,11 @@ def caption(rec: dict[str, Any]) -> str:
         f"95% percentile bootstrap of the mean over seeds ({stats.N_RESAMPLES:,} resamples, "
         f"seed {stats.SEED})",
     ]
-    known = [m for m in rec.get("machines", {}) if m != "not recorded"]
-    if len(known) > 1:
-        parts.append(f"trained on {len(known)} machines (provenance.json)")
+    counts = rec.get("machines", {})
+    known = [m for m in counts if m != "not recorded"]
+    if len(known) > 1 or (known and "not recorded" in counts):
+        unknown = f", {counts['not recorded']} runs unrecorded" if "not recorded" in counts else ""
+        parts.append(f"trained on {len(known)} machine{'s' * (len(known) > 1)}{unknown} (provenance.json)")
     if rec["excluded"]:
         parts.append(f"{len(rec['excluded'])} runs not averaged (provenance.json)")
     parts.append(f"{src}, {rec['made_at'][:10]}, {rec['made_with']}")

@@ -1,10 +1,12 @@
 """The machine a run trained on, as MLflow tags.
 
-Float results depend on it: torch picks its CPU kernels by the instruction set it finds
-(``torch.backends.cpu.get_cpu_capability()``: AVX2, AVX512, ...), and kernels of different
-widths sum in different orders, so the same seed trained on two CPU models gives curves
-that agree in distribution, not bit for bit. A grid that spans machines records which run
-trained where; ``python -m analysis`` lists the machines of each artifact's runs.
+Float results depend on it. The network's matrix products run in numpy's OpenBLAS, whose
+kernels are picked by CPU (``threadpoolctl``'s ``architecture``: Haswell on a Zen 3 EPYC,
+others on AVX-512 CPUs), and torch's fused Adam step in torch's vector or scalar kernels
+(``torch.backends.cpu.get_cpu_capability()``). Kernels of other widths round in another
+order, so the same seed trained with other kernels agrees in distribution, not bit for bit
+(``benchmarks/kernel_determinism.py``). A grid that spans machines records which run
+started where; ``python -m analysis`` counts the machines of each artifact's runs.
 """
 
 from __future__ import annotations
@@ -13,15 +15,16 @@ import os
 import platform
 from pathlib import Path
 
-#: The tag that names the machine a run started on (CPU, cores, torch's kernel level).
+#: The tag that names the machine a run started on (CPU, BLAS kernels, torch's kernels).
 MACHINE_TAG = "host.machine"
 #: The machine a resumed run was last resumed on.
 RESUMED_ON_TAG = "host.resumed_on"
 
 
-def cpu_name(cpuinfo: str) -> str:
+def cpu_name(cpuinfo: str, machine: str = "") -> str:
     """The CPU of ``/proc/cpuinfo``'s text: its model name, with the x86 family and model
-    numbers where the name alone does not tell the generation ("AMD EPYC" is several)."""
+    numbers (the name alone, e.g. "AMD EPYC", is several generations) or the Arm implementer
+    and part; else ``machine`` (``platform.machine()``), else "unknown"."""
     fields: dict[str, str] = {}
     for line in cpuinfo.splitlines():
         key, sep, value = line.partition(":")
@@ -30,12 +33,28 @@ def cpu_name(cpuinfo: str) -> str:
     name = fields.get("model name") or fields.get("Model") or fields.get("cpu model") or ""
     if "cpu family" in fields and "model" in fields:
         name = f"{name} (family {fields['cpu family']} model {fields['model']})".strip()
-    return name or platform.processor() or platform.machine() or "unknown"
+    elif "CPU implementer" in fields and "CPU part" in fields:
+        arm = f"Arm implementer {fields['CPU implementer']} part {fields['CPU part']}"
+        name = f"{name} ({arm})" if name else arm
+    return name or machine or "unknown"
+
+
+def blas_kernels() -> str:
+    """numpy's BLAS and the kernels it picked, e.g. "openblas 0.3.31.188.0 Haswell"."""
+    from threadpoolctl import threadpool_info
+
+    found = [
+        f"{i.get('internal_api')} {i.get('version')} {i.get('architecture')}"
+        for i in threadpool_info()
+        if i.get("user_api") == "blas"
+    ]
+    return ", ".join(found) or "unknown"
 
 
 def machine_tags() -> dict[str, str]:
-    """``host.machine`` (e.g. "AMD EPYC (family 25 model 1), 2 CPUs, torch 2.13.0+cpu AVX2"),
-    ``host.platform`` and ``host.python``."""
+    """``host.machine`` (e.g. "AMD EPYC (family 25 model 1); openblas 0.3.31.188.0 Haswell;
+    torch 2.13.0+cpu AVX2"), ``host.cpus`` (the CPUs this process may use), ``host.platform``
+    and ``host.python``."""
     import torch
 
     try:
@@ -46,8 +65,16 @@ def machine_tags() -> dict[str, str]:
         capability = torch.backends.cpu.get_cpu_capability()
     except (AttributeError, RuntimeError):
         capability = "?"
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cpus = os.cpu_count() or 0
+    machine = (
+        f"{cpu_name(cpuinfo, platform.machine())}; {blas_kernels()}; torch {torch.__version__} {capability}"
+    )
     return {
-        MACHINE_TAG: f"{cpu_name(cpuinfo)}, {os.cpu_count()} CPUs, torch {torch.__version__} {capability}",
+        MACHINE_TAG: machine,
+        "host.cpus": str(cpus),
         "host.platform": platform.platform(),
         "host.python": platform.python_version(),
     }

@@ -21,6 +21,8 @@ def test_machines_count_the_runs_per_machine_and_the_unrecorded_ones():
             ("b", "host.machine", "AMD EPYC (family 25 model 17), 2 CPUs, torch 2.13.0+cpu AVX512"),
             ("c", "host.machine", "AMD EPYC (family 25 model 1), 2 CPUs, torch 2.13.0+cpu AVX2"),
             ("d", "git.commit", "c0ffee"),
+            ("e", "host.machine", "AMD EPYC (family 25 model 1), 2 CPUs, torch 2.13.0+cpu AVX2"),
+            ("e", "host.resumed_on", "AMD EPYC (family 25 model 17), 2 CPUs, torch 2.13.0+cpu AVX512"),
         ]
     )
     assert machines(ds, ["a", "b", "c", "d"]) == {
@@ -29,6 +31,11 @@ def test_machines_count_the_runs_per_machine_and_the_unrecorded_ones():
         "not recorded": 1,
     }
     assert machines(ds, ["b"]) == {"AMD EPYC (family 25 model 17), 2 CPUs, torch 2.13.0+cpu AVX512": 1}
+    # Started on one machine, resumed on another: counted on both.
+    assert machines(ds, ["e"]) == {
+        "AMD EPYC (family 25 model 1), 2 CPUs, torch 2.13.0+cpu AVX2": 1,
+        "AMD EPYC (family 25 model 17), 2 CPUs, torch 2.13.0+cpu AVX512": 1,
+    }
 
 
 def _rec(machine_counts: dict[str, int]) -> dict:
@@ -48,6 +55,10 @@ def _rec(machine_counts: dict[str, int]) -> dict:
 
 
 def test_the_caption_says_when_the_runs_trained_on_several_machines():
-    assert "trained on 2 machines (provenance.json)" in caption(_rec({"x": 2, "y": 1, "not recorded": 1}))
-    assert "machines" not in caption(_rec({"x": 3, "not recorded": 1}))
-    assert "machines" not in caption(_rec({"not recorded": 4}))
+    assert "trained on 2 machines (provenance.json)" in caption(_rec({"x": 2, "y": 1}))
+    assert "trained on 2 machines, 1 runs unrecorded (provenance.json)" in caption(
+        _rec({"x": 2, "y": 1, "not recorded": 1})
+    )
+    assert "trained on 1 machine, 54 runs unrecorded" in caption(_rec({"x": 24, "not recorded": 54}))
+    assert "machine" not in caption(_rec({"x": 3}))
+    assert "machine" not in caption(_rec({"not recorded": 4}))

@@ -21,6 +21,7 @@ model name\t: AMD EPYC
 ARM = """processor\t: 0
 BogoMIPS\t: 50.00
 CPU implementer\t: 0x41
+CPU part\t: 0xd0c
 """
 
 
@@ -28,6 +29,30 @@ def test_an_x86_cpu_is_named_with_its_family_and_model():
     assert cpu_name(EPYC) == "AMD EPYC (family 25 model 1)"
 
 
-def test_a_cpu_without_a_model_name_falls_back_to_the_platform():
-    assert cpu_name(ARM) != "" and "family" not in cpu_name(ARM)
-    assert cpu_name("") != ""
+def test_an_arm_cpu_is_named_by_its_implementer_and_part():
+    assert cpu_name(ARM, "aarch64") == "Arm implementer 0x41 part 0xd0c"
+
+
+def test_without_cpuinfo_the_platform_names_it():
+    assert cpu_name("", "aarch64") == "aarch64"
+    assert cpu_name("") == "unknown"
+
+
+def test_the_machine_tag_names_the_cpu_the_blas_kernels_and_torchs():
+    import torch
+
+    from lwh.machine import blas_kernels, machine_tags
+
+    tags = machine_tags()
+    assert tags["host.machine"].endswith(
+        f"; {blas_kernels()}; torch {torch.__version__} {torch.backends.cpu.get_cpu_capability()}"
+    )
+    assert "openblas" in blas_kernels()  # numpy's wheel bundles OpenBLAS
+    assert int(tags["host.cpus"]) >= 1
+
+
+def test_the_analysis_reads_the_tags_training_writes():
+    import analysis.provenance as prov
+    import lwh.machine as machine
+
+    assert (prov.MACHINE_TAG, prov.RESUMED_ON_TAG) == (machine.MACHINE_TAG, machine.RESUMED_ON_TAG)
