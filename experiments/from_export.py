@@ -53,7 +53,8 @@ class ExportRuns:
                 parts.append((read_export(path), path))
             except Exception as err:  # not a zip, not an export, a damaged table
                 raise SystemExit(f"error: --from-export: {path}: {err}") from None
-        self.ds = read_exports(self.paths)
+        # One file: the table just read; several: read as one (read_exports' dedupe rules).
+        self.ds = parts[0][0] if len(parts) == 1 else read_exports(self.paths)
         # Which file each run is taken from: the one exported last (read_exports' rule).
         parts.sort(key=lambda part: str(part[0].source.get("exported_at", "")))
         self.origin = {rid: str(path) for part, path in parts for rid in part.runs["run_id"]}
