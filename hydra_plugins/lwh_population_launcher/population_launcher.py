@@ -390,7 +390,7 @@ class PopulationLauncher(Launcher):
             where = f"on {workers} process(es)"
         log.info(
             "Launching %d jobs as %d population(s) (sizes %s) %s",
-            len(jobs), len(groups), ",".join(str(len(g)) for g in groups), where,
+            len(todo), len(groups), ",".join(str(len(g)) for g in groups), where,
         )  # fmt: skip
         for group_no, group in enumerate(groups):
             for i in group:
