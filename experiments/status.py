@@ -266,16 +266,30 @@ def sections(preset: Preset, runs: list[RunRecord], overrides: Sequence[str], no
 
 
 def eta_line(section: Section) -> str:
-    """How much is left and, from the measured rates, when it should be done."""
+    """How much is left and, from the measured rates, when it should be done.
+
+    With runs training, their summed heartbeat rates. Otherwise the finished runs' combined
+    throughput: their env steps over the time they trained in, overlapping spans counted
+    once, so runs that trained as populations, side by side, count as the machine ran them
+    (a run's per-run rate in a population of 12 is an eighth of a lone run's). Without
+    heartbeat times, the finished runs' median per-run rate, one run at a time.
+    """
     left = 0
     running_fps = 0.0
     done_fps = []
+    spans: list[tuple[float, float]] = []
+    done_steps = 0
     for row in section.rows:
         prog = row.run.progress if row.run else {}
         total = int(prog.get("total", section.total_steps))
         if row.state == "done":
+            assert row.run is not None
             if prog.get("fps"):
                 done_fps.append(float(prog["fps"]))
+            start, end = row.run.start_time_ms / 1000, prog.get("time")
+            if end is not None and float(end) > start and prog.get("steps"):
+                spans.append((start, float(end)))
+                done_steps += int(prog["steps"])
             continue
         left += max(total - int(prog.get("steps", 0)), 0) if row.state in ("running", "stalled") else total
         if row.state == "running" and prog.get("fps"):
@@ -285,6 +299,13 @@ def eta_line(section: Section) -> str:
         return "nothing left"
     if running_fps > 0:
         rate, how = running_fps, f"the {running} running runs' measured {running_fps:,.0f} env-steps/s"
+    elif spans:
+        trained = union_length(spans)
+        rate = done_steps / trained
+        how = (
+            f"the {len(spans)} finished runs' combined {rate:,.0f} env-steps/s ({done_steps:,} steps "
+            f"in the {_duration(trained)} they trained, overlaps counted once), if the rest train as they did"
+        )
     elif done_fps:
         per_run = sorted(done_fps)[len(done_fps) // 2]
         rate = per_run
@@ -292,6 +313,16 @@ def eta_line(section: Section) -> str:
     else:
         return f"{left:,} env steps left; no measured rate yet"
     return f"{left:,} env steps left; ETA {_duration(left / rate)} at {how}"
+
+
+def union_length(spans: list[tuple[float, float]]) -> float:
+    """The length of the union of the intervals ``(start, end)``: overlaps count once."""
+    total, reach = 0.0, float("-inf")
+    for start, end in sorted(spans):
+        if end > reach:
+            total += end - max(start, reach)
+            reach = end
+    return total
 
 
 def _duration(seconds: float) -> str:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from experiments.status import RunRecord, eta_line, load_preset, sections
+from experiments.status import RunRecord, eta_line, load_preset, sections, union_length
 
 
 def record(cell: str, args: list[str], status: str = "FINISHED", variant: str = "") -> RunRecord:
@@ -83,3 +83,37 @@ def test_a_cells_finished_run_outranks_a_newer_one_that_did_not_finish():
         assert states(only)[cell] == "done"
     (only,) = sections(preset, [stale], [], now=0.0)
     assert states(only)[cell] == "killed"
+
+
+def test_the_eta_from_finished_runs_counts_overlapping_training_once():
+    # Two runs trained side by side over [0, 1400] s and [700, 2100] s, 1.4e7 steps each:
+    # the machine did 2.8e7 steps in 2100 s, 13,333 env-steps/s, not 10,000 one at a time.
+    preset = load_preset("fig7")
+    done = []
+    for i, (start, end) in enumerate([(0, 1400), (700, 2100)]):
+        r = record(f"prior=senavo sigma_h=0.{i + 2} seed=0", [])
+        r.start_time_ms = start * 1000
+        r.tags["lwh.progress"] = json.dumps(
+            {"steps": 14_000_000, "total": 14_000_000, "fps": 10_000, "time": end}
+        )
+        done.append(r)
+    (only,) = sections(preset, done, [], now=3000.0)
+    assert [row.state for row in only.rows].count("done") == 2 and len(only.rows) == 24
+    assert eta_line(only) == (
+        "308,000,000 env steps left; ETA 6.4 h at the 2 finished runs' combined 13,333 env-steps/s "
+        "(28,000,000 steps in the 35 min they trained, overlaps counted once), if the rest train as they did"
+    )
+    # Without heartbeat times, the median per-run rate, one run at a time.
+    for r in done:
+        r.tags["lwh.progress"] = json.dumps({"steps": 14_000_000, "total": 14_000_000, "fps": 10_000})
+    assert eta_line(only) == (
+        "308,000,000 env steps left; ETA 8.6 h at 10,000 env-steps/s per run (the finished runs' median), "
+        "one run at a time"
+    )
+
+
+def test_union_length():
+    assert union_length([]) == 0.0
+    assert union_length([(0, 100), (50, 150)]) == 150.0
+    assert union_length([(20, 30), (0, 10)]) == 20.0
+    assert union_length([(0, 100), (10, 20), (90, 120)]) == 120.0
