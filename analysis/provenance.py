@@ -18,8 +18,9 @@ from analysis.load import MISSING, Dataset
 
 #: The tag naming the machine a run started on (``lwh.machine``: CPU, cores, torch's kernels).
 MACHINE_TAG = "host.machine"
-#: The tag naming the machine a run was last resumed on.
+#: The tag naming the machines a run was resumed on, joined by MACHINES_SEP.
 RESUMED_ON_TAG = "host.resumed_on"
+MACHINES_SEP = " | "
 
 STATISTICS = {
     "interval": f"percentile bootstrap {stats.CONFIDENCE:.0%} interval of the mean over seeds",
@@ -115,13 +116,13 @@ def record(artifact: str, ds: Dataset, cells: Sequence[Cell], **extra: Any) -> d
 
 def machines(ds: Dataset, run_ids: Iterable[str]) -> dict[str, int]:
     """How many of ``run_ids`` trained on each machine: the one a run started on (the
-    ``host.machine`` tag training sets) and the one it was last resumed on
-    (``host.resumed_on``), a run counted once per machine; runs from before the tag:
-    "not recorded"."""
+    ``host.machine`` tag training sets) and those it was resumed on (``host.resumed_on``),
+    a run counted once per machine; runs from before the tag: "not recorded"."""
     tags = ds.tags[ds.tags["key"].isin([MACHINE_TAG, RESUMED_ON_TAG])]
     of: dict[str, set[str]] = {}
-    for rid, value in zip(tags["run_id"], tags["value"], strict=True):
-        of.setdefault(rid, set()).add(value)
+    for rid, key, value in zip(tags["run_id"], tags["key"], tags["value"], strict=True):
+        found = value.split(MACHINES_SEP) if key == RESUMED_ON_TAG else [value]
+        of.setdefault(rid, set()).update(found)
     return dict(Counter(m for rid in run_ids for m in sorted(of.get(rid, {"not recorded"}))))
 
 

@@ -17,8 +17,17 @@ from pathlib import Path
 
 #: The tag that names the machine a run started on (CPU, BLAS kernels, torch's kernels).
 MACHINE_TAG = "host.machine"
-#: The machine a resumed run was last resumed on.
+#: The machines a resumed run was resumed on, each once, in the order first seen, joined by
+#: MACHINES_SEP (a run resumed twice on the machine it started on names that machine once).
 RESUMED_ON_TAG = "host.resumed_on"
+#: What joins the machines of ``host.resumed_on``.
+MACHINES_SEP = " | "
+
+
+def resumed_on(before: list[str], machine: str) -> list[str]:
+    """The machines a run was resumed on, ``before`` (from its checkpoint) and now
+    ``machine``: each once, in the order first seen."""
+    return list(before) if machine in before else [*before, machine]
 
 
 def cpu_name(cpuinfo: str, machine: str = "") -> str:

@@ -33,7 +33,7 @@ from lwh.config import ConfigError, Settings, flatten, validate
 from lwh.envs.params import NavParams
 from lwh.envs.vector_env import UavNavVectorEnv
 from lwh.evaluation import eval_metrics, evaluate_run_policies
-from lwh.machine import MACHINE_TAG, RESUMED_ON_TAG, machine_tags
+from lwh.machine import MACHINE_TAG, MACHINES_SEP, RESUMED_ON_TAG, machine_tags, resumed_on
 from lwh.progress import ProgressLine
 from lwh.rollout import EpisodeStats
 from lwh.runlock import LOCK_NAME, STALE_S, RunLock, is_locked
@@ -170,6 +170,7 @@ class _Member:
     losses: list[dict[str, float]] = field(default_factory=list)
     eval_seconds: float = 0.0
     best_success: float = -math.inf  # the best evaluation so far (POfD's Table I entry)
+    resumed_on: list[str] = field(default_factory=list)  # the machines it was resumed on, in order
     status: str = "FAILED"
     error: BaseException | None = None
     result: dict[str, float] | None = None
@@ -466,8 +467,10 @@ def _run_population(members: list[_Member], launch_dir: Path, label: str | None)
             resume_id = m.ckpt.get("run_id") if m.ckpt else None
             m.tracker = _TimedTracker(make_tracker(m.s, launch_dir, m.name, member_tags, resume_id))
             if resume_id is not None:  # its first machine stays in host.machine
+                assert m.ckpt is not None
                 resumed = {k: v for k, v in member_tags.items() if k.startswith("lwh.")}
-                m.tracker.set_tags({**resumed, RESUMED_ON_TAG: member_tags[MACHINE_TAG]})
+                m.resumed_on = resumed_on(m.ckpt.get("resumed_on", []), member_tags[MACHINE_TAG])
+                m.tracker.set_tags({**resumed, RESUMED_ON_TAG: MACHINES_SEP.join(m.resumed_on)})
         runner = ALGOS[s.algo_name].make(s.algo, [m.s.context for m in members])
         if not isinstance(runner, Runner):
             raise TypeError(f"algo={s.algo_name}: its factory returned {type(runner).__name__}, not a Runner")
@@ -511,6 +514,7 @@ def _save(m: _Member, runner: Runner, k: int, nxt: tuple, finished: bool = False
         "config": m.flat,
         "run_id": m.tracker.run_id,
         "best_success": m.best_success,
+        "resumed_on": m.resumed_on,
     }
     if finished:
         state["finished"] = True

@@ -23,6 +23,13 @@ def test_machines_count_the_runs_per_machine_and_the_unrecorded_ones():
             ("d", "git.commit", "c0ffee"),
             ("e", "host.machine", "AMD EPYC (family 25 model 1), 2 CPUs, torch 2.13.0+cpu AVX2"),
             ("e", "host.resumed_on", "AMD EPYC (family 25 model 17), 2 CPUs, torch 2.13.0+cpu AVX512"),
+            ("f", "host.machine", "Intel Xeon (family 6 model 106)"),
+            (
+                "f",
+                "host.resumed_on",
+                "AMD EPYC (family 25 model 1), 2 CPUs, torch 2.13.0+cpu AVX2 | "
+                "Intel Xeon (family 6 model 106)",
+            ),
         ]
     )
     assert machines(ds, ["a", "b", "c", "d"]) == {
@@ -35,6 +42,11 @@ def test_machines_count_the_runs_per_machine_and_the_unrecorded_ones():
     assert machines(ds, ["e"]) == {
         "AMD EPYC (family 25 model 1), 2 CPUs, torch 2.13.0+cpu AVX2": 1,
         "AMD EPYC (family 25 model 17), 2 CPUs, torch 2.13.0+cpu AVX512": 1,
+    }
+    # Resumed on two machines, one of them the first: each machine once.
+    assert machines(ds, ["f"]) == {
+        "AMD EPYC (family 25 model 1), 2 CPUs, torch 2.13.0+cpu AVX2": 1,
+        "Intel Xeon (family 6 model 106)": 1,
     }
 
 

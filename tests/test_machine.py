@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from lwh.machine import cpu_name
+from lwh.machine import cpu_name, resumed_on
 
 EPYC = """processor\t: 0
 vendor_id\t: AuthenticAMD
@@ -56,3 +56,10 @@ def test_the_analysis_reads_the_tags_training_writes():
     import lwh.machine as machine
 
     assert (prov.MACHINE_TAG, prov.RESUMED_ON_TAG) == (machine.MACHINE_TAG, machine.RESUMED_ON_TAG)
+    assert prov.MACHINES_SEP == machine.MACHINES_SEP
+
+
+def test_a_run_resumed_again_keeps_every_machine_it_was_resumed_on_once():
+    assert resumed_on([], "A") == ["A"]
+    assert resumed_on(["A"], "B") == ["A", "B"]
+    assert resumed_on(["A", "B"], "A") == ["A", "B"]

@@ -14,6 +14,8 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
+from lwh.checkpoint import read_checkpoint
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["train.total_steps=2000", "eval.every=2000", "eval.episodes=3"]
 SHORT = ["train.log_every=640", "eval.trajectories=1", "+env.overrides.max_steps=40", "train.num_envs=4"]
@@ -126,6 +128,9 @@ def test_a_sweep_killed_with_sigkill_resumes_into_the_same_runs(tmp_path):
         assert r.info.status == "FINISHED"
         assert r.data.tags["resumed"] == "1"
         assert r.data.tags["host.resumed_on"] == r.data.tags["host.machine"]  # resumed here
+        # ... and its checkpoint keeps that for the next resume, which adds its own machine.
+        state = read_checkpoint(Path(r.data.tags["run_dir"]) / "checkpoints" / "last.pt")
+        assert state["resumed_on"] == [r.data.tags["host.machine"]]
         assert Path(r.data.tags["run_dir"]).parent == tmp_path / "a"  # it kept its directory
         history = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}").get_metric_history(
             r.info.run_id, "train/fps"
