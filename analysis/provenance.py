@@ -121,7 +121,7 @@ def machines(ds: Dataset, run_ids: Iterable[str]) -> dict[str, int]:
     tags = ds.tags[ds.tags["key"].isin([MACHINE_TAG, RESUMED_ON_TAG])]
     of: dict[str, set[str]] = {}
     for rid, key, value in zip(tags["run_id"], tags["key"], tags["value"], strict=True):
-        found = value.split(MACHINES_SEP) if key == RESUMED_ON_TAG else [value]
+        found = [v for v in value.split(MACHINES_SEP) if v != "..."] if key == RESUMED_ON_TAG else [value]
         of.setdefault(rid, set()).update(found)
     return dict(Counter(m for rid in run_ids for m in sorted(of.get(rid, {"not recorded"}))))
 

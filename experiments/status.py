@@ -269,10 +269,11 @@ def eta_line(section: Section) -> str:
     """How much is left and, from the measured rates, when it should be done.
 
     With runs training, their summed heartbeat rates. Otherwise the finished runs' combined
-    throughput: their env steps over the time they trained in, overlapping spans counted
-    once, so runs that trained as populations, side by side, count as the machine ran them
-    (a run's per-run rate in a population of 12 is an eighth of a lone run's). Without
-    heartbeat times, the finished runs' median per-run rate, one run at a time.
+    throughput: the env steps of each run's last process over the time those processes
+    trained (``trained_span``), overlapping spans counted once, so runs that trained as
+    populations, side by side, count as the machine ran them (a run's per-run rate in a
+    population of 12 is an eighth of a lone run's). Where no finished run has a span, the
+    median per-run rate, one run at a time.
     """
     left = 0
     running_fps = 0.0
@@ -286,10 +287,10 @@ def eta_line(section: Section) -> str:
             assert row.run is not None
             if prog.get("fps"):
                 done_fps.append(float(prog["fps"]))
-            start, end = row.run.start_time_ms / 1000, prog.get("time")
-            if end is not None and float(end) > start and prog.get("steps"):
-                spans.append((start, float(end)))
-                done_steps += int(prog["steps"])
+            trained = trained_span(row.run)
+            if trained is not None:
+                spans.append(trained[:2])
+                done_steps += trained[2]
             continue
         left += max(total - int(prog.get("steps", 0)), 0) if row.state in ("running", "stalled") else total
         if row.state == "running" and prog.get("fps"):
@@ -313,6 +314,24 @@ def eta_line(section: Section) -> str:
     else:
         return f"{left:,} env steps left; no measured rate yet"
     return f"{left:,} env steps left; ETA {_duration(left / rate)} at {how}"
+
+
+def trained_span(run: RunRecord) -> tuple[float, float, int] | None:
+    """When a finished run's last process trained it, and the env steps it did: from its
+    last heartbeat, ``(time - (steps - start_steps) / fps, time, steps - start_steps)``.
+    A heartbeat from before ``start_steps`` was recorded: from the run's start time to its
+    last heartbeat, all its steps (a run resumed then counts its downtime). None where the
+    heartbeat or the start time is missing."""
+    prog = run.progress
+    end, steps, fps = prog.get("time"), int(prog.get("steps") or 0), float(prog.get("fps") or 0)
+    if end is None or steps <= 0:
+        return None
+    end = float(end)
+    if "start_steps" in prog:
+        done = steps - int(prog["start_steps"])
+        return (end - done / fps, end, done) if done > 0 and fps > 0 else None
+    start = run.start_time_ms / 1000
+    return (start, end, steps) if run.start_time_ms > 0 and end > start else None
 
 
 def union_length(spans: list[tuple[float, float]]) -> float:

@@ -24,6 +24,20 @@ RESUMED_ON_TAG = "host.resumed_on"
 MACHINES_SEP = " | "
 
 
+#: At most this many characters of ``host.resumed_on`` (MLflow refuses tag values over 8000).
+RESUMED_ON_MAX = 5000
+
+
+def resumed_on_tag(machines: list[str]) -> str:
+    """``host.resumed_on``'s value: the machines joined by MACHINES_SEP; past RESUMED_ON_MAX
+    characters, the newest that fit, after "..."."""
+    kept = list(machines)
+    while len(kept) > 1 and len(MACHINES_SEP.join(["...", *kept])) > RESUMED_ON_MAX:
+        kept.pop(0)
+    text = MACHINES_SEP.join(["...", *kept] if len(kept) < len(machines) else kept)
+    return text[:RESUMED_ON_MAX]
+
+
 def resumed_on(before: list[str], machine: str) -> list[str]:
     """The machines a run was resumed on, ``before`` (from its checkpoint) and now
     ``machine``: each once, in the order first seen."""

@@ -33,7 +33,7 @@ from lwh.config import ConfigError, Settings, flatten, validate
 from lwh.envs.params import NavParams
 from lwh.envs.vector_env import UavNavVectorEnv
 from lwh.evaluation import eval_metrics, evaluate_run_policies
-from lwh.machine import MACHINE_TAG, MACHINES_SEP, RESUMED_ON_TAG, machine_tags, resumed_on
+from lwh.machine import MACHINE_TAG, MACHINES_SEP, RESUMED_ON_TAG, machine_tags, resumed_on, resumed_on_tag
 from lwh.progress import ProgressLine
 from lwh.rollout import EpisodeStats
 from lwh.runlock import LOCK_NAME, STALE_S, RunLock, is_locked
@@ -421,16 +421,32 @@ def sweep_tags(m: _Member) -> dict[str, str]:
 
 def _heartbeat(m: _Member, steps: int, fps: float, force: bool = False) -> None:
     """``lwh.progress``: steps done, the run's rate since this process took it on (start or
-    resume, evaluations included) and the time (what ``experiments status`` reads); at most
-    every HEARTBEAT_S seconds."""
+    resume, evaluations included), the steps it took it on at and the time (what
+    ``experiments status`` reads); at most every HEARTBEAT_S seconds."""
     now = time.time()
     if force or now - m.last_beat >= HEARTBEAT_S:
-        progress = {"steps": int(steps), "total": m.s.total_steps, "fps": round(fps, 1), "time": round(now)}
+        progress = {
+            "steps": int(steps),
+            "total": m.s.total_steps,
+            "fps": round(fps, 1),
+            "time": round(now),
+            "start_steps": m.start_steps,  # where this process took it on: fps is since then
+        }
         m.last_beat = now
         try:
             m.tracker.set_tags({"lwh.progress": json.dumps(progress)})
         except Exception as err:  # a tracking outage must not stop training
             log.warning("%s: could not write its progress tag (%s)", m.name, err)
+
+
+def _resumed_before(m: _Member) -> list[str]:
+    """The machines a resumed run was resumed on before: its checkpoint's list, else (a
+    checkpoint from before the list) its ``host.resumed_on`` tag."""
+    assert m.ckpt is not None
+    if "resumed_on" in m.ckpt:
+        return list(m.ckpt["resumed_on"])
+    tag = getattr(m.tracker, "previous_tags", {}).get(RESUMED_ON_TAG, "")
+    return tag.split(MACHINES_SEP) if tag else []
 
 
 def _run_population(members: list[_Member], launch_dir: Path, label: str | None) -> None:
@@ -469,8 +485,8 @@ def _run_population(members: list[_Member], launch_dir: Path, label: str | None)
             if resume_id is not None:  # its first machine stays in host.machine
                 assert m.ckpt is not None
                 resumed = {k: v for k, v in member_tags.items() if k.startswith("lwh.")}
-                m.resumed_on = resumed_on(m.ckpt.get("resumed_on", []), member_tags[MACHINE_TAG])
-                m.tracker.set_tags({**resumed, RESUMED_ON_TAG: MACHINES_SEP.join(m.resumed_on)})
+                m.resumed_on = resumed_on(_resumed_before(m), member_tags[MACHINE_TAG])
+                m.tracker.set_tags({**resumed, RESUMED_ON_TAG: resumed_on_tag(m.resumed_on)})
         runner = ALGOS[s.algo_name].make(s.algo, [m.s.context for m in members])
         if not isinstance(runner, Runner):
             raise TypeError(f"algo={s.algo_name}: its factory returned {type(runner).__name__}, not a Runner")

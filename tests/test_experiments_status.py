@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from experiments.status import RunRecord, eta_line, load_preset, sections, union_length
+from experiments.status import RunRecord, eta_line, load_preset, sections, trained_span, union_length
 
 
 def record(cell: str, args: list[str], status: str = "FINISHED", variant: str = "") -> RunRecord:
@@ -86,11 +86,11 @@ def test_a_cells_finished_run_outranks_a_newer_one_that_did_not_finish():
 
 
 def test_the_eta_from_finished_runs_counts_overlapping_training_once():
-    # Two runs trained side by side over [0, 1400] s and [700, 2100] s, 1.4e7 steps each:
+    # Two runs trained side by side over [100, 1500] s and [800, 2200] s, 1.4e7 steps each:
     # the machine did 2.8e7 steps in 2100 s, 13,333 env-steps/s, not 10,000 one at a time.
     preset = load_preset("fig7")
     done = []
-    for i, (start, end) in enumerate([(0, 1400), (700, 2100)]):
+    for i, (start, end) in enumerate([(100, 1500), (800, 2200)]):
         r = record(f"prior=senavo sigma_h=0.{i + 2} seed=0", [])
         r.start_time_ms = start * 1000
         r.tags["lwh.progress"] = json.dumps(
@@ -103,6 +103,25 @@ def test_the_eta_from_finished_runs_counts_overlapping_training_once():
         "308,000,000 env steps left; ETA 6.4 h at the 2 finished runs' combined 13,333 env-steps/s "
         "(28,000,000 steps in the 35 min they trained, overlaps counted once), if the rest train as they did"
     )
+    # A heartbeat that records where its process took the run on (start_steps): the span is
+    # that process's, so a resumed run's downtime is not counted. Seed 0.2 was resumed at 7e6
+    # steps and trained [9300, 10000] s; seed 0.3 trained [9100, 10500]: 2.1e7 steps in 1400 s.
+    for r, (start_steps, end) in zip(done, [(7_000_000, 10_000), (0, 10_500)], strict=True):
+        r.start_time_ms = 1000
+        r.tags["lwh.progress"] = json.dumps(
+            {"steps": 14_000_000, "total": 14_000_000, "fps": 10_000, "time": end, "start_steps": start_steps}
+        )
+    assert trained_span(done[0]) == (9300.0, 10000.0, 7_000_000)
+    assert eta_line(only) == (
+        "308,000,000 env steps left; ETA 5.7 h at the 2 finished runs' combined 15,000 env-steps/s "
+        "(21,000,000 steps in the 23 min they trained, overlaps counted once), if the rest train as they did"
+    )
+    # An old heartbeat (no start_steps) of a run without a start time has no span.
+    done[0].start_time_ms = 0
+    done[0].tags["lwh.progress"] = json.dumps(
+        {"steps": 14_000_000, "total": 14_000_000, "fps": 10_000, "time": 9}
+    )
+    assert trained_span(done[0]) is None
     # Without heartbeat times, the median per-run rate, one run at a time.
     for r in done:
         r.tags["lwh.progress"] = json.dumps({"steps": 14_000_000, "total": 14_000_000, "fps": 10_000})

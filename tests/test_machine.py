@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from lwh.machine import cpu_name, resumed_on
+from lwh.machine import RESUMED_ON_MAX, cpu_name, resumed_on, resumed_on_tag
 
 EPYC = """processor\t: 0
 vendor_id\t: AuthenticAMD
@@ -63,3 +63,25 @@ def test_a_run_resumed_again_keeps_every_machine_it_was_resumed_on_once():
     assert resumed_on([], "A") == ["A"]
     assert resumed_on(["A"], "B") == ["A", "B"]
     assert resumed_on(["A", "B"], "A") == ["A", "B"]
+
+
+def test_the_resumed_on_tag_keeps_the_newest_machines_that_fit():
+    assert resumed_on_tag(["A", "B"]) == "A | B"
+    many = [f"machine {i:03d} " + "x" * 90 for i in range(100)]
+    tag = resumed_on_tag(many)
+    assert len(tag) <= RESUMED_ON_MAX and tag.startswith("... | ") and tag.endswith(many[-1])
+    kept = tag.split(" | ")[1:]
+    assert (
+        kept == many[-len(kept) :] and len(" | ".join(["...", many[-len(kept) - 1], *kept])) > RESUMED_ON_MAX
+    )
+
+
+def test_a_checkpoint_from_before_the_list_takes_the_machines_from_the_runs_tag():
+    from types import SimpleNamespace
+
+    from lwh.train import _resumed_before
+
+    tracker = SimpleNamespace(previous_tags={"host.resumed_on": "A | B"})
+    assert _resumed_before(SimpleNamespace(ckpt={"run_id": "r"}, tracker=tracker)) == ["A", "B"]
+    assert _resumed_before(SimpleNamespace(ckpt={"resumed_on": ["C"]}, tracker=tracker)) == ["C"]
+    assert _resumed_before(SimpleNamespace(ckpt={}, tracker=SimpleNamespace())) == []

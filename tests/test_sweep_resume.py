@@ -80,7 +80,7 @@ def test_fig7_sweep_again_adds_nothing_and_status_tells(tmp_path):
     again = sweep(tmp_path, "+experiment=fig7", "seed=0", *TINY, "hydra.launcher.processes=1", name="s2")
     assert again.returncode == 0, again.stdout[-3000:]
     assert "8 of 8 jobs finished before" in again.stdout
-    assert "Launching 0 jobs as 0 population(s)" in again.stdout  # only the unfinished count
+    assert "Nothing to launch: every job finished before" in again.stdout and "Launching" not in again.stdout
     assert again.stdout.count(" SKIPPED ") == 8
     assert len(runs(tmp_path, "fig7")) == 8
 

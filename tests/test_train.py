@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import time
 from pathlib import Path
 
@@ -180,6 +181,10 @@ def test_mlflow_run_content(tmp_path, monkeypatch):
         f"torch {torch.__version__} {torch.backends.cpu.get_cpu_capability()}"
     )
     assert "host.resumed_on" not in tags
+    # The last heartbeat: the whole run, taken on at step 0 (`experiments status` spans it).
+    progress = json.loads(tags["lwh.progress"])
+    assert (progress["steps"], progress["total"], progress["start_steps"]) == (3200, 3200, 0)
+    assert progress["fps"] > 0 and progress["time"] <= time.time()
     expected = {
         "eval/success_rate",
         "eval/crash_rate",

@@ -388,10 +388,13 @@ class PopulationLauncher(Launcher):
             groups = [[todo[k] for k in g] for g in plan_groups(todo_keys, self.max_members, processes)]
             workers = min(processes, len(groups))
             where = f"on {workers} process(es)"
-        log.info(
-            "Launching %d jobs as %d population(s) (sizes %s) %s",
-            len(todo), len(groups), ",".join(str(len(g)) for g in groups), where,
-        )  # fmt: skip
+        if todo:
+            log.info(
+                "Launching %d jobs as %d population(s) (sizes %s) %s",
+                len(todo), len(groups), ",".join(str(len(g)) for g in groups), where,
+            )  # fmt: skip
+        else:
+            log.info("Nothing to launch: every job finished before (or trains elsewhere now)")
         for group_no, group in enumerate(groups):
             for i in group:
                 log.info(

@@ -220,6 +220,8 @@ class MlflowTracker:
         self._outages = 0
         self._buffered_max = 0
         self._dropped = 0
+        #: A resumed run's tags as the store had them before this process took it on.
+        self.previous_tags: dict[str, str] = {}
         try:
             self.run_id = self._start(experiment, artifact_root, run_name, tags, resume_run_id)
         except Exception as err:
@@ -246,6 +248,7 @@ class MlflowTracker:
             exp_id = self._experiment_id(self.client, experiment, artifact_root)
             return retry_transient(self.client.create_run, exp_id, run_name=run_name, tags=tags).info.run_id
         run = retry_transient(self.client.get_run, resume_run_id)
+        self.previous_tags = dict(run.data.tags)
         for key in run.data.metrics:
             history = retry_transient(self.client.get_metric_history, resume_run_id, key)
             self._logged_up_to[key] = max(m.step for m in history)
