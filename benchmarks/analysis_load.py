@@ -1,6 +1,7 @@
 """How fast the analysis loads a Fig. 6-sized experiment, and rebuilds every artifact from an export.
 
     python benchmarks/analysis_load.py [--repeat 3] [--client] [--keep DIR]
+    python benchmarks/analysis_load.py --store sqlite:////path/to/mlflow.db   # a real fig6 experiment
 
 Builds a synthetic sqlite MLflow store like the fig6 preset's (96 LwH runs: 2 priors x 4 sigma_h
 x 4 beta x 3 seeds, 1.4e7 steps; 29 evaluations x 4 eval/* metrics and 700 points x 8 train/*
@@ -111,16 +112,23 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3, help="timings: the best of this many")
     parser.add_argument("--client", action="store_true", help="also time the MlflowClient path")
     parser.add_argument("--keep", type=Path, help="build the store here and keep it")
+    parser.add_argument(
+        "--store",
+        help="time a real store's fig6 experiment instead of a synthetic one (a tracking URI, "
+        "e.g. sqlite:////path/mlflow.db; copy a store that runs write to first)",
+    )
     args = parser.parse_args()
     work = args.keep or Path(tempfile.mkdtemp(prefix="analysis_load_"))
     work.mkdir(parents=True, exist_ok=True)
     db = work / "mlflow.db"
     t0 = time.perf_counter()
-    if not db.is_file():
-        empty_store(db, Path(tempfile.gettempdir()) / "analysis_mlflow_cache")
-        write_sql(db, fig6_runs(), work / "artifacts")
-    build = time.perf_counter() - t0
-    uri = f"sqlite:///{db}"
+    if args.store:
+        uri, where = args.store, args.store
+    else:
+        if not db.is_file():
+            empty_store(db, Path(tempfile.gettempdir()) / "analysis_mlflow_cache")
+            write_sql(db, fig6_runs(), work / "artifacts")
+        uri, where = f"sqlite:///{db}", f"synthetic, built in {time.perf_counter() - t0:.1f} s at {db}"
     rows = []
     t_all, ds = timed(lambda: load(uri, ["fig6"]), args.repeat)
     rows.append(("load, every metric (sqlite)", t_all, f"{len(ds.runs)} runs, {len(ds.metrics):,} points"))
@@ -147,7 +155,7 @@ def main() -> None:
     made = sorted(p.name for p in (work / "report0").glob("*.png"))
     rows.append(("python -m analysis all --from export (fresh process)", min(times), ", ".join(made)))
     print(f"machine: {cpu()}, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at the end; "
-          f"store built in {build:.1f} s at {db}")  # fmt: skip
+          f"store: {where}")  # fmt: skip
     print("\n| step | seconds (best of runs) | |\n|---|---:|---|")
     for name, secs, what in rows:
         print(f"| {name} | {secs:.2f} | {what} |")
