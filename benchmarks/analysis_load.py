@@ -34,6 +34,7 @@ sys.path.insert(0, str(ROOT))
 
 from analysis.load import load  # noqa: E402
 from analysis.synthetic import SynthRun, empty_store, eval_steps, flight, params, write_sql  # noqa: E402
+from lwh.machine import cpu_name  # noqa: E402
 
 TRAIN_KEYS = [
     "loss/entropy",
@@ -79,13 +80,12 @@ def fig6_runs() -> list[SynthRun]:
 
 
 def cpu() -> str:
+    """The CPU with its family and model (``lwh.machine.cpu_name``)."""
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+        text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        pass
-    return platform.processor() or platform.machine()
+        text = ""
+    return cpu_name(text, platform.processor() or platform.machine())
 
 
 def timed(fn, repeat: int) -> tuple[float, object]:
