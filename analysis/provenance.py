@@ -15,12 +15,7 @@ import pandas as pd
 from analysis import stats
 from analysis.cells import Cell
 from analysis.load import MISSING, Dataset
-
-#: The tag naming the machine a run started on (``lwh.machine``: CPU, cores, torch's kernels).
-MACHINE_TAG = "host.machine"
-#: The tag naming the machines a run was resumed on, joined by MACHINES_SEP.
-RESUMED_ON_TAG = "host.resumed_on"
-MACHINES_SEP = " | "
+from lwh.machine import MACHINE_TAG, MACHINES_SEP, RESUMED_ON_TAG, machines_in  # noqa: F401
 
 STATISTICS = {
     "interval": f"percentile bootstrap {stats.CONFIDENCE:.0%} interval of the mean over seeds",
@@ -121,7 +116,7 @@ def machines(ds: Dataset, run_ids: Iterable[str]) -> dict[str, int]:
     tags = ds.tags[ds.tags["key"].isin([MACHINE_TAG, RESUMED_ON_TAG])]
     of: dict[str, set[str]] = {}
     for rid, key, value in zip(tags["run_id"], tags["key"], tags["value"], strict=True):
-        found = [v for v in value.split(MACHINES_SEP) if v != "..."] if key == RESUMED_ON_TAG else [value]
+        found = machines_in(value) if key == RESUMED_ON_TAG else [value]
         of.setdefault(rid, set()).update(found)
     return dict(Counter(m for rid in run_ids for m in sorted(of.get(rid, {"not recorded"}))))
 

@@ -38,6 +38,11 @@ def resumed_on_tag(machines: list[str]) -> str:
     return text[:RESUMED_ON_MAX]
 
 
+def machines_in(resumed_on_value: str) -> list[str]:
+    """The machines a ``host.resumed_on`` value names (without the "..." of a capped one)."""
+    return [m for m in resumed_on_value.split(MACHINES_SEP) if m and m != "..."]
+
+
 def resumed_on(before: list[str], machine: str) -> list[str]:
     """The machines a run was resumed on, ``before`` (from its checkpoint) and now
     ``machine``: each once, in the order first seen."""

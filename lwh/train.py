@@ -33,7 +33,7 @@ from lwh.config import ConfigError, Settings, flatten, validate
 from lwh.envs.params import NavParams
 from lwh.envs.vector_env import UavNavVectorEnv
 from lwh.evaluation import eval_metrics, evaluate_run_policies
-from lwh.machine import MACHINE_TAG, MACHINES_SEP, RESUMED_ON_TAG, machine_tags, resumed_on, resumed_on_tag
+from lwh.machine import MACHINE_TAG, RESUMED_ON_TAG, machine_tags, machines_in, resumed_on, resumed_on_tag
 from lwh.progress import ProgressLine
 from lwh.rollout import EpisodeStats
 from lwh.runlock import LOCK_NAME, STALE_S, RunLock, is_locked
@@ -445,8 +445,7 @@ def _resumed_before(m: _Member) -> list[str]:
     assert m.ckpt is not None
     if "resumed_on" in m.ckpt:
         return list(m.ckpt["resumed_on"])
-    tag = getattr(m.tracker, "previous_tags", {}).get(RESUMED_ON_TAG, "")
-    return tag.split(MACHINES_SEP) if tag else []
+    return machines_in(getattr(m.tracker, "previous_tags", {}).get(RESUMED_ON_TAG, ""))
 
 
 def _run_population(members: list[_Member], launch_dir: Path, label: str | None) -> None:
