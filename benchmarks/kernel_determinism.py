@@ -83,13 +83,10 @@ def main() -> int:
     parser.add_argument("--variant", action="append", default=None, metavar="NAME:VAR=VALUE")
     args = parser.parse_args()
     variants = [parse_variant(v) for v in (args.variant or VARIANTS)]
-    from threadpoolctl import threadpool_info
+    sys.path.insert(0, str(ROOT))
+    from lwh.machine import blas_kernels
 
-    blas = ", ".join(
-        f"{i['internal_api']} {i['version']} {i.get('architecture')}"
-        for i in threadpool_info()
-        if i.get("user_api") == "blas"
-    )
+    blas = blas_kernels()
     print(
         f"this machine: {blas}; torch {torch.__version__}, kernels {torch.backends.cpu.get_cpu_capability()}"
     )
