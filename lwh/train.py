@@ -429,7 +429,7 @@ def _heartbeat(m: _Member, steps: int, fps: float, force: bool = False) -> None:
             "steps": int(steps),
             "total": m.s.total_steps,
             "fps": round(fps, 1),
-            "time": round(now),
+            "time": int(now),  # whole seconds, never later than the beat
             "start_steps": m.start_steps,  # where this process took it on: fps is since then
         }
         m.last_beat = now

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from running import stop_leftovers
 
 from lwh.envs import Scenario, make_params
 
@@ -28,6 +29,13 @@ def with_obstacle(params, cells: list[tuple[int, int]], height: float = 200.0) -
     for i, j in cells:
         heights[i + params.pad_cells, j + params.pad_cells] = height
     return heights
+
+
+@pytest.fixture(autouse=True)
+def _no_leftover_runs():
+    """A background ``run.py`` that a failed test left training is killed after it."""
+    yield
+    stop_leftovers()
 
 
 @pytest.fixture

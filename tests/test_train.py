@@ -147,6 +147,7 @@ def _client(tmp_path):
 
 def test_mlflow_run_content(tmp_path, monkeypatch):
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    started = time.time()
     train(
         make_cfg(*TINY, "prior=naive", "sigma_h=0.3"),
         run_dir=tmp_path / "run",
@@ -184,7 +185,8 @@ def test_mlflow_run_content(tmp_path, monkeypatch):
     # The last heartbeat: the whole run, taken on at step 0 (`experiments status` spans it).
     progress = json.loads(tags["lwh.progress"])
     assert (progress["steps"], progress["total"], progress["start_steps"]) == (3200, 3200, 0)
-    assert progress["fps"] > 0 and progress["time"] <= time.time()
+    # Whole seconds, taken during the run: never later than now (a rounded-up beat was).
+    assert progress["fps"] > 0 and int(started) <= progress["time"] <= time.time()
     expected = {
         "eval/success_rate",
         "eval/crash_rate",
