@@ -8,6 +8,9 @@ PY := $(VENV)/bin/python
 # elsewhere pip takes the same release from PyPI (CUDA build on Linux). Override freely:
 #   make setup TORCH_SPEC="torch==2.5.1 --index-url https://download.pytorch.org/whl/cu121"
 TORCH_SPEC ?= torch==2.13.0
+# The suite runs on this many pytest-xdist workers (its tests mostly wait on run.py
+# subprocesses, so two fill a 2-core machine); TEST_WORKERS=0 runs it in one process.
+TEST_WORKERS ?= 2
 
 .PHONY: setup test test-all lint format demo bench clean
 
@@ -20,10 +23,10 @@ $(VENV)/.installed: pyproject.toml
 setup: $(VENV)/.installed
 
 test: setup
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist worksteal
 
 test-all: setup
-	$(PY) -m pytest -m ""
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist worksteal -m ""
 
 lint: setup
 	$(VENV)/bin/ruff check .
