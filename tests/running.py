@@ -22,13 +22,13 @@ def _default_sigint() -> None:
 
 
 def stop_leftovers() -> None:
-    """Kill whatever a test started and left running, with its process group (workers)."""
+    """Kill whatever a test started and left running: its process group, which holds its
+    workers too (even after the run itself ended)."""
     while STARTED:
         proc = STARTED.pop()
-        if proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
 
 
 def start_training(args: list[str], cwd: Path, lines: int = 2) -> tuple[subprocess.Popen, Path]:
