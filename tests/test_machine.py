@@ -57,6 +57,23 @@ def test_the_analysis_reads_the_tags_training_writes():
 
     assert (prov.MACHINE_TAG, prov.RESUMED_ON_TAG) == (machine.MACHINE_TAG, machine.RESUMED_ON_TAG)
     assert prov.MACHINES_SEP == machine.MACHINES_SEP
+    # What training writes for a run resumed on many machines (capped, "..." first) is what
+    # the analysis counts: each machine the tag kept, once, and no "..." machine.
+    import pandas as pd
+
+    from analysis.load import Dataset
+
+    many = [f"machine {i:03d} " + "x" * 90 for i in range(100)]
+    tag = resumed_on_tag(many)
+    kept = machine.machines_in(tag)
+    assert tag.startswith("... | ") and 1 < len(kept) < len(many) and kept == many[-len(kept) :]
+    kv = pd.DataFrame(
+        [("r", machine.MACHINE_TAG, many[0]), ("r", machine.RESUMED_ON_TAG, tag)],
+        columns=["run_id", "key", "value"],
+    )
+    empty = pd.DataFrame({"run_id": []})
+    counted = prov.machines(Dataset(empty, kv.iloc[:0], kv, empty), ["r"])
+    assert counted == dict.fromkeys(sorted([many[0], *kept]), 1)
 
 
 def test_a_run_resumed_again_keeps_every_machine_it_was_resumed_on_once():
