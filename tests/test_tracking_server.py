@@ -204,8 +204,9 @@ def test_credentials_in_the_uri_are_refused_before_a_run_starts(team, as_alice, 
     assert PASSWORD not in str(err.value)
     with pytest.raises(ValueError, match="contains credentials"):
         MlflowTracker(uri, "lwh", tmp_path / "mlruns", "never", {})
-    exp = as_alice.get_experiment_by_name("lwh")
-    assert "never" not in {r.info.run_name for r in as_alice.search_runs([exp.experiment_id])}
+    # No run named "never" in any experiment (the test does not count on the sweep's runs).
+    experiments = [e.experiment_id for e in as_alice.search_experiments()]
+    assert experiments and not as_alice.search_runs(experiments, "attributes.run_name = 'never'")
 
 
 def test_the_credentials_file_works_and_wrong_credentials_are_named(team, tmp_path, monkeypatch):
