@@ -39,6 +39,8 @@ class MlflowServer:
 
     def start(self, timeout: float = 180) -> float:
         """Start it and wait until ``/health`` answers; returns the seconds that took."""
+        if self.proc is not None and self.proc.poll() is None:
+            raise RuntimeError(f"the mlflow server on {self.uri} is running already")
         cmd = [
             sys.executable, "-m", "mlflow", "server",
             "--backend-store-uri", f"sqlite:///{self.root / 'backend.db'}",

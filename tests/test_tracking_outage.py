@@ -64,7 +64,8 @@ def _messages(caplog, needle: str) -> list[str]:
 
 def test_a_server_outage_buffers_everything_and_writes_it_once_after(server, tmp_path, caplog):
     caplog.set_level(logging.INFO, logger=LOGGER)
-    server.start()
+    if server.proc is None:
+        server.start()
     tracker = MlflowTracker(server.uri, "lwh", tmp_path / "mlruns", "outage", {"phase": "start"},
                             flush_every_s=0.05, retry_every_s=0.5)  # fmt: skip
     tracker.log_params({"seed": 0})
@@ -119,6 +120,17 @@ def test_close_retries_then_names_what_it_could_not_write(server, tmp_path, capl
     assert len(errors) == 1
     assert f"{50 * len(KEYS)} metric points" in errors[0].getMessage()
     assert "were not written" in errors[0].getMessage()
+
+    # The store comes back: a run started now writes at once. Its start proved the store up,
+    # so it does not wait for the retry time the given-up run left (its retry_every_s is 60 s).
+    server.start()
+    caplog.clear()
+    after = MlflowTracker(server.uri, "lwh", tmp_path / "mlruns", "after", {}, flush_every_s=60.0)
+    _log_steps(after, 0, 10)
+    after.flush()
+    assert not _messages(caplog, "unreachable since")
+    _assert_every_point_once(MlflowClient(server.uri), after.run_id, 10)
+    after.close()
 
 
 def test_a_store_down_at_the_start_is_a_clear_error_naming_it(tmp_path):

@@ -166,6 +166,12 @@ class _StoreState:
     retry_at: float = 0.0  # time.monotonic(): no write before then
     gave_up: bool = False  # a tracker's close() exhausted its retries: others try once
 
+    def reached(self) -> None:
+        """A write went through: the store is up, for every tracker of this process (a run
+        that starts after another one's close gave up must not wait for that one's retry
+        time, up to :data:`MAX_RETRY_EVERY_S`)."""
+        self.down_since, self.failures, self.retry_at, self.gave_up = None, 0, 0.0, False
+
 
 _STORES: dict[str, _StoreState] = {}
 
@@ -224,6 +230,7 @@ class MlflowTracker:
         self.previous_tags: dict[str, str] = {}
         try:
             self.run_id = self._start(experiment, artifact_root, run_name, tags, resume_run_id)
+            self._store.reached()
         except Exception as err:
             if isinstance(err, MlflowException) and err.error_code in _REFUSED_CODES:
                 raise MlflowException(
@@ -283,6 +290,7 @@ class MlflowTracker:
         items = [Param(k, str(v)[:6000]) for k, v in sorted(params.items())]
         for i in range(0, len(items), _PARAMS_PER_BATCH):
             retry_transient(self.client.log_batch, self.run_id, params=items[i : i + _PARAMS_PER_BATCH])
+        self._store.reached()
 
     def set_tags(self, tags: dict[str, str]) -> None:
         """Write tags (kept and retried if the store cannot be reached)."""
@@ -295,6 +303,7 @@ class MlflowTracker:
         dataset = Dataset(name, digest, "local", json.dumps({"uri": source}), profile=json.dumps(profile))
         tag = InputTag("mlflow.data.context", context)
         retry_transient(self.client.log_inputs, self.run_id, datasets=[DatasetInput(dataset, tags=[tag])])
+        self._store.reached()
 
     def log_metrics(self, metrics: dict[str, float], step: int) -> None:
         """Buffer metrics at ``step``; flush when the buffer is old or full."""
@@ -384,7 +393,7 @@ class MlflowTracker:
                 store.failures += 1
                 store.retry_at = time.monotonic() + min(wait, max(MAX_RETRY_EVERY_S, self.retry_every_s))
             raise
-        store.down_since, store.failures, store.gave_up = None, 0, False
+        store.reached()
         return result
 
     def _write_pending(self) -> None:
