@@ -10,6 +10,7 @@ PY := $(VENV)/bin/python
 TORCH_SPEC ?= torch==2.13.0
 # The suite runs on this many pytest-xdist workers (its tests mostly wait on run.py
 # subprocesses, so two fill a 2-core machine); TEST_WORKERS=0 runs it in one process.
+# loadgroup keeps the tests that share a module-scoped fixture on one worker (conftest.py).
 TEST_WORKERS ?= 2
 
 .PHONY: setup test test-all lint format demo bench clean
@@ -23,10 +24,10 @@ $(VENV)/.installed: pyproject.toml
 setup: $(VENV)/.installed
 
 test: setup
-	$(PY) -m pytest -n $(TEST_WORKERS) --dist worksteal
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadgroup
 
 test-all: setup
-	$(PY) -m pytest -n $(TEST_WORKERS) --dist worksteal -m ""
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadgroup -m ""
 
 lint: setup
 	$(VENV)/bin/ruff check .

@@ -31,6 +31,17 @@ def with_obstacle(params, cells: list[tuple[int, int]], height: float = 200.0) -
     return heights
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Under ``pytest -n N --dist loadgroup`` (``make test``), the tests of a module that
+    share a module-scoped fixture (a tracking server, a store with a sweep in it) run on one
+    worker, so that the fixture is built once, not once per worker."""
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        defs = [d[-1] for d in info.name2fixturedefs.values() if d] if info is not None else []
+        if any(d.scope != "function" and d.func.__module__ == item.module.__name__ for d in defs):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+
+
 @pytest.fixture(autouse=True)
 def _no_leftover_runs():
     """A background ``run.py`` that a failed test left training is killed after it."""
