@@ -10,10 +10,16 @@ import sys
 from pathlib import Path
 
 import pytest
+from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 from running import start_training
 
-from hydra_plugins.lwh_population_launcher.population_launcher import plan_groups
+from hydra_plugins.lwh_population_launcher.population_launcher import (
+    PopulationLauncher,
+    plan_groups,
+    run_in_processes,
+)
+from lwh.config import register_configs
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["train.total_steps=1280", "train.log_every=640", "eval.every=1280", "eval.episodes=2",
@@ -30,6 +36,45 @@ def test_plan_groups_by_key_size_and_processes():
     assert plan_groups(["a", "b"], max_members=16, processes=8) == [[0], [1]]
     with pytest.raises(ValueError, match=r"hydra.launcher.max_members=0 must be >= 1"):
         plan_groups(keys, max_members=0, processes=1)
+
+
+def _one_run_group(run_dir: Path) -> list:
+    """A group of one tiny run, as the launcher hands it to a worker."""
+    register_configs()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=TINY)
+    return [(cfg, str(run_dir), list(TINY), "run.log")]
+
+
+def test_a_worker_gets_the_launchers_environment_and_directory_as_they_are_now(tmp_path, monkeypatch):
+    """A fork server's workers fork from the server as it was when it started; each must
+    still get the launcher's environment and working directory of the moment it starts."""
+    for key in [k for k in os.environ if k.startswith("MLFLOW_")]:
+        monkeypatch.delenv(key)
+    for name, method in (("first", "forkserver"), ("second", "forkserver"), ("spawned", "spawn")):
+        launch = tmp_path / name
+        launch.mkdir()
+        monkeypatch.chdir(launch)
+        if name != "first":  # relative: the worker must also be in the launch directory
+            monkeypatch.setenv("MLFLOW_TRACKING_URI", "sqlite:///named.db")
+        ((group, outcome),) = run_in_processes(
+            [_one_run_group(launch / "run")], str(launch), 1, [[0]], method
+        )
+        assert group == [0] and outcome[0][0] == "FINISHED", outcome
+        store = "mlflow.db" if name == "first" else "named.db"
+        assert sorted(p.name for p in launch.glob("*.db")) == [store], name
+        client = MlflowClient(f"sqlite:///{launch / store}")
+        (run,) = client.search_runs([client.get_experiment_by_name("lwh").experiment_id])
+        assert run.info.status == "FINISHED" and run.data.tags["run_dir"] == str(launch / "run")
+
+
+def test_a_start_method_the_platform_lacks_is_refused_by_name():
+    with pytest.raises(
+        ValueError, match=r"hydra.launcher.start_method='fork' must be one of forkserver, spawn"
+    ):
+        PopulationLauncher(start_method="fork")
+    assert PopulationLauncher(start_method="spawn").start_method == "spawn"
+    assert PopulationLauncher().start_method == "forkserver"  # Linux
 
 
 def multirun(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:

@@ -9,7 +9,8 @@ Where the groups run is the ``backend``:
 
 - ``local`` (default): in ``processes`` worker processes here (default: one per core, one
   thread each). With fewer groups than processes, the largest groups are halved until every
-  process has one.
+  process has one. The workers fork from a server that imported the training code once
+  (``start_method``, :data:`START_METHODS`).
 - ``submitit``: as submitit jobs (``hydra.launcher.submitit``: a SLURM cluster, or local
   processes to try it out; ``submitit_backend``). A job of ``cpus_per_task`` cores trains
   that many groups, one process each; groups are halved only to fill a job's cores, never to
@@ -30,6 +31,7 @@ import multiprocessing
 import multiprocessing.connection
 import os
 import signal
+import sys
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -57,6 +59,12 @@ log = logging.getLogger(__name__)
 
 #: Where the groups train: worker processes here, or submitit jobs.
 BACKENDS = ("local", "submitit")
+#: How worker processes start. ``forkserver``: forked from a server process that imported
+#: the training code once (a worker starts in ~0.1 s, not the ~3 s of importing torch and
+#: MLflow); ``spawn``: a fresh interpreter each.
+START_METHODS = ("forkserver", "spawn")
+#: What the fork server imports before it forks any worker.
+FORKSERVER_PRELOAD = ["lwh.train", "lwh.tracking.mlflow_tracker", __name__]
 
 
 @dataclass
@@ -73,6 +81,9 @@ class PopulationLauncherConf:
     backend: str = "local"
     #: The jobs' cluster and resources (backend=submitit).
     submitit: SubmititConf = field(default_factory=SubmititConf)
+    #: How worker processes start: ``forkserver`` or ``spawn``; null: forkserver where the
+    #: platform has it (not Windows), else spawn.
+    start_method: str | None = None
 
 
 ConfigStore.instance().store(
@@ -216,10 +227,37 @@ def _as_result(o: Any) -> tuple[str, float | None, BaseException | None]:
     return status, rate, error
 
 
-def _worker_main(payload: list, launch_dir: str, conn: Any) -> None:
+def default_start_method() -> str:
+    """``forkserver`` where the platform has it, else ``spawn``."""
+    return "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+
+
+def _check_start_method(start_method: str) -> str:
+    available = [m for m in START_METHODS if m in multiprocessing.get_all_start_methods()]
+    if start_method not in available:
+        raise ValueError(
+            f"hydra.launcher.start_method={start_method!r} must be one of {', '.join(available)} "
+            "(or null: the first of them)"
+        )
+    return start_method
+
+
+def _worker_main(
+    payload: list, launch_dir: str, conn: Any, parent: tuple[dict[str, str], list[str]] | None = None
+) -> None:
     """A worker process: train one group, send its outcomes, exit. Ctrl-C is the parent's
-    to handle (it stops the workers with SIGTERM, which ends their runs KILLED)."""
+    to handle (it stops the workers with SIGTERM, which ends their runs KILLED).
+
+    ``parent`` is the launcher's environment and ``sys.path`` now: a fork server's worker
+    would otherwise have them as they were when the server started. Its working directory
+    becomes ``launch_dir``, as a spawned worker's is."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if parent is not None:
+        env, path = parent
+        os.environ.clear()
+        os.environ.update(env)
+        sys.path[:] = path
+        os.chdir(launch_dir)
     try:
         conn.send(_train_group(payload, launch_dir, in_worker=True))
     except KeyboardInterrupt:  # SIGTERM from the parent: the runs already ended KILLED
@@ -229,13 +267,22 @@ def _worker_main(payload: list, launch_dir: str, conn: Any) -> None:
 
 
 def run_in_processes(
-    payloads: list[list], launch_dir: str, workers: int, groups: list[list[int]]
+    payloads: list[list],
+    launch_dir: str,
+    workers: int,
+    groups: list[list[int]],
+    start_method: str | None = None,
 ) -> Iterator[tuple[list[int], list]]:
     """Each group in a process of its own, at most ``workers`` at a time; yields (group,
     outcomes) as they end. A process that dies fails its own jobs only. On Ctrl-C the
     running processes are stopped (their runs end KILLED), the waiting groups never start,
-    and KeyboardInterrupt is raised again."""
-    context = multiprocessing.get_context("spawn")
+    and KeyboardInterrupt is raised again. ``start_method``: see :data:`START_METHODS`
+    (None: :func:`default_start_method`)."""
+    method = _check_start_method(start_method or default_start_method())
+    context = multiprocessing.get_context(method)
+    if method == "forkserver":
+        context.set_forkserver_preload(FORKSERVER_PRELOAD)  # no effect once the server runs
+    parent = (dict(os.environ), list(sys.path)) if method == "forkserver" else None
     pending = list(zip(groups, payloads, strict=True))
     running: dict[Any, tuple[Any, Any, list[int]]] = {}  # sentinel -> (process, pipe, group)
     try:
@@ -243,7 +290,7 @@ def run_in_processes(
             while pending and len(running) < workers:
                 group, payload = pending.pop(0)
                 recv, send = context.Pipe(duplex=False)
-                proc = context.Process(target=_worker_main, args=(payload, launch_dir, send))
+                proc = context.Process(target=_worker_main, args=(payload, launch_dir, send, parent))
                 proc.start()
                 send.close()
                 running[proc.sentinel] = (proc, recv, group)
@@ -295,9 +342,11 @@ class PopulationLauncher(Launcher):
         processes: int | None = None,
         backend: str = "local",
         submitit: Any = None,
+        start_method: str | None = None,
     ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"hydra.launcher.backend={backend!r} must be one of {', '.join(BACKENDS)}")
+        self.start_method = _check_start_method(start_method or default_start_method())
         if OmegaConf.is_config(submitit):  # resolved here, where ${hydra.sweep.dir} is known
             submitit = OmegaConf.to_container(submitit, resolve=True)
         self.max_members = max_members
@@ -411,11 +460,12 @@ class PopulationLauncher(Launcher):
         t0 = time.perf_counter()
         if self.backend == "submitit":
             job_payloads = [[payload(g) for g in job] for job in job_groups]
-            ended = run_on_submitit(self.submitit, job_groups, job_payloads, launch_dir)
+            ended = run_on_submitit(self.submitit, job_groups, job_payloads, launch_dir, self.start_method)
         elif workers == 1:
             ended = ((g, _train_group(payload(g), launch_dir, in_worker=False)) for g in groups)
         else:
-            ended = run_in_processes([payload(g) for g in groups], launch_dir, workers, groups)
+            payloads = [payload(g) for g in groups]
+            ended = run_in_processes(payloads, launch_dir, workers, groups, self.start_method)
         for group, outcome in ended:
             for i, r in zip(group, outcome, strict=True):
                 results[i] = r

@@ -63,8 +63,9 @@ class GroupsJob:
     :meth:`checkpoint` on pre-emption or at a time-out: the job is resubmitted as it was.
     """
 
-    def __init__(self, in_worker: bool = True) -> None:
+    def __init__(self, in_worker: bool = True, start_method: str | None = None) -> None:
         self.in_worker = in_worker  # False: the debug executor runs the job in the launcher
+        self.start_method = start_method  # of the job's worker processes (None: the default)
 
     def __call__(self, groups: list[list[int]], payloads: list[list], launch_dir: str) -> list[list]:
         from .jobenv import cap_thread_env
@@ -74,7 +75,12 @@ class GroupsJob:
         with _requeue_signal_stops_runs() if self.in_worker else contextlib.nullcontext():
             if len(payloads) == 1:
                 return [_train_group(payloads[0], launch_dir, in_worker=self.in_worker)]
-            by_group = {tuple(g): o for g, o in run_in_processes(payloads, launch_dir, len(payloads), groups)}
+            by_group = {
+                tuple(g): o
+                for g, o in run_in_processes(
+                    payloads, launch_dir, len(payloads), groups, getattr(self, "start_method", None)
+                )
+            }
             return [by_group[tuple(g)] for g in groups]
 
     def checkpoint(self, groups: list[list[int]], payloads: list[list], launch_dir: str) -> Any:
@@ -156,7 +162,11 @@ def make_executor(conf: SubmititConf) -> Any:
 
 
 def run_on_submitit(
-    conf: SubmititConf, jobs: list[list[list[int]]], payloads: list[list[list]], launch_dir: str
+    conf: SubmititConf,
+    jobs: list[list[list[int]]],
+    payloads: list[list[list]],
+    launch_dir: str,
+    start_method: str | None = None,
 ) -> Iterator[tuple[list[int], list]]:
     """Submit one submitit job per entry of ``jobs`` (its groups, with their payloads) and
     yield (group, outcomes) as the jobs end. A job without a result fails its groups'
@@ -168,7 +178,10 @@ def run_on_submitit(
         return
     executor = make_executor(conf)
     submitted = executor.map_array(
-        GroupsJob(in_worker=conf.cluster != "debug"), jobs, payloads, [launch_dir] * len(jobs)
+        GroupsJob(in_worker=conf.cluster != "debug", start_method=start_method),
+        jobs,
+        payloads,
+        [launch_dir] * len(jobs),
     )
     index = {id(job): k for k, job in enumerate(submitted)}
     log.info("Submitted %d submitit job(s) (%s): %s", len(submitted), conf.cluster,
