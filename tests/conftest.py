@@ -31,6 +31,7 @@ def with_obstacle(params, cells: list[tuple[int, int]], height: float = 200.0) -
     return heights
 
 
+@pytest.hookimpl(tryfirst=True)  # before pytest-xdist reads the groups (before 3.9 in this hook)
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Under ``pytest -n N --dist loadgroup`` (``make test``), the tests of a module that
     share a module-scoped fixture (a tracking server, a store with a sweep in it) run on one

@@ -39,7 +39,7 @@ class MlflowServer:
 
     def start(self, timeout: float = 180) -> float:
         """Start it and wait until ``/health`` answers; returns the seconds that took."""
-        if self.proc is not None and self.proc.poll() is None:
+        if self.running:
             raise RuntimeError(f"the mlflow server on {self.uri} is running already")
         cmd = [
             sys.executable, "-m", "mlflow", "server",
@@ -71,6 +71,11 @@ class MlflowServer:
             time.sleep(0.3)
         self.kill()
         raise TimeoutError(f"mlflow server not up after {timeout} s: {self.log()[-3000:]}")
+
+    @property
+    def running(self) -> bool:
+        """Its process was started and has not exited."""
+        return self.proc is not None and self.proc.poll() is None
 
     def kill(self) -> None:
         """SIGKILL the server and its workers (an outage, not a shutdown)."""

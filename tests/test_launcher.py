@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
 import subprocess
 import sys
+import threading
+import time
+from multiprocessing import forkserver
 from pathlib import Path
 
 import pytest
@@ -16,10 +20,13 @@ from running import start_training
 
 from hydra_plugins.lwh_population_launcher.population_launcher import (
     PopulationLauncher,
+    default_start_method,
     plan_groups,
     run_in_processes,
 )
 from lwh.config import register_configs
+from lwh.runlock import LOCK_NAME, is_locked
+from lwh.tracking.mlflow_tracker import default_tracking_uri, prepare_store
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["train.total_steps=1280", "train.log_every=640", "eval.every=1280", "eval.episodes=2",
@@ -38,12 +45,13 @@ def test_plan_groups_by_key_size_and_processes():
         plan_groups(keys, max_members=0, processes=1)
 
 
-def _one_run_group(run_dir: Path) -> list:
+def _one_run_group(run_dir: Path, seed: int = 0) -> list:
     """A group of one tiny run, as the launcher hands it to a worker."""
     register_configs()
+    overrides = [f"seed={seed}", *TINY]
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("config", overrides=TINY)
-    return [(cfg, str(run_dir), list(TINY), "run.log")]
+        cfg = compose("config", overrides=overrides)
+    return [(cfg, str(run_dir), overrides, "run.log")]
 
 
 def test_a_worker_gets_the_launchers_environment_and_directory_as_they_are_now(tmp_path, monkeypatch):
@@ -68,13 +76,68 @@ def test_a_worker_gets_the_launchers_environment_and_directory_as_they_are_now(t
         assert run.info.status == "FINISHED" and run.data.tags["run_dir"] == str(launch / "run")
 
 
-def test_a_start_method_the_platform_lacks_is_refused_by_name():
-    with pytest.raises(
-        ValueError, match=r"hydra.launcher.start_method='fork' must be one of forkserver, spawn"
-    ):
+def test_an_unknown_start_method_is_refused_by_name():
+    match = r"hydra.launcher.start_method='fork' must be one of forkserver, spawn"
+    with pytest.raises(ValueError, match=match):
         PopulationLauncher(start_method="fork")
     assert PopulationLauncher(start_method="spawn").start_method == "spawn"
-    assert PopulationLauncher().start_method == "forkserver"  # Linux
+    assert PopulationLauncher().start_method == default_start_method()
+    assert default_start_method() == ("forkserver" if sys.platform != "win32" else "spawn")
+
+
+def _pid_in_lock(run_dir: Path, timeout: float = 120) -> int:
+    """The pid of the process that trains ``run_dir`` (its run lock holds it)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with contextlib.suppress(FileNotFoundError, ValueError):
+            return int((run_dir / LOCK_NAME).read_text())
+        time.sleep(0.1)
+    raise TimeoutError(f"no run lock in {run_dir}")
+
+
+def test_a_dead_worker_fails_its_own_group_and_a_dead_fork_server_fails_none(tmp_path, monkeypatch):
+    """A worker killed with -9 fails its own group only. The fork server killed while two
+    workers train fails neither group: its sentinels fire at once, but the workers go on,
+    and each group's outcome is what its worker reports."""
+    for key in [k for k in os.environ if k.startswith("MLFLOW_")]:
+        monkeypatch.delenv(key)
+    monkeypatch.chdir(tmp_path)
+    prepare_store(default_tracking_uri(tmp_path), "lwh", tmp_path / "mlruns")  # as the launcher does
+    long, short = _one_run_group(tmp_path / "long", 0), _one_run_group(tmp_path / "short", 1)
+    long[0][0].train.total_steps = 10_000_000
+    ended = run_in_processes([long, short], str(tmp_path), 2, [[0], [1]], "forkserver")
+    first = next(ended)  # the short group; the long one trains on
+    os.kill(_pid_in_lock(tmp_path / "long"), signal.SIGKILL)
+    outcomes = {tuple(g): o for g, o in [first, *ended]}
+    assert outcomes[(1,)][0][0] == "FINISHED", outcomes
+    ((status, rate, error),) = outcomes[(0,)]
+    assert status == "FAILED" and rate is None and "exited with code -9" in str(error), outcomes
+
+    groups = [_one_run_group(tmp_path / name, seed) for seed, name in enumerate(("a", "b"))]
+    for group in groups:
+        group[0][0].train.total_steps = group[0][0].eval.every = 20_000
+    found: list = []
+    consumer = threading.Thread(
+        target=lambda: found.extend(run_in_processes(groups, str(tmp_path), 2, [[0], [1]], "forkserver"))
+    )
+    consumer.start()
+    pids = [_pid_in_lock(tmp_path / name) for name in ("a", "b")]
+    os.kill(forkserver._forkserver._forkserver_pid, signal.SIGKILL)  # the server, not a worker
+    assert all(is_locked(tmp_path / name) for name in ("a", "b"))  # both still train
+    consumer.join(timeout=300)
+    assert sorted((g, o[0][0]) for g, o in found) == [([0], "FINISHED"), ([1], "FINISHED")], found
+    deadline = time.monotonic() + 60  # they sent their outcomes; now they exit
+    while [pid for pid in pids if _alive(pid)] and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not [pid for pid in pids if _alive(pid)]  # ended (zombies: their parent is gone)
+
+
+def _alive(pid: int) -> bool:
+    """The process exists and is not a zombie (Linux)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return False
 
 
 def multirun(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:

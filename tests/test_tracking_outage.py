@@ -64,7 +64,7 @@ def _messages(caplog, needle: str) -> list[str]:
 
 def test_a_server_outage_buffers_everything_and_writes_it_once_after(server, tmp_path, caplog):
     caplog.set_level(logging.INFO, logger=LOGGER)
-    if server.proc is None:
+    if not server.running:
         server.start()
     tracker = MlflowTracker(server.uri, "lwh", tmp_path / "mlruns", "outage", {"phase": "start"},
                             flush_every_s=0.05, retry_every_s=0.5)  # fmt: skip
@@ -108,7 +108,7 @@ def test_a_server_outage_buffers_everything_and_writes_it_once_after(server, tmp
 
 def test_close_retries_then_names_what_it_could_not_write(server, tmp_path, caplog, monkeypatch):
     monkeypatch.setattr(mt, "CLOSE_RETRY_DELAYS_S", (0.2, 0.4))
-    if server.proc is None:
+    if not server.running:
         server.start()
     tracker = MlflowTracker(server.uri, "lwh", tmp_path / "mlruns", "gives-up", {}, flush_every_s=60.0)
     _log_steps(tracker, 0, 50)  # buffered, not written yet

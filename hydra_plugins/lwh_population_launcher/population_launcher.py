@@ -31,7 +31,6 @@ import multiprocessing
 import multiprocessing.connection
 import os
 import signal
-import sys
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -63,8 +62,9 @@ BACKENDS = ("local", "submitit")
 #: the training code once (a worker starts in ~0.1 s, not the ~3 s of importing torch and
 #: MLflow); ``spawn``: a fresh interpreter each.
 START_METHODS = ("forkserver", "spawn")
-#: What the fork server imports before it forks any worker.
-FORKSERVER_PRELOAD = ["lwh.train", "lwh.tracking.mlflow_tracker", __name__]
+#: What the fork server imports before it forks any worker (it imports the training code,
+#: and logs a warning instead of failing if that fails).
+FORKSERVER_PRELOAD = "hydra_plugins.lwh_population_launcher.preload"
 
 
 @dataclass
@@ -186,7 +186,7 @@ def _train_group(
     Each job's log ends with the process's thread pools as the group trained
     (:func:`~.jobenv.thread_report`)."""
     if in_worker:
-        cap_thread_env()  # before numpy and torch load
+        cap_thread_env()  # before numpy and torch load (spawn; a fork server's are loaded)
     from lwh.train import Job, train_population
 
     if in_worker:
@@ -242,22 +242,17 @@ def _check_start_method(start_method: str) -> str:
     return start_method
 
 
-def _worker_main(
-    payload: list, launch_dir: str, conn: Any, parent: tuple[dict[str, str], list[str]] | None = None
-) -> None:
+def _worker_main(payload: list, launch_dir: str, conn: Any, env: dict[str, str] | None = None) -> None:
     """A worker process: train one group, send its outcomes, exit. Ctrl-C is the parent's
     to handle (it stops the workers with SIGTERM, which ends their runs KILLED).
 
-    ``parent`` is the launcher's environment and ``sys.path`` now: a fork server's worker
-    would otherwise have them as they were when the server started. Its working directory
-    becomes ``launch_dir``, as a spawned worker's is."""
+    ``env`` is the launcher's environment when it started this worker: a fork server's
+    worker would otherwise have the server's, from when the server started (its
+    ``sys.path`` and working directory multiprocessing sends itself)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if parent is not None:
-        env, path = parent
+    if env is not None:
         os.environ.clear()
         os.environ.update(env)
-        sys.path[:] = path
-        os.chdir(launch_dir)
     try:
         conn.send(_train_group(payload, launch_dir, in_worker=True))
     except KeyboardInterrupt:  # SIGTERM from the parent: the runs already ended KILLED
@@ -280,26 +275,28 @@ def run_in_processes(
     (None: :func:`default_start_method`)."""
     method = _check_start_method(start_method or default_start_method())
     context = multiprocessing.get_context(method)
+    cap_thread_env()  # before the fork server starts: its BLAS and OpenMP read it once
     if method == "forkserver":
-        context.set_forkserver_preload(FORKSERVER_PRELOAD)  # no effect once the server runs
-    parent = (dict(os.environ), list(sys.path)) if method == "forkserver" else None
+        context.set_forkserver_preload([FORKSERVER_PRELOAD])  # no effect once the server runs
     pending = list(zip(groups, payloads, strict=True))
-    running: dict[Any, tuple[Any, Any, list[int]]] = {}  # sentinel -> (process, pipe, group)
+    # Each worker's pipe, not its sentinel, tells that it ended: it alone holds the pipe's
+    # other end, whereas a fork server that dies would fire every sentinel at once.
+    running: dict[Any, tuple[Any, list[int]]] = {}  # pipe -> (process, group)
     try:
         while pending or running:
             while pending and len(running) < workers:
                 group, payload = pending.pop(0)
                 recv, send = context.Pipe(duplex=False)
-                proc = context.Process(target=_worker_main, args=(payload, launch_dir, send, parent))
+                env = dict(os.environ) if method == "forkserver" else None
+                proc = context.Process(target=_worker_main, args=(payload, launch_dir, send, env))
                 proc.start()
                 send.close()
-                running[proc.sentinel] = (proc, recv, group)
-            for sentinel in multiprocessing.connection.wait(list(running)):
-                proc, recv, group = running.pop(sentinel)
+                running[recv] = (proc, group)
+            for recv in multiprocessing.connection.wait(list(running)):
+                proc, group = running.pop(recv)
                 outcome = None
                 with contextlib.suppress(EOFError, OSError):
-                    if recv.poll():
-                        outcome = recv.recv()
+                    outcome = recv.recv()  # EOF: the worker died before it sent anything
                 recv.close()
                 proc.join()
                 if outcome is None:
@@ -307,10 +304,10 @@ def run_in_processes(
                     outcome = [("FAILED", None, error)] * len(group)
                 yield group, outcome
     except BaseException:
-        for proc, _, _ in running.values():
-            if proc.is_alive():
-                proc.terminate()  # SIGTERM: the run loop ends its runs KILLED
-        for proc, recv, _ in running.values():
+        for proc, _ in running.values():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(proc.pid, signal.SIGTERM)  # the run loop ends its runs KILLED
+        for recv, (proc, _) in running.items():
             proc.join(timeout=60)
             if proc.is_alive():
                 proc.kill()
