@@ -1,0 +1,70 @@
+"""Every keyed run in the published exports (docs/results/*.zip) keeps its run key: the
+config its recorded overrides compose to today hashes to the ``lwh.run_key`` it was tagged
+with. A change to the schema, the yaml defaults or the key's rules that moved any of them
+would make a re-run sweep train those runs again (``experiments adopt --from-export`` would
+no longer find them)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import shlex
+import zipfile
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from lwh.config import flatten, register_configs
+from lwh.identity import run_key
+
+ROOT = Path(__file__).resolve().parents[1]
+EXPORTS = sorted((ROOT / "docs" / "results").glob("*.zip"))
+
+
+def _keyed_runs(path: Path) -> list[tuple[str, str, list[str]]]:
+    """(run id, run key, overrides) of each run of an export that has a key."""
+    with zipfile.ZipFile(path) as z:
+        rows = list(csv.DictReader(io.TextIOWrapper(z.open("tags.csv"), encoding="utf-8")))
+    tags: dict[str, dict[str, str]] = {}
+    for row in rows:
+        tags.setdefault(row["run_id"], {})[row["key"]] = row["value"]
+    out = []
+    for run_id, t in sorted(tags.items()):
+        if "lwh.run_key" not in t:
+            continue
+        # Tracking and sweep settings are outside the key: leave them out (their quoting is
+        # the shell's, not Hydra's).
+        overrides = [
+            o
+            for o in shlex.split(t["hydra.overrides"])
+            if not o.split("=", 1)[0].lstrip("+~").startswith(("tracking.", "sweep."))
+        ]
+        out.append((run_id, t["lwh.run_key"], overrides))
+    return out
+
+
+def test_the_exports_hold_keyed_runs():
+    counts = {p.stem: len(_keyed_runs(p)) for p in EXPORTS}
+    # The exports as published: Table I 21, Figs. 6-8 96 + 24 + 27, Fig. 8's reward-scale 9.
+    assert counts == {
+        "fig6": 96,
+        "fig7": 24,
+        "fig8": 27,
+        "fig8_reward_scale": 9,
+        "table1": 21,
+        "table1_pop": 0,
+    }
+
+
+@pytest.mark.parametrize("export", [p for p in EXPORTS if _keyed_runs(p)], ids=lambda p: p.stem)
+def test_every_exported_run_keeps_its_key(export, monkeypatch):
+    monkeypatch.setenv("LWH_EXPERIMENTS", str(ROOT / "experiments"))
+    register_configs()
+    changed = []
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        for run_id, key, overrides in _keyed_runs(export):
+            now = run_key(flatten(compose("config", overrides=overrides)))
+            if now != key:
+                changed.append(f"{run_id} ({' '.join(overrides)}): {key} -> {now}")
+    assert not changed, "\n".join(changed)
