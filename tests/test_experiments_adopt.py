@@ -303,7 +303,7 @@ def test_a_cell_whose_only_run_was_cut_short_takes_the_exported_finished_one(tmp
     not finish: the restored run, older by its start time, still settles the cell."""
     from types import SimpleNamespace
 
-    from lwh.train import _reuse
+    from lwh.train.reuse import decide as _reuse
 
     monkeypatch.chdir(tmp_path)
     old_uri, old, exp = _old_store(tmp_path)

@@ -96,7 +96,7 @@ def test_the_resumed_on_tag_keeps_the_newest_machines_that_fit():
 def test_a_checkpoint_from_before_the_list_takes_the_machines_from_the_runs_tag():
     from types import SimpleNamespace
 
-    from lwh.train import _resumed_before
+    from lwh.train.tracked import resumed_before as _resumed_before
 
     tracker = SimpleNamespace(previous_tags={"host.resumed_on": "A | B"})
     assert _resumed_before(SimpleNamespace(ckpt={"run_id": "r"}, tracker=tracker)) == ["A", "B"]

@@ -218,7 +218,8 @@ def test_sweep_records_survive_hydras_quoting(text):
 
 
 def test_a_checkpoint_written_before_a_neutral_setting_existed_resumes():
-    from lwh.train import ConfigError, _check_resumable
+    from lwh.config import ConfigError
+    from lwh.identity import check_resumable as _check_resumable
 
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
         now = flatten(compose("config", overrides=["algo=pofd", "prior=naive"]))

@@ -298,7 +298,7 @@ def test_resume_from_a_missing_checkpoint_is_a_config_error(tmp_path):
 def test_progress_rate_is_the_rate_since_the_run_was_taken_on(tmp_path, monkeypatch):
     # `experiments status` turns lwh.progress into an ETA: a slow evaluation must lower the
     # rate from then on, not only in the window it fell in.
-    import lwh.train as train_module
+    import lwh.train.hooks as train_module
 
     beats = []
     evaluate = train_module.evaluate_run_policies
@@ -311,7 +311,7 @@ def test_progress_rate_is_the_rate_since_the_run_was_taken_on(tmp_path, monkeypa
         beats.append((time.perf_counter(), steps, fps, force))
 
     monkeypatch.setattr(train_module, "evaluate_run_policies", slow_evaluation)
-    monkeypatch.setattr(train_module, "_heartbeat", spy)
+    monkeypatch.setattr(train_module, "heartbeat", spy)
     train(make_cfg(*TINY, "tracking=none"), run_dir=tmp_path / "run", launch_dir=tmp_path)
     periodic = [(t, steps, fps) for t, steps, fps, force in beats if not force]
     assert (

@@ -155,30 +155,6 @@ def plan_jobs(keys: list[str | None], max_members: int, per_job: int) -> list[li
     return [_fill(groups[j : j + per_job], per_job) for j in range(0, len(groups), per_job)]
 
 
-def _sharing_key(cfg: DictConfig, launch_dir: Path, stores: set[tuple[str, str]]) -> str | None:
-    """The population key of a job (None: it trains alone, e.g. its config is bad). The
-    job's MLflow store and experiment are created here, once, before any process opens
-    them."""
-    from lwh.algos import ALGOS
-    from lwh.config import ConfigError, flatten, validate
-    from lwh.train import population_key
-
-    try:
-        s = validate(cfg)
-    except ConfigError:
-        return None
-    if s.tracking_backend == "mlflow":
-        from lwh.tracking.mlflow_tracker import default_tracking_uri, prepare_store
-
-        uri = s.tracking_uri or default_tracking_uri(launch_dir)
-        if (uri, s.experiment) not in stores:
-            prepare_store(uri, s.experiment, launch_dir / "mlruns")
-            stores.add((uri, s.experiment))
-    if not ALGOS[s.algo_name].can_share(s.algo):
-        return None
-    return population_key(flatten(cfg))
-
-
 def _train_group(
     jobs: list[tuple[DictConfig, str, list[str], str]], launch_dir: str, in_worker: bool
 ) -> list[tuple[str, float | None, BaseException | None]]:
@@ -402,21 +378,22 @@ class PopulationLauncher(Launcher):
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
         jobs = [self._prepare(initial_job_idx + i, o) for i, o in enumerate(job_overrides)]
         launch_dir = os.getcwd()
-        stores: set[tuple[str, str]] = set()
-        keys = [_sharing_key(j.cfg, Path(launch_dir), stores) for j in jobs]
-        results: dict[int, tuple[str, float | None, BaseException | None]] = {}
-        # A re-run sweep: runs that finished before (or train elsewhere now) are not planned,
-        # so the populations re-form from the unfinished runs.
-        from lwh.train import Job, earlier_outcome
+        # Each job validated and its earlier runs looked up once: a re-run sweep's runs that
+        # finished before (or train elsewhere now) are settled, so the populations re-form
+        # from the unfinished runs.
+        from lwh.train import Job, plan
 
-        for i, j in enumerate(jobs):
-            earlier = earlier_outcome(Job(j.cfg, j.output_dir, j.overrides, reuse=True), Path(launch_dir))
-            if earlier is not None:
-                results[i] = _as_result(earlier)
-        todo = [i for i in range(len(jobs)) if i not in results]
+        planned = plan(
+            [Job(j.cfg, j.output_dir, j.overrides, reuse=True) for j in jobs],
+            Path(launch_dir),
+            prepare_stores=True,
+        )
+        results = {i: _as_result(o) for i, o in planned.settled.items()}
+        population_of = {i: n for n, group in enumerate(planned.populations) for i in group}
+        todo = sorted(population_of)
         if results:
             log.info("%d of %d jobs finished before (or train elsewhere now)", len(results), len(jobs))
-        todo_keys = [keys[i] for i in todo]
+        todo_keys: list[str | None] = [str(population_of[i]) for i in todo]
         cap_thread_env()  # the workers and submitit jobs inherit it
         if self.backend == "submitit":
             if self.processes is not None:

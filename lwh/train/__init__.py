@@ -1,0 +1,101 @@
+"""Training: ``train(cfg)`` trains one run from a composed config to a tracked, checkpointed
+result; ``train_population(jobs)`` trains several, as populations (one code path: a single run
+is a population of one).
+
+Who owns what: :mod:`~lwh.train.jobs` (a job, its outcome, a prepared member),
+:mod:`~lwh.train.plan` (each job validated, its earlier runs looked up and its checkpoint
+found, once; populations formed), :mod:`~lwh.train.reuse` (what a sweep does with a key's
+earlier runs), :mod:`~lwh.train.population` (locks, tracked runs, runner, signals),
+:mod:`~lwh.train.loop` and :mod:`~lwh.train.hooks` (the loop and what it does on schedules),
+:mod:`~lwh.train.tracked` (tags, heartbeat), :mod:`~lwh.train.uav_artifacts` (what the
+simulator adds at the end).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from omegaconf import DictConfig
+
+from lwh.config import ConfigError
+from lwh.train.jobs import Job, Member, Outcome
+from lwh.train.plan import Plan, plan, prepare
+from lwh.train.population import Terminated, run_population
+
+__all__ = [
+    "ConfigError",
+    "Job",
+    "Member",
+    "Outcome",
+    "Plan",
+    "Terminated",
+    "plan",
+    "prepare",
+    "run_population",
+    "train",
+    "train_planned",
+    "train_population",
+]
+
+
+def train(
+    cfg: DictConfig,
+    run_dir: Path | None = None,
+    launch_dir: Path | None = None,
+    overrides: list[str] | None = None,
+    reuse: bool = False,
+) -> dict[str, float]:
+    """Train one run (a population of one): validate, (resume,) collect and update,
+    evaluate, track, checkpoint.
+
+    Args:
+        cfg: the composed config (conf/config.yaml).
+        run_dir: where checkpoints and files go (Hydra's output dir).
+        launch_dir: where the command was started (the default MLflow store lives there).
+        overrides: the command-line overrides, recorded as a tag.
+        reuse: a sweep's job (see :attr:`Job.reuse`).
+
+    Returns:
+        The final evaluation's metrics (of the earlier run, if it was skipped as finished).
+
+    Raises:
+        ConfigError: a bad setting (nothing was written); the run's error if it failed;
+        KeyboardInterrupt if it was interrupted.
+    """
+    (outcome,) = train_population([Job(cfg, run_dir, list(overrides or []), reuse)], launch_dir)
+    if outcome.error is not None:
+        raise outcome.error
+    if outcome.skipped == "running elsewhere":
+        raise ConfigError(f"the run in {outcome.run_dir} is being trained by another process now")
+    return outcome.result or {}  # a run skipped as finished whose result is not readable here
+
+
+def train_population(
+    jobs: list[Job], launch_dir: Path | None = None, label: str | None = None
+) -> list[Outcome]:
+    """Train several runs together, as populations: the runs that differ only in
+    ``seed``, ``sigma_h`` and ``beta`` (and resume at the same step) train in one process as
+    one population; others form populations of their own, trained one after another.
+
+    Each run is its own tracked run with the params, metrics, artifacts, checkpoint and
+    result file it would have alone. A run with a bad config fails alone, before anything
+    is written; a member whose update goes non-finite ends FAILED and the others go on.
+
+    Returns:
+        One :class:`Outcome` per job, in order. KeyboardInterrupt (Ctrl-C, SIGTERM) ends
+        the runs KILLED and is raised again.
+    """
+    launch_dir = Path(launch_dir or Path.cwd())
+    planned = plan(jobs, launch_dir)
+    outcomes = dict(planned.settled)
+    for group in planned.populations:
+        outcomes.update(
+            zip(group, train_planned([planned.members[i] for i in group], launch_dir, label), strict=True)
+        )
+    return [outcomes[i] for i in range(len(jobs))]
+
+
+def train_planned(members: list[Member], launch_dir: Path, label: str | None = None) -> list[Outcome]:
+    """Train one planned population (:func:`plan`); each member's outcome, in order."""
+    run_population(members, launch_dir, label)
+    return [m.outcome() for m in members]

@@ -1,0 +1,157 @@
+"""Planning a set of jobs, once: each job is validated, its earlier runs looked up and its
+checkpoint found (:func:`prepare`); the jobs that need not train are settled, and the others
+are formed into populations (:func:`plan`). ``train_population`` and the population launcher
+both train what this plans."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lwh.algos import ALGOS
+from lwh.checkpoint import CHECKPOINT_NAME, PREVIOUS_NAME, CheckpointError, find_checkpoint, load_checkpoint
+from lwh.config import ConfigError, flatten, validate
+from lwh.identity import check_resumable, population_key, run_key
+from lwh.train.jobs import Job, Member, Outcome
+from lwh.train.reuse import decide, tracking_uri
+
+log = logging.getLogger(__name__)
+
+
+def prepare(job: Job, launch_dir: Path) -> Member:
+    """Validate a job, decide what to do with its earlier runs (a sweep's job) and find its
+    checkpoint. A member with ``skipped`` set need not train.
+
+    Raises:
+        ConfigError: the job cannot run (a bad setting, an unreadable or incompatible
+            checkpoint, a run that already finished); nothing was written.
+    """
+    cfg = job.cfg
+    s = validate(cfg)
+    run_dir = Path(job.run_dir or Path.cwd())
+    flat = flatten(cfg)
+    key = run_key(flat)
+    name = f"{s.algo_name}-{s.prior}-s{s.seed}"
+    ckpt_state: dict[str, Any] | None = None
+    resuming = False  # a sweep's job resuming its interrupted run
+    if job.reuse and s.sweep_reuse and s.tracking_backend == "mlflow" and s.resume_from is None:
+        earlier = decide(s, key, launch_dir)
+        if earlier.action == "skip":
+            log.info("%s: %s (%s), skipped", name, earlier.why, earlier.run_dir)
+            member = Member(job, s, flat, earlier.run_dir or run_dir, None, name=name, key=key)
+            member.skipped, member.result = earlier.why, earlier.result
+            member.status = "FINISHED" if earlier.why == "finished before" else "RUNNING"
+            return member
+        if earlier.action == "resume":
+            assert earlier.run_dir is not None
+            log.info("%s: resuming the interrupted run in %s", name, earlier.run_dir)
+            run_dir = earlier.run_dir
+            resuming = True
+    if s.resume_from is not None:
+        try:
+            ckpt_path = find_checkpoint(s.resume_from)
+        except FileNotFoundError as err:
+            raise ConfigError(f"train.resume_from: {err}") from None
+        run_dir = ckpt_path.parent.parent  # keep writing into the original run's directory
+    else:
+        # A re-queued job restarts in place.
+        ckpt_path = run_dir / "checkpoints" / CHECKPOINT_NAME
+        if not ckpt_path.is_file() and (run_dir / "checkpoints" / PREVIOUS_NAME).is_file():
+            ckpt_path = run_dir / "checkpoints" / PREVIOUS_NAME
+    if ckpt_path.is_file():
+        try:
+            ckpt_state, _ = load_checkpoint(ckpt_path)
+        except CheckpointError as err:
+            raise ConfigError(str(err)) from None
+        check_resumable(ckpt_state["config"], flat, sweep=resuming)
+    if ckpt_state is not None and ckpt_state.get("finished") and not resuming:
+        # (A sweep resuming a run that was killed after its final checkpoint but before its
+        # MLflow run was closed repeats the final evaluation and closes it.)
+        done = ckpt_state["runner"]["global_steps"]
+        if done >= s.total_steps:
+            raise ConfigError(
+                f"the run in {run_dir} already finished at {done} steps; "
+                "raise train.total_steps to continue it"
+            )
+    return Member(job, s, flat, run_dir, ckpt_state, name=name, key=key)
+
+
+@dataclass
+class Plan:
+    """Jobs planned: ``settled`` are those that need not (or cannot) train, by job index;
+    ``populations`` the others, as lists of job indices that train together (in job order),
+    with their prepared ``members``."""
+
+    settled: dict[int, Outcome] = field(default_factory=dict)
+    populations: list[list[int]] = field(default_factory=list)
+    members: dict[int, Member] = field(default_factory=dict)
+
+    def groups(self) -> list[list[Member]]:
+        """The populations' members."""
+        return [[self.members[i] for i in group] for group in self.populations]
+
+
+def plan(
+    jobs: list[Job], launch_dir: Path, max_members: int | None = None, prepare_stores: bool = False
+) -> Plan:
+    """Prepare every job once and form populations: the runs that differ only in
+    ``seed``, ``sigma_h`` and ``beta`` (:data:`lwh.identity.MEMBER_KEYS`) and resume at the
+    same step, at most ``max_members`` each (None: no limit); a run whose algorithm does not
+    share trains alone. ``prepare_stores``: create the MLflow store and experiment of each run
+    that trains now, once, before the processes that train them open it (a launcher's).
+
+    Raises:
+        ValueError: ``max_members`` below 1.
+    """
+    if max_members is not None and max_members < 1:
+        raise ValueError(f"hydra.launcher.max_members={max_members} must be >= 1")
+    out = Plan()
+    by_key: dict[tuple, list[int]] = {}
+    stores: set[tuple[str, str]] = set()
+    for i, job in enumerate(jobs):
+        try:
+            member = prepare(job, launch_dir)
+        except Exception as err:  # a bad config, an unreadable checkpoint: this job alone fails
+            if not isinstance(err, ConfigError):
+                log.exception("job %d could not start", i)
+            out.settled[i] = Outcome("FAILED", job.run_dir, error=err)
+            continue
+        if member.skipped:
+            out.settled[i] = member.outcome()
+            continue
+        out.members[i] = member
+        s = member.s
+        if (
+            prepare_stores
+            and s.tracking_backend == "mlflow"
+            and (tracking_uri(s, launch_dir), s.experiment) not in stores
+        ):
+            from lwh.tracking.mlflow_tracker import prepare_store
+
+            prepare_store(tracking_uri(s, launch_dir), s.experiment, launch_dir / "mlruns")
+            stores.add((tracking_uri(s, launch_dir), s.experiment))
+        key: tuple = (population_key(member.flat), member.resume_point)
+        if not ALGOS[s.algo_name].can_share(s.algo):
+            key += (i,)
+        by_key.setdefault(key, []).append(i)
+    size = max_members or max(len(jobs), 1)
+    for group in by_key.values():
+        out.populations += [group[j : j + size] for j in range(0, len(group), size)]
+    out.populations.sort(key=lambda g: g[0])
+    return out
+
+
+def fill(groups: list[list[Any]], slots: int) -> list[list[Any]]:
+    """Halve the largest group while there are fewer groups than ``slots`` (each slot a
+    process or a core), keeping the groups in order of their first item."""
+    groups = list(groups)
+    while len(groups) < slots:
+        largest = max(groups, key=len, default=[])
+        if len(largest) < 2:
+            break
+        half = (len(largest) + 1) // 2
+        index = groups.index(largest)
+        groups[index : index + 1] = [largest[:half], largest[half:]]
+    return groups

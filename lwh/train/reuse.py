@@ -1,0 +1,94 @@
+"""What a sweep's job does with the earlier runs of its key (docs/sweeps.md): train it anew,
+skip it (finished before, or trained elsewhere now) or resume its interrupted run."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from lwh.checkpoint import CheckpointError, find_checkpoint, load_checkpoint
+from lwh.config import Settings
+from lwh.runlock import LOCK_NAME, STALE_S, is_locked
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Earlier:
+    """The decision: ``train``, ``skip`` (``why``: "finished before", with its ``result``, or
+    "running elsewhere") or ``resume`` (in ``run_dir``)."""
+
+    action: str
+    run_dir: Path | None = None
+    why: str = ""
+    result: dict[str, float] | None = None
+
+
+def tracking_uri(s: Settings, launch_dir: Path) -> str:
+    """The run's MLflow store."""
+    from lwh.tracking.mlflow_tracker import default_tracking_uri
+
+    return s.tracking_uri or default_tracking_uri(launch_dir)
+
+
+def earlier_result_in(run_dir: Path) -> dict[str, float] | None:
+    """A skipped run's final evaluation, from its result.json (None if it has none here)."""
+    try:
+        result = json.loads((run_dir / "result.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return {k: float(v) for k, v in result.items() if k.startswith("eval/")}
+
+
+def decide(s: Settings, key: str, launch_dir: Path, retire: bool = True) -> Earlier:
+    """Look up the earlier runs of ``key`` (newest first) and decide. ``retire``: soft-delete
+    an interrupted run that left no checkpoint (it is trained anew)."""
+    from lwh.tracking.previous import previous_runs, retire_run
+
+    uri = tracking_uri(s, launch_dir)
+    earlier = previous_runs(uri, s.experiment, key)
+    # A finished run of the key settles it, whatever came after it (a run restored from an
+    # export keeps its old start time; a later attempt may have been cut short).
+    finished = [prev for prev in earlier if prev.status == "FINISHED"]
+    if finished:
+        prev = finished[0]
+        result = earlier_result_in(prev.run_dir) if prev.run_dir is not None else None
+        if result is None and prev.success_rate is not None:  # its directory is elsewhere
+            result = {"eval/success_rate": prev.success_rate}
+        return Earlier("skip", prev.run_dir, "finished before", result)
+    for prev in earlier:
+        if prev.status == "FAILED":
+            log.info("run %s (key %s) failed before: training it anew", prev.run_id, key)
+            return Earlier("train")  # the failed run stays, for its record
+        # RUNNING or KILLED: alive elsewhere, or interrupted (kill -9 leaves RUNNING). The
+        # run directory's lock tells; where there is none to see, a recent heartbeat.
+        lock_seen = prev.run_dir is not None and (prev.run_dir / LOCK_NAME).is_file()
+        if lock_seen and is_locked(prev.run_dir):
+            return Earlier("skip", prev.run_dir, "running elsewhere")
+        if not lock_seen and prev.status == "RUNNING" and time.time() - prev.last_seen_s < STALE_S:
+            return Earlier("skip", prev.run_dir, "running elsewhere")
+        if prev.run_dir is None or not prev.run_dir.is_dir():
+            # Its directory (and any checkpoint) is not on this machine: train anew, and leave
+            # the earlier run alone (it may live on elsewhere).
+            log.info(
+                "run %s (key %s): its directory %s is not here; training it anew",
+                prev.run_id,
+                key,
+                prev.run_dir,
+            )
+            return Earlier("train")
+        try:
+            state, _ = load_checkpoint(find_checkpoint(prev.run_dir))
+        except (FileNotFoundError, CheckpointError) as err:
+            log.info("run %s (key %s) has no usable checkpoint (%s)", prev.run_id, key, err)
+        else:
+            if state.get("run_id") == prev.run_id:
+                return Earlier("resume", prev.run_dir)
+        if retire:
+            log.info("run %s (key %s) stopped before a checkpoint: training it anew", prev.run_id, key)
+            retire_run(uri, prev.run_id, "interrupted before its first checkpoint; trained anew")
+        return Earlier("train")
+    return Earlier("train")
