@@ -19,15 +19,12 @@ from lwh.algos import ALGOS, RunContext
 from lwh.envs.gym_task import GymTask
 from lwh.envs.params import PRESETS, NavParams, make_params
 from lwh.envs.rewards import REWARD_SCHEMES
+from lwh.errors import ConfigError
 from lwh.priors import GYM_PRIORS, PRIORS, NaiveLegs
 from lwh.tracking.uri import CredentialsInUriError, refuse_credentials
 
 #: ``env=gym``: a gymnasium task (``env.id``) instead of a simulator preset.
 GYM = "gym"
-
-
-class ConfigError(ValueError):
-    """A configuration value is out of range or inconsistent; the message names it."""
 
 
 @dataclass

@@ -1,4 +1,4 @@
-"""Sweep grids: a preset's cells, narrowed or changed by the command line, and run keys.
+"""Sweep grids: a preset's cells, narrowed or changed by the command line.
 
 A preset carries its grid as ``hydra.sweeper.grids.<preset>``: a list of sub-grids, each a
 mapping ``key -> "v1,v2,..."`` whose cartesian product is a set of cells; the sweep is the
@@ -14,35 +14,26 @@ sub-grid has any of the values, they replace the axis's values in every sub-grid
 cell, and a comma list there adds an axis to every sub-grid.
 
 This module is pure: the sweeper plugin builds the jobs with it, and
-``python -m experiments status`` expands the same cells without composing any config.
+``python -m experiments status`` expands the same cells without composing any config. A
+run's identity (its key, the settings outside it) is :mod:`lwh.identity`'s.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from itertools import product
 from typing import Any
 
-#: Config keys that do not change what a run computes, left out of its key: where it is
-#: tracked, which sweep launched it, where it resumes from.
-KEY_EXCLUDED_PREFIXES = ("tracking.", "sweep.")
-KEY_EXCLUDED = ("train.resume_from",)
-
-#: Settings added after runs were first keyed, with the value that keeps the behaviour those
-#: runs had: at that value a setting is left out of the key, so that the earlier runs keep
-#: their keys (and a re-run sweep still finds them); any other value changes the key. A new
-#: setting that could change what an existing config computes belongs here.
-KEY_NEUTRAL: dict[str, Any] = {
-    "algo.policy_loss": "a2c",
-    "algo.ppo_epochs": 4,
-    "algo.ppo_clip": 0.2,
-    "algo.ppo_normalize_advantages": True,
-    "algo.reward_scale": 1.0,
-}
+# The run key is lwh.identity's; lwh.train still imports KEY_EXCLUDED* and run_key from here.
+from lwh.identity import (
+    KEY_EXCLUDED,  # noqa: F401
+    KEY_EXCLUDED_PREFIXES,  # noqa: F401
+    is_excluded,
+    neutral_values,
+    run_key,  # noqa: F401
+)
 
 #: Override keys that select a preset: sweeping over them would lose the presets' own grids.
 PRESET_KEYS = ("experiment",)
@@ -228,24 +219,15 @@ def variant(fixed: Iterable[str]) -> str:
     keep = []
     for item in fixed:
         key = _bare(item.split("=", 1)[0])
-        skip = key in PRESET_KEYS or key in KEY_EXCLUDED or key == "hydra"
-        if skip or key.startswith(("hydra.", "hydra/", *KEY_EXCLUDED_PREFIXES)):
+        if key in PRESET_KEYS or key == "hydra" or key.startswith(("hydra.", "hydra/")) or is_excluded(key):
             continue
         keep.append(item)
     return " ".join(sorted(keep))
 
 
-def run_key(flat: Mapping[str, Any]) -> str:
-    """A run's identity: a hash of its resolved, flattened config without the tracking,
-    sweep and resume fields, and without the later settings at their neutral values
-    (:data:`KEY_NEUTRAL`) (16 hex digits). Two runs with the same key compute the same
-    thing."""
-    kept = {
-        k: v
-        for k, v in flat.items()
-        if not k.startswith(KEY_EXCLUDED_PREFIXES)
-        and k not in KEY_EXCLUDED
-        and not (k in KEY_NEUTRAL and v == KEY_NEUTRAL[k])
-    }
-    blob = json.dumps(kept, sort_keys=True, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+def __getattr__(name: str) -> Any:
+    # ``KEY_NEUTRAL``: the neutral values (lwh.identity.neutral_values, collected from the
+    # config dataclasses when asked for), for lwh.train, which still imports it from here.
+    if name == "KEY_NEUTRAL":
+        return neutral_values()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -21,6 +21,7 @@ from lwh.algos.actor_critic import ActorCritic, ForwardCache, heads_backward, sp
 from lwh.algos.adam import FlatAdam
 from lwh.algos.onpolicy import Collector, Rollout, env_base_seed, gaussian_product
 from lwh.algos.registry import PopulationBase, RunContext, Runner, check_population, seed_stream
+from lwh.identity import neutral
 from lwh.priors import prior_std
 from lwh.rollout import BatchPolicy
 
@@ -85,11 +86,12 @@ class LwHConfig:
     decay_target: str = "variance"
     decay_clock: str = "worker"
     logprob: str = "behaviour"
-    policy_loss: str = "a2c"
-    ppo_epochs: int = 4
-    ppo_clip: float = 0.2
-    ppo_normalize_advantages: bool = True
-    reward_scale: float = 1.0
+    # Added after the first runs were keyed: at these values they leave the run key alone.
+    policy_loss: str = neutral("a2c")
+    ppo_epochs: int = neutral(4)
+    ppo_clip: float = neutral(0.2)
+    ppo_normalize_advantages: bool = neutral(True)
+    reward_scale: float = neutral(1.0)
 
     def __post_init__(self) -> None:
         choices = {

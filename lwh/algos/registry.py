@@ -22,6 +22,7 @@ from hydra.core.config_store import ConfigStore
 from lwh.envs.gym_task import GymTask, GymVectorEnv
 from lwh.envs.params import NavParams
 from lwh.envs.vector_env import UavNavVectorEnv
+from lwh.identity import MEMBER_FIELDS  # the RunContext fields in which members may differ
 from lwh.priors import NaiveLegs, make_gym_prior, make_prior
 from lwh.rollout import BatchPolicy
 
@@ -80,10 +81,6 @@ class RunContext:
             return make_gym_prior(self.prior, self.task.id, self.sigma_h, self.sigma_is_variance)
         assert self.params is not None
         return make_prior(self.prior, self.params, self.sigma_h, self.sigma_is_variance, self.naive_legs)
-
-
-#: The RunContext fields in which members of one population may differ.
-MEMBER_FIELDS = ("seed", "sigma_h", "beta")
 
 
 def check_population(ctxs: list[RunContext]) -> None:
