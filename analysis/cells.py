@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from functools import cache
 from typing import Any
 
 import numpy as np
@@ -24,14 +25,14 @@ import pandas as pd
 
 from analysis.load import MISSING, Dataset, on_grid
 from analysis.paper import ALGO_ORDER, PRIOR_ORDER, algo_name, prior_name
-from lwh.sweep import KEY_NEUTRAL
+from lwh.identity import KEY_EXCLUDED, KEY_EXCLUDED_PREFIXES, neutral_values
 
 #: Config columns that identify a cell, with the experiment; the seed is what varies inside.
 CELL_COLUMNS = ["algo", "prior", "sigma_h", "beta", "reward", "env", "update", "budget"]
-#: Params outside a cell's identity: the seed, and settings that do not change what a run
-#: computes (the run key leaves out the same ones, lwh.sweep).
-IGNORED_PARAMS = {"seed", "train.resume_from"}
-IGNORED_PREFIXES = ("tracking.", "sweep.", "hydra.")
+#: Params outside a cell's identity: the seed, and what the run key leaves out (settings that
+#: do not change what a run computes), and Hydra's own settings.
+IGNORED_PARAMS = {"seed", *KEY_EXCLUDED}
+IGNORED_PREFIXES = (*KEY_EXCLUDED_PREFIXES, "hydra.")
 USED_STATUSES = ("FINISHED", "RUNNING", "SCHEDULED")
 
 
@@ -81,9 +82,10 @@ class Cell:
 
 def _variant(params: dict[str, str]) -> dict[str, str]:
     """The params besides the cell columns. A null value, or a later setting at the value that
-    keeps the old behaviour (``lwh.sweep.KEY_NEUTRAL``: ``algo.policy_loss=a2c``,
-    ``algo.reward_scale=1.0``), counts as not logged, so that runs trained before the setting
-    existed share a cell with those trained after."""
+    keeps the old behaviour (its neutral value, ``lwh.identity.neutral_values``:
+    ``algo.policy_loss=a2c``, ``algo.reward_scale=1.0``), counts as not logged, so that runs
+    trained before the setting existed share a cell with those trained after."""
+    neutral = neutral_text()
     return {
         k: v
         for k, v in params.items()
@@ -91,12 +93,15 @@ def _variant(params: dict[str, str]) -> dict[str, str]:
         and not k.startswith(IGNORED_PREFIXES)
         and k not in _CELL_PARAMS
         and v not in ("None", "null")
-        and NEUTRAL_TEXT.get(k) != v
+        and neutral.get(k) != v
     }
 
 
-#: :data:`lwh.sweep.KEY_NEUTRAL` as MLflow holds the values (``str`` of each).
-NEUTRAL_TEXT = {k: str(v) for k, v in KEY_NEUTRAL.items()}
+@cache
+def neutral_text() -> dict[str, str]:
+    """The neutral values (``lwh.identity.neutral_values``) as MLflow holds them (``str`` of
+    each). Read when first needed: the algorithms that declare them import torch."""
+    return {k: str(v) for k, v in neutral_values().items()}
 
 
 #: The params of the cell columns, and their copies under the group's name.
@@ -250,7 +255,7 @@ def distinguish(items: Sequence[tuple[dict[str, Any], dict[str, str]]], shown: S
         for i, config, variant in zip(group, configs, variants, strict=True):
             parts = [describe(s, config[s]) for s in shown]
             details = [describe(col, config[col]) for col in extra]
-            details += [f"{k}={variant.get(k, NEUTRAL_TEXT.get(k, MISSING))}" for k in varying]
+            details += [f"{k}={variant.get(k, neutral_text().get(k, MISSING))}" for k in varying]
             if several_experiments:
                 details.append(f"experiment {config['experiment']}")
             labels[i] = ", ".join(parts + details)

@@ -12,13 +12,13 @@ import pandas as pd
 
 from analysis import stats
 from analysis.cells import (
-    NEUTRAL_TEXT,
     Cell,
     curves,
     describe,
     distinguish,
     finals,
     label_cells,
+    neutral_text,
     wide_grid,
     without_prior,
 )
@@ -330,19 +330,20 @@ def table2(ds: Dataset, run_ids: Sequence[str]) -> pd.DataFrame:
     """The hyperparameters logged by ``run_ids`` beside Table II (and SPEC section 4):
     ``hyperparameter, param, paper, source, logged, runs, match`` where ``logged`` lists each
     value with its number of runs and ``match`` is "yes", "DIFFERS" or "not logged". A run
-    that lacks a setting added later (``lwh.sweep.KEY_NEUTRAL``) ran at its neutral value,
+    that lacks a setting added later (``lwh.identity.neutral_values``) ran at its neutral value,
     and counts so ("1.0 (3 runs, 2 from before the setting)"), if its algorithm has it
     (``analysis.paper.LWH_LEARNER``)."""
     p = ds.params[ds.params["run_id"].isin(run_ids)]
     algos = ds.runs.set_index("run_id")["algo"]
     on_lwh_learner = {r for r in run_ids if algos.get(r) in LWH_LEARNER}
+    neutral = neutral_text()
     rows = []
     for h in TABLE_II:
         mine = p[p["key"] == h.param]
         values = Counter(mine["value"])
-        implied = len(on_lwh_learner - set(mine["run_id"])) if h.param in NEUTRAL_TEXT else 0
+        implied = len(on_lwh_learner - set(mine["run_id"])) if h.param in neutral else 0
         if implied:
-            values[NEUTRAL_TEXT[h.param]] += implied
+            values[neutral[h.param]] += implied
         n = sum(values.values())
         if not values:
             match = "not logged"
@@ -357,7 +358,7 @@ def table2(ds: Dataset, run_ids: Sequence[str]) -> pd.DataFrame:
                 "paper": _fmt(h.value),
                 "source": h.source,
                 "logged": ", ".join(
-                    _count(v, c, implied, NEUTRAL_TEXT.get(h.param)) for v, c in sorted(values.items())
+                    _count(v, c, implied, neutral.get(h.param)) for v, c in sorted(values.items())
                 ),
                 "runs": n,
                 "match": match,

@@ -5,8 +5,8 @@ For each cell of the preset (as ``run.py -m +experiment=<preset> [overrides]`` w
 it composes the config, computes the run key, and looks in the preset's MLflow experiment
 for runs without a key whose logged params equal that config (the tracking, sweep and resume
 fields aside; a param the run lacks counts as equal only if the config's value is null, a
-setting added later whose default keeps the old behaviour, or one of
-``lwh.sweep.KEY_NEUTRAL`` at its neutral value). The newest finished match (else
+setting added later whose default keeps the old behaviour, or a setting declared neutral
+at its neutral value, ``lwh.identity.neutral_values``). The newest finished match (else
 the newest running one) is tagged as the cell's run, exactly as a sweep would have tagged
 it. Nothing else is changed; ``--dry-run`` only reports.
 
@@ -33,29 +33,22 @@ from pathlib import Path
 from typing import Any
 
 from experiments.status import PRESET_DIR, default_uri, load_preset
-from lwh.sweep import KEY_EXCLUDED, KEY_EXCLUDED_PREFIXES, KEY_NEUTRAL, expand, run_key, variant
+from lwh.identity import KEY_EXCLUDED, KEY_EXCLUDED_PREFIXES, config_diff, run_key
+from lwh.sweep import expand, variant
 from lwh.tracking.copy import COPIED_FROM_TAG, copy_run
 from lwh.tracking.previous import previous_runs
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 
 
-def _kept(key: str) -> bool:
-    return not key.startswith(KEY_EXCLUDED_PREFIXES) and key not in KEY_EXCLUDED
-
-
 def differences(flat: dict[str, Any], params: dict[str, str]) -> list[str]:
-    """The config keys in which a run's logged params differ from ``flat``."""
-    out = []
-    for key in sorted(set(flat) | set(params)):
-        if not _kept(key):
-            continue
-        if key not in params:
-            if flat[key] is not None and not (key in KEY_NEUTRAL and flat[key] == KEY_NEUTRAL[key]):
-                out.append(key)
-        elif key not in flat or str(flat[key]) != params[key]:
-            out.append(key)
-    return out
+    """The config keys in which a run's logged params differ from ``flat`` (the run key's
+    excluded keys aside; a param the run lacks counts as its neutral value, else null:
+    ``lwh.identity.config_diff``)."""
+    diff = config_diff(
+        params, flat, ignore_keys=KEY_EXCLUDED, ignore_prefixes=KEY_EXCLUDED_PREFIXES, as_text=True
+    )
+    return [d.key for d in diff]
 
 
 def compose_flat(overrides: list[str]) -> dict[str, Any]:

@@ -7,7 +7,8 @@ runs recorded. Each sweep setting (the command line's overrides besides the grid
 ``lwh.variant`` tag) is one table, with a row per cell: done (final and best success),
 running (steps and rate), stalled (RUNNING in MLflow, but no process holds its run
 directory, or, where that directory is not on this machine, no heartbeat for ``STALE_S``:
-killed, its machine gone), failed, killed, or missing; then an ETA for the rest.
+killed, its machine gone; ``lwh.identity.is_alive``), failed, killed, or missing; then an
+ETA for the rest.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from typing import Any
 
 from omegaconf import OmegaConf
 
-from lwh.runlock import LOCK_NAME, STALE_S, is_locked
+from lwh.identity import is_alive
 from lwh.sweep import Cell, expand, preset_grid, variant
 
 #: Where the presets live (run.py's ``LWH_EXPERIMENTS``).
@@ -58,13 +59,12 @@ class RunRecord:
             return "done"
         if self.status in ("FAILED", "KILLED"):
             return self.status.lower()
-        # A run directory on this machine tells at once: its lock is held while it trains.
+        # A run directory on this machine tells at once (its lock); elsewhere the heartbeat.
         run_dir = self.tags.get("run_dir")
-        if run_dir and (Path(run_dir) / LOCK_NAME).is_file():
-            return "running" if is_locked(Path(run_dir)) else "stalled"
         beat = self.progress.get("time")
         last = float(beat) if beat is not None else self.start_time_ms / 1000
-        return "running" if now - last <= STALE_S else "stalled"
+        alive = is_alive(Path(run_dir) if run_dir else None, self.status, last, now)
+        return "running" if alive else "stalled"
 
 
 @dataclass(frozen=True)

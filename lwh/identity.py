@@ -181,9 +181,9 @@ def config_diff(
 
     Args:
         ignore_keys, ignore_prefixes: keys left out of the comparison.
-        as_text: the record holds values as MLflow logs them: a value of ``now`` is compared
-            as ``str(value)`` with the record's text (a key the record lacks is compared by
-            value, as above).
+        as_text: the record holds values as MLflow logs them (text): a value of ``now`` is
+            compared as ``str(value)`` with the record's (a key the record lacks is compared
+            by value, as above; a logged key ``now`` lacks always differs).
         neutrals: the neutral values (default: :func:`neutral_values`).
     """
     neutrals = neutral_values() if neutrals is None else neutrals
@@ -192,14 +192,9 @@ def config_diff(
     for key in sorted(set(before) | set(now)):
         if key in skip or key.startswith(ignore_prefixes):
             continue
-        was = before[key] if key in before else (neutrals.get(key) if key in now else None)
+        was = before[key] if key in before else neutrals.get(key)
         value = now.get(key)
-        if as_text and key in before and key in now:
-            same = str(value) == was
-        elif as_text and key in before:
-            same = False  # a logged param the config no longer has
-        else:
-            same = was == value
+        same = str(value) == was if as_text and key in before and key in now else was == value
         if not same:
             out.append(Difference(key, was, value))
     return out
