@@ -15,7 +15,8 @@ from mlflow.tracking import MlflowClient
 from experiments.adopt import compose_flat
 from experiments.adopt import main as adopt
 from experiments.status import load_preset, read_runs, sections
-from lwh.sweep import expand, run_key
+from lwh.identity import run_key
+from lwh.sweep import expand
 from lwh.tracking.copy import COPIED_FROM_TAG
 from lwh.tracking.previous import previous_runs
 

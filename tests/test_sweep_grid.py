@@ -7,7 +7,8 @@ from hydra import compose, initialize_config_dir
 
 from hydra_plugins.lwh_grid_sweeper.grid_sweeper import hydra_parser, job_overrides, sweep_cells
 from lwh.config import flatten, register_configs
-from lwh.sweep import GridError, expand, preset_grid, run_key, variant
+from lwh.identity import run_key
+from lwh.sweep import GridError, expand, preset_grid, variant
 
 register_configs()
 
@@ -129,7 +130,7 @@ def test_run_key_ignores_tracking_sweep_and_resume_only():
     ("overrides", "key"),
     [
         # Keys the runs of this project's store carry (Table I, Fig. 7): settings added since
-        # must leave them alone (lwh.sweep.KEY_NEUTRAL), or re-run sweeps retrain everything.
+        # must leave them alone (lwh.identity.neutral_values), or re-run sweeps retrain everything.
         (["+experiment=table1", "algo=lwh", "prior=senavo", "seed=0"], "7caadacc2418ae3b"),
         (["+experiment=table1", "algo=pofd", "prior=naive", "seed=1"], "4865a34b22979c3b"),
         (["+experiment=table1", "algo=a3c", "prior=none", "seed=2"], "ea598cf33bf6c0fd"),
