@@ -4,6 +4,7 @@ keys compared value for value.
 
     python benchmarks/same_results.py --baseline 715bba4            # against that commit
     python benchmarks/same_results.py --baseline 715bba4 --steps 200000 --keep /tmp/same
+    python benchmarks/same_results.py --baseline 715bba4 --candidate HEAD   # a commit, not the tree
 
 Three cases, each trained by both trees with ``run.py`` and MLflow tracking on:
 
@@ -12,7 +13,8 @@ Three cases, each trained by both trees with ``run.py`` and MLflow tracking on:
 - ``multirun``: a multirun with the default launcher (``-m seed=0,1 sigma_h=0.3,0.5``, as
   many processes as cores).
 
-The baseline is checked out as a detached git worktree; both trees run with this
+The baseline (and ``--candidate``, if given; default: this working tree) is checked out as
+a detached git worktree; both trees run with this
 interpreter, each importing its own ``lwh``, ``analysis`` and ``hydra_plugins`` (the
 editable install's path hook is taken out). Exit status 1 if any history differs.
 """
@@ -130,40 +132,52 @@ def compare(a: dict, b: dict) -> list[str]:
         sa, sb = a[member], b[member]
         for key in sorted(set(sa) | set(sb)):
             if sa.get(key) != sb.get(key):
-                diffs.append(f"member {member}: {key} differs ({len(sa.get(key, []))} vs {len(sb.get(key, []))} points)")
+                diffs.append(
+                    f"member {member}: {key} differs ({len(sa.get(key, []))} vs {len(sb.get(key, []))} points)"
+                )
     return diffs
+
+
+def _worktree(path: Path, commit: str) -> Path:
+    """A detached worktree of ``commit`` at ``path`` (kept if it is there already)."""
+    if not path.exists():
+        subprocess.run(
+            ["git", "worktree", "add", "--detach", str(path), commit],
+            cwd=ROOT,
+            check=True,
+            capture_output=True,
+        )
+    return path
+
+
+def _describe(tree: Path) -> str:
+    out = subprocess.run(["git", "describe", "--always", "--dirty"], cwd=tree, capture_output=True, text=True)
+    return out.stdout.strip()
 
 
 def main(argv: list[str] | None = None) -> int:
     """Train every case with both trees and compare; print a table."""
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--baseline", required=True, help="the commit to compare with")
+    parser.add_argument("--candidate", help="a commit to compare instead of this working tree")
     parser.add_argument("--steps", type=int, default=200_000, help="env steps per run (default 2e5)")
     parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     parser.add_argument("--keep", type=Path, help="where to keep the trees' outputs (default: a temp dir)")
     args = parser.parse_args(argv)
     work = args.keep or Path(tempfile.mkdtemp(prefix="same_results_"))
     work.mkdir(parents=True, exist_ok=True)
-    base_tree = work / "baseline_tree"
-    if not base_tree.exists():
-        subprocess.run(
-            ["git", "worktree", "add", "--detach", str(base_tree), args.baseline],
-            cwd=ROOT,
-            check=True,
-            capture_output=True,
-        )
-    commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], cwd=base_tree, capture_output=True, text=True
-    ).stdout.strip()
-    here = subprocess.run(
-        ["git", "describe", "--always", "--dirty"], cwd=ROOT, capture_output=True, text=True
-    ).stdout.strip()
+    base_tree = _worktree(work / "baseline_tree", args.baseline)
+    this_tree = ROOT if args.candidate is None else _worktree(work / "candidate_tree", args.candidate)
+    commit = _describe(base_tree)
+    here = _describe(this_tree)
     print(f"baseline {commit} vs this tree {here}; {args.steps:,} steps per run; outputs in {work}")
     print(f"{'case':<12}{'runs':>5}{'series':>8}{'points':>8}{'baseline s':>12}{'this s':>9}  same")
     failed = False
     for case in args.cases:
         t_base = train_case(base_tree, case, work / case / "baseline", args.steps)
-        t_here = train_case(ROOT, case, work / case / "this", args.steps)
+        t_here = train_case(this_tree, case, work / case / "this", args.steps)
         a = histories(work / case / "baseline" / "mlflow.db")
         b = histories(work / case / "this" / "mlflow.db")
         diffs = compare(a, b)
@@ -177,7 +191,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"    {d}")
         failed |= bool(diffs) or not b
     if not args.keep:
-        subprocess.run(["git", "worktree", "remove", "--force", str(base_tree)], cwd=ROOT, capture_output=True)
+        for tree in {base_tree, this_tree} - {ROOT}:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT, capture_output=True)
     return 1 if failed else 0
 
 
