@@ -132,9 +132,8 @@ def compare(a: dict, b: dict) -> list[str]:
         sa, sb = a[member], b[member]
         for key in sorted(set(sa) | set(sb)):
             if sa.get(key) != sb.get(key):
-                diffs.append(
-                    f"member {member}: {key} differs ({len(sa.get(key, []))} vs {len(sb.get(key, []))} points)"
-                )
+                na, nb = len(sa.get(key, [])), len(sb.get(key, []))
+                diffs.append(f"member {member}: {key} differs ({na} vs {nb} points)")
     return diffs
 
 
