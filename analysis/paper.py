@@ -11,9 +11,6 @@ ALGO_NAMES = {"lwh": "LwH", "pofd": "POfD", "ddpgfd": "DDPGfD", "a3c": "A3C", "d
 PRIOR_NAMES = {"senavo": "SenAvo-Pri", "naive": "Naive-Pri", "none": "no prior", "momentum": "Momentum-Pri"}
 #: Drawing and table order; names not listed follow alphabetically.
 ALGO_ORDER = ["lwh", "pofd", "ddpgfd", "a3c", "ddpg"]
-#: The algorithms on the LwH learner (``LwHConfig``): the ones with the settings declared
-#: neutral there (``lwh.identity.neutral_values``), which their older runs did not log.
-LWH_LEARNER = ("lwh", "pofd", "a3c")
 PRIOR_ORDER = ["senavo", "naive", "momentum", "none"]
 
 

@@ -24,7 +24,6 @@ from analysis.cells import (
 )
 from analysis.load import Dataset
 from analysis.paper import (
-    LWH_LEARNER,
     TABLE_I,
     TABLE_I_LWH,
     TABLE_I_SETTING,
@@ -33,6 +32,7 @@ from analysis.paper import (
     algo_name,
     prior_name,
 )
+from lwh.identity import neutral_values_of
 
 SUCCESS = "eval/success_rate"
 #: The success rate whose first crossing the curve tables report, and their columns for it.
@@ -331,19 +331,20 @@ def table2(ds: Dataset, run_ids: Sequence[str]) -> pd.DataFrame:
     ``hyperparameter, param, paper, source, logged, runs, match`` where ``logged`` lists each
     value with its number of runs and ``match`` is "yes", "DIFFERS" or "not logged". A run
     that lacks a setting added later (``lwh.identity.neutral_values``) ran at its neutral value,
-    and counts so ("1.0 (3 runs, 2 from before the setting)"), if its algorithm has it
-    (``analysis.paper.LWH_LEARNER``)."""
+    and counts so ("1.0 (3 runs, 2 from before the setting)"), if its algorithm declares it
+    (``lwh.identity.neutral_values_of``)."""
     p = ds.params[ds.params["run_id"].isin(run_ids)]
     algos = ds.runs.set_index("run_id")["algo"]
-    on_lwh_learner = {r for r in run_ids if algos.get(r) in LWH_LEARNER}
     neutral = neutral_text()
+    declared = {a: neutral_values_of(a) for a in set(algos.reindex(list(run_ids)).dropna())}
     rows = []
     for h in TABLE_II:
         mine = p[p["key"] == h.param]
         values = Counter(mine["value"])
-        implied = len(on_lwh_learner - set(mine["run_id"])) if h.param in neutral else 0
-        if implied:
-            values[neutral[h.param]] += implied
+        lacking = [r for r in set(run_ids) - set(mine["run_id"]) if h.param in declared.get(algos.get(r), {})]
+        for r in lacking:  # each algorithm's own neutral value, as MLflow would hold it
+            values[str(declared[algos[r]][h.param])] += 1
+        implied = len(lacking)
         n = sum(values.values())
         if not values:
             match = "not logged"

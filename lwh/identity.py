@@ -152,6 +152,19 @@ def neutral_values() -> dict[str, Any]:
     return out
 
 
+def neutral_values_of(algo: str) -> dict[str, Any]:
+    """The neutral values a run of algorithm ``algo`` has: its config dataclass's
+    (``algo.<field>``) and the config schema's; only the schema's for an algorithm that is
+    not registered here."""
+    from lwh.algos import ALGOS  # lazily: the algorithms import this module
+    from lwh.config import ConfigSchema
+
+    out = dict(neutral_fields(ConfigSchema))
+    if algo in ALGOS:
+        out.update(neutral_fields(ALGOS[algo].defaults, "algo."))
+    return out
+
+
 # -- the config diff ------------------------------------------------------------------------------
 
 
