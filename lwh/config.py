@@ -1,153 +1,122 @@
-"""Typed configuration: the schema Hydra validates against, and the checks on values.
+"""Typed configuration: the schemas Hydra validates against, the checks on values, and
+:class:`Settings`, the only form library code sees.
 
-The dataclasses are registered in Hydra's ConfigStore as ``base_config``; composition then
-rejects unknown keys and wrongly typed values (a non-numeric step count, say). ``validate``
-checks ranges and cross-field rules and turns the DictConfig into :class:`Settings`, the
-only form library code sees.
+:func:`register_configs` stores the run-level schema (``lwh.schema.ConfigSchema``) in Hydra's
+ConfigStore as ``base_config`` and each registered algorithm's config dataclass as
+``algo/<name>_schema``; composition then rejects unknown keys and wrongly typed values (a
+non-numeric step count, say). :func:`validate` checks the choices, the ranges the schema's
+fields carry and the cross-field rules, and returns the schema objects as :class:`Settings`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
-from dataclasses import dataclass, field
-from typing import Any
+from collections.abc import Iterator
+from dataclasses import dataclass
+from functools import reduce
+from typing import Any, Generic, TypeVar
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from lwh.algos import ALGOS, RunContext
 from lwh.envs.gym_task import GymTask
 from lwh.envs.params import PRESETS, NavParams, make_params
 from lwh.envs.rewards import REWARD_SCHEMES
 from lwh.priors import GYM_PRIORS, PRIORS, NaiveLegs
+from lwh.schema import ConfigSchema
 from lwh.tracking.uri import CredentialsInUriError, refuse_credentials
 
 #: ``env=gym``: a gymnasium task (``env.id``) instead of a simulator preset.
 GYM = "gym"
+
+T = TypeVar("T")
 
 
 class ConfigError(ValueError):
     """A configuration value is out of range or inconsistent; the message names it."""
 
 
-@dataclass
-class PriorSchema:
-    name: str = "senavo"
-    sigma_is_variance: bool = False
-    first_leg: str = "north_south"
-    reset_each_episode: bool = True
-    map_size_m: float | None = None
-
-
-@dataclass
-class RewardSchema:
-    name: str = "sparse"
-
-
-@dataclass
-class EnvSchema:
-    preset: str = "paper"
-    overrides: dict[str, Any] = field(default_factory=dict)
-    id: str | None = None  # env=gym: a gymnasium env id
-
-
-@dataclass
-class TrackingSchema:
-    backend: str = "mlflow"
-    tracking_uri: str | None = None
-    experiment: str = "lwh"
-    flush_every_s: float = 30.0
-
-
-@dataclass
-class TrainSchema:
-    total_steps: int = 14_000_000
-    num_envs: int = 16
-    log_every: int = 20_000
-    checkpoint_every: int = 1_000_000
-    torch_threads: int = 1
-    resume_from: str | None = None
-
-
-@dataclass
-class EvalSchema:
-    every: int = 500_000
-    episodes: int = 100
-    seed: int = 20_240_601
-    trajectories: int = 8
-
-
-@dataclass
-class SweepSchema:
-    """``sweep.*``: which sweep launched the run (set by ``hydra/sweeper=grid``; recorded as
-    tags, outside the run key) and whether a re-run reuses earlier runs."""
-
-    name: str = ""  # the preset
-    variant: str = ""  # the sweep command's settings besides the grid
-    cell: str = ""  # the run's place on the grid
-    args: str = ""  # the sweep command's overrides, a JSON list (`experiments status` reads it)
-    #: In a multirun, skip runs that finished before (same run key, same MLflow experiment)
-    #: and resume interrupted ones; false trains every job anew.
-    reuse: bool = True
-
-
-@dataclass
-class ConfigSchema:
-    # Each algo/ option is validated by its own schema (the algorithm's config dataclass).
-    algo: Any = MISSING
-    prior: PriorSchema = field(default_factory=PriorSchema)
-    reward: RewardSchema = field(default_factory=RewardSchema)
-    env: EnvSchema = field(default_factory=EnvSchema)
-    tracking: TrackingSchema = field(default_factory=TrackingSchema)
-    train: TrainSchema = field(default_factory=TrainSchema)
-    eval: EvalSchema = field(default_factory=EvalSchema)
-    sweep: SweepSchema = field(default_factory=SweepSchema)
-    seed: int = 0
-    sigma_h: float = 0.4
-    beta: float = 5e-5
-
-
 def register_configs() -> None:
-    """Register the schema as ``base_config`` (the first entry of conf/config.yaml); the
-    algorithms' schemas (``algo/<name>_schema``) are registered with the algorithms."""
-    ConfigStore.instance().store(name="base_config", node=ConfigSchema)
+    """Store the schemas in Hydra's ConfigStore: ``base_config`` (the first entry of
+    conf/config.yaml) and ``algo/<name>_schema`` for every algorithm in ``lwh.algos.ALGOS``
+    (the first entry of ``conf/algo/<name>.yaml``). Call it after registering any plugin
+    algorithm and before composing; calling it again stores the same nodes again."""
+    store = ConfigStore.instance()
+    store.store(name="base_config", node=ConfigSchema)
+    for name, spec in ALGOS.items():
+        store.store(group="algo", name=f"{name}_schema", node=spec.defaults)
+
+
+def _get(node: Any, key: str) -> Any:
+    """The value of a dotted key in nested dataclasses."""
+    return reduce(getattr, key.split("."), node)
+
+
+class _Key(Generic[T]):
+    """A read-only attribute of :class:`Settings`: one dotted key of its config."""
+
+    def __init__(self, key: str):
+        self.key = key
+
+    def __get__(self, settings: Settings | None, owner: type | None = None) -> T:
+        if settings is None:
+            return self  # type: ignore[return-value]  # the class attribute itself
+        return _get(settings.config, self.key)
 
 
 @dataclass(frozen=True)
 class Settings:
-    """A validated run configuration, in the types the library takes."""
+    """A validated run configuration, in the types the library takes.
 
-    algo_name: str
-    algo: Any  # the algorithm's config dataclass
-    prior: str
-    sigma_h: float
-    sigma_is_variance: bool
-    beta: float
-    naive_legs: NaiveLegs
-    reward: str
-    env_preset: str
-    env_overrides: dict[str, Any]
-    env_id: str | None
-    seed: int
-    total_steps: int
-    num_envs: int
-    log_every: int
-    checkpoint_every: int
-    torch_threads: int
-    resume_from: str | None
-    eval_every: int
-    eval_episodes: int
-    eval_seed: int
-    eval_trajectories: int
-    tracking_backend: str
-    tracking_uri: str | None
-    experiment: str
-    flush_every_s: float
-    sweep_name: str = ""
-    sweep_variant: str = ""
-    sweep_cell: str = ""
-    sweep_args: str = ""
-    sweep_reuse: bool = True
+    ``config`` is the run-level schema's dataclasses with ``config.algo`` the algorithm's own
+    config dataclass; the flat names below (``s.total_steps``, ``s.eval_seed``, ...) read its
+    keys (the schema documents each).
+    """
+
+    config: ConfigSchema
+
+    algo = _Key[Any]("algo")  # the algorithm's config dataclass
+    algo_name = _Key[str]("algo.name")
+    prior = _Key[str]("prior.name")
+    sigma_h = _Key[float]("sigma_h")
+    sigma_is_variance = _Key[bool]("prior.sigma_is_variance")
+    beta = _Key[float]("beta")
+    reward = _Key[str]("reward.name")
+    env_preset = _Key[str]("env.preset")
+    env_overrides = _Key[dict[str, Any]]("env.overrides")
+    env_id = _Key[str | None]("env.id")
+    seed = _Key[int]("seed")
+    total_steps = _Key[int]("train.total_steps")
+    num_envs = _Key[int]("train.num_envs")
+    log_every = _Key[int]("train.log_every")
+    checkpoint_every = _Key[int]("train.checkpoint_every")
+    torch_threads = _Key[int]("train.torch_threads")
+    resume_from = _Key[str | None]("train.resume_from")
+    eval_every = _Key[int]("eval.every")
+    eval_episodes = _Key[int]("eval.episodes")
+    eval_seed = _Key[int]("eval.seed")
+    eval_trajectories = _Key[int]("eval.trajectories")
+    tracking_backend = _Key[str]("tracking.backend")
+    tracking_uri = _Key[str | None]("tracking.tracking_uri")
+    experiment = _Key[str]("tracking.experiment")
+    flush_every_s = _Key[float]("tracking.flush_every_s")
+    sweep_name = _Key[str]("sweep.name")
+    sweep_variant = _Key[str]("sweep.variant")
+    sweep_cell = _Key[str]("sweep.cell")
+    sweep_args = _Key[str]("sweep.args")
+    sweep_reuse = _Key[bool]("sweep.reuse")
+
+    @property
+    def naive_legs(self) -> NaiveLegs:
+        """Naive-Pri's switches (``prior.first_leg``, ``prior.reset_each_episode``,
+        ``prior.map_size_m``)."""
+        p = self.config.prior
+        return NaiveLegs(
+            first_leg=p.first_leg, reset_each_episode=p.reset_each_episode, map_size_m=p.map_size_m
+        )
 
     @property
     def params(self) -> NavParams | None:
@@ -180,14 +149,53 @@ class Settings:
         )
 
 
+def bounds(run: ConfigSchema) -> Iterator[tuple[str, str, float]]:
+    """``(dotted key, ">=" or ">", low)`` of every bounded run-level field, in the schema's
+    order, with each bound as it applies to ``run`` (``ge_when``, see ``lwh.schema``)."""
+
+    def walk(cls: type, prefix: str) -> Iterator[tuple[str, str, float]]:
+        for f in dataclasses.fields(cls):
+            key = f"{prefix}{f.name}"
+            kind = f.default_factory if f.default_factory is not dataclasses.MISSING else None
+            if dataclasses.is_dataclass(kind):
+                yield from walk(kind, f"{key}.")
+            elif "ge" in f.metadata:
+                yield key, ">=", f.metadata["ge"]
+            elif "gt" in f.metadata:
+                when = f.metadata.get("ge_when")
+                relaxed = when is not None and _get(run, when[0]) == when[1]
+                yield key, ">=" if relaxed else ">", f.metadata["gt"]
+
+    return walk(ConfigSchema, "")
+
+
+def check_bounds(run: ConfigSchema) -> None:
+    """Raise :class:`ConfigError` for the first run-level value outside its field's bound
+    (in the schema's order), naming its key, its value and the bound."""
+    for key, op, low in bounds(run):
+        value = _get(run, key)
+        if value < low or (op == ">" and value == low):
+            raise ConfigError(f"{key}={value!r} must be {op} {low}")
+
+
 def _choice(key: str, value: Any, allowed: list[str]) -> None:
     if value not in allowed:
         raise ConfigError(f"{key}={value!r} is not allowed; choose one of {sorted(allowed)}")
 
 
-def _at_least(key: str, value: float, low: float, strict: bool = False) -> None:
-    if value < low or (strict and value == low):
-        raise ConfigError(f"{key}={value!r} must be {'>' if strict else '>='} {low}")
+def _typed(cfg: DictConfig) -> ConfigSchema:
+    """The run-level sections of ``cfg`` as the schema's dataclasses, ``algo`` left None (its
+    own dataclass is built apart). A config read back from a file (untyped) is typed here."""
+    keys = [f.name for f in dataclasses.fields(ConfigSchema) if f.name != "algo" and f.name in cfg]
+    try:
+        node = OmegaConf.merge(
+            OmegaConf.structured(ConfigSchema(algo=None)), OmegaConf.masked_copy(cfg, keys)
+        )
+        run = OmegaConf.to_object(node)
+    except OmegaConfBaseException as err:
+        raise ConfigError(str(err)) from None
+    assert isinstance(run, ConfigSchema)
+    return run
 
 
 def validate(cfg: DictConfig) -> Settings:
@@ -196,93 +204,48 @@ def validate(cfg: DictConfig) -> Settings:
     Raises:
         ConfigError: naming the first bad key, its value and what is allowed.
     """
-    a, p, t, e = cfg.algo, cfg.prior, cfg.train, cfg.eval
+    run = _typed(cfg)
+    a = cfg.algo
     _choice("algo.name", a.name, list(ALGOS))
-    _choice("env", cfg.env.preset, [*PRESETS, GYM])
-    gym_task = cfg.env.preset == GYM
-    _choice("prior", p.name, [*(GYM_PRIORS if gym_task else PRIORS), "none"])
+    _choice("env", run.env.preset, [*PRESETS, GYM])
+    gym_task = run.env.preset == GYM
+    prior = run.prior.name
+    _choice("prior", prior, [*(GYM_PRIORS if gym_task else PRIORS), "none"])
     if not gym_task:
-        _choice("reward", cfg.reward.name, list(REWARD_SCHEMES))
-    _choice("tracking", cfg.tracking.backend, ["mlflow", "none"])
-    uri_key = "tracking.tracking_uri" if cfg.tracking.tracking_uri else "MLFLOW_TRACKING_URI"
+        _choice("reward", run.reward.name, list(REWARD_SCHEMES))
+    _choice("tracking", run.tracking.backend, ["mlflow", "none"])
+    uri_key = "tracking.tracking_uri" if run.tracking.tracking_uri else "MLFLOW_TRACKING_URI"
     try:  # the URI would land in the params and the logs
-        refuse_credentials(cfg.tracking.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI"), uri_key)
+        refuse_credentials(run.tracking.tracking_uri or os.environ.get("MLFLOW_TRACKING_URI"), uri_key)
     except CredentialsInUriError as err:
         raise ConfigError(str(err)) from None
-    _at_least("seed", cfg.seed, 0)
-    _at_least("sigma_h", cfg.sigma_h, 0.0, strict=p.name != "none")
-    _at_least("beta", cfg.beta, 0.0)
-    _at_least("train.total_steps", t.total_steps, 1)
-    _at_least("train.num_envs", t.num_envs, 1)
-    _at_least("train.log_every", t.log_every, 1)
-    _at_least("train.checkpoint_every", t.checkpoint_every, 1)
-    _at_least("train.torch_threads", t.torch_threads, 1)
-    _at_least("eval.every", e.every, 1)
-    _at_least("eval.episodes", e.episodes, 1)
-    _at_least("eval.trajectories", e.trajectories, 0)
-    _at_least("eval.seed", e.seed, 0)
-    _at_least("tracking.flush_every_s", cfg.tracking.flush_every_s, 0.0)
+    check_bounds(run)
     spec = ALGOS[a.name]
     try:
         fields = OmegaConf.to_container(a, resolve=True)
         assert isinstance(fields, dict)
-        algo = spec.config_class(**fields)
-        legs = NaiveLegs(
-            first_leg=p.first_leg, reset_each_episode=p.reset_each_episode, map_size_m=p.map_size_m
-        )
-        overrides = OmegaConf.to_container(cfg.env.overrides, resolve=True)
+        settings = Settings(dataclasses.replace(run, algo=spec.config_class(**fields)))
+        settings.naive_legs  # noqa: B018 - NaiveLegs checks its switches
+        overrides = run.env.overrides
         if gym_task:
             if overrides:
                 raise ValueError(f"env.overrides={overrides} apply to the UAV simulator, not env=gym")
-            task = GymTask(cfg.env.id)
-            if p.name != "none" and GYM_PRIORS[p.name].task != task.id:
+            task = GymTask(run.env.id)
+            if prior != "none" and GYM_PRIORS[prior].task != task.id:
                 raise ValueError(
-                    f"prior={p.name} is written for {GYM_PRIORS[p.name].task}, not env.id={task.id}"
+                    f"prior={prior} is written for {GYM_PRIORS[prior].task}, not env.id={task.id}"
                 )
         else:
-            if cfg.env.id is not None:
-                raise ValueError(f"env.id={cfg.env.id!r} applies to env=gym, not env={cfg.env.preset}")
-            make_params(cfg.env.preset, **overrides)
+            if run.env.id is not None:
+                raise ValueError(f"env.id={run.env.id!r} applies to env=gym, not env={run.env.preset}")
+            make_params(run.env.preset, **overrides)
     except TypeError as err:
         raise ConfigError(f"algo={a.name}: {err}") from None
     except ValueError as err:
         raise ConfigError(str(err)) from None
-    settings = Settings(
-        algo_name=a.name,
-        algo=algo,
-        prior=p.name,
-        sigma_h=float(cfg.sigma_h),
-        sigma_is_variance=bool(p.sigma_is_variance),
-        beta=float(cfg.beta),
-        naive_legs=legs,
-        reward=cfg.reward.name,
-        env_preset=cfg.env.preset,
-        env_overrides=overrides,
-        env_id=cfg.env.id,
-        seed=cfg.seed,
-        total_steps=t.total_steps,
-        num_envs=t.num_envs,
-        log_every=t.log_every,
-        checkpoint_every=t.checkpoint_every,
-        torch_threads=t.torch_threads,
-        resume_from=t.resume_from,
-        eval_every=e.every,
-        eval_episodes=e.episodes,
-        eval_seed=e.seed,
-        eval_trajectories=e.trajectories,
-        tracking_backend=cfg.tracking.backend,
-        tracking_uri=cfg.tracking.tracking_uri,
-        experiment=cfg.tracking.experiment,
-        flush_every_s=cfg.tracking.flush_every_s,
-        sweep_name=cfg.sweep.name,
-        sweep_variant=cfg.sweep.variant,
-        sweep_cell=cfg.sweep.cell,
-        sweep_args=cfg.sweep.args,
-        sweep_reuse=cfg.sweep.reuse,
-    )
     if spec.check is not None:
         try:
-            spec.check(algo, settings.context)
+            spec.check(settings.algo, settings.context)
         except ValueError as err:
             raise ConfigError(str(err)) from None
     return settings

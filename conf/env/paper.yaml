@@ -1,3 +1,2 @@
-preset: paper
-# Any lwh.envs.NavParams field, e.g. +env.overrides.scope_m=150
-overrides: {}
+# The paper's simulator, the schema's default (lwh/schema.py, EnvSchema). Any
+# lwh.envs.NavParams field over the preset's: +env.overrides.scope_m=150

@@ -1,3 +1,2 @@
+# Any lwh.envs.NavParams field over the preset's: +env.overrides.scope_m=150
 preset: paper_text
-# Any lwh.envs.NavParams field, e.g. +env.overrides.scope_m=150
-overrides: {}

@@ -1,2 +1,1 @@
-name: senavo
-sigma_is_variance: false
+# SE-NAVO, the schema's default prior: every key as in lwh/schema.py, PriorSchema.

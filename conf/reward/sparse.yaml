@@ -1,1 +1,1 @@
-name: sparse
+# The sparse reward, the schema's default: lwh/schema.py, RewardSchema.

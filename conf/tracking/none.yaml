@@ -1,4 +1,2 @@
+# No tracking: the no-op tracker (lwh/tracking/base.py); no MLflow store is opened.
 backend: none
-tracking_uri: null
-experiment: lwh
-flush_every_s: 30.0

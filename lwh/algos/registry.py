@@ -17,7 +17,6 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from gymnasium.vector import AutoresetMode
-from hydra.core.config_store import ConfigStore
 
 from lwh.envs.gym_task import GymTask, GymVectorEnv
 from lwh.envs.params import NavParams
@@ -309,11 +308,13 @@ def register_algo(
     check: Callable[[Any, RunContext], None] | None = None,
     shareable: Callable[[Any], bool] | None = None,
 ) -> AlgoSpec:
-    """Register an algorithm and its config schema (Hydra: ``algo/<name>_schema``).
+    """Register an algorithm; its config dataclass becomes its schema.
 
-    ``conf/algo/<name>.yaml`` lists ``<name>_schema`` first in its defaults, so Hydra rejects
-    unknown keys and wrongly typed values of that option, and the dataclass's defaults are
-    the only ones. An algorithm written for one run at a time registers ``solo(make_one)``.
+    ``lwh.config.register_configs()`` stores ``defaults`` in Hydra's ConfigStore as
+    ``algo/<name>_schema`` (register before it runs), which ``conf/algo/<name>.yaml`` lists
+    first in its defaults, so Hydra rejects unknown keys and wrongly typed values of that
+    option, and the dataclass's defaults are the only ones. An algorithm written for one run
+    at a time registers ``solo(make_one)``.
     """
     if not dataclasses.is_dataclass(defaults) or isinstance(defaults, type):
         raise TypeError(f"defaults of {name!r} must be a dataclass instance, got {defaults!r}")
@@ -321,7 +322,6 @@ def register_algo(
         raise ValueError(f"defaults of {name!r} carry name={defaults.name!r}")
     spec = AlgoSpec(name, defaults, make, check, shareable)
     ALGOS[name] = spec
-    ConfigStore.instance().store(group="algo", name=f"{name}_schema", node=defaults)
     return spec
 
 
