@@ -15,6 +15,7 @@ from analysis.cells import Cell, curves, distinguish, wide_grid
 from analysis.load import MISSING, TRAJECTORY_ARTIFACT, AnalysisError, Dataset, parse_mapping
 from analysis.plots import RETURN_LABEL, SUCCESS_LABEL, Curve, Flight, Panel
 from analysis.tables import sci
+from lwh.schema import EvalSchema
 
 SUCCESS = "eval/success_rate"
 RETURN = "eval/return"
@@ -128,7 +129,7 @@ def _env_params(params: dict[str, str]) -> tuple[str, dict[str, Any], int, int, 
         raise AnalysisError("a gymnasium task (env=gym) has no UAV map to draw")
     overrides = parse_mapping(params.get("env.overrides", "{}"))
     episodes = int(params.get("eval.episodes", 100))
-    seed = int(params.get("eval.seed", 20240601))
+    seed = int(params.get("eval.seed", EvalSchema.seed))
     return preset, overrides, episodes, seed, params.get("reward", "sparse")
 
 

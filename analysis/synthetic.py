@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from lwh.schema import EvalSchema
+
 EVAL_KEYS = ("eval/success_rate", "eval/return", "eval/crash_rate", "eval/episode_length")
 
 
@@ -69,7 +71,7 @@ def params(
         "env.id": None,
         "eval.every": eval_every,
         "eval.episodes": eval_episodes,
-        "eval.seed": 20240601,
+        "eval.seed": EvalSchema.seed,
         "seed": seed,
         "sigma_h": sigma_h,
         "beta": beta,

@@ -11,12 +11,14 @@ import numpy as np
 from lwh.envs.gym_task import GymTask
 from lwh.envs.params import NavParams
 from lwh.rollout import BatchPolicy, EpisodeStats, run_episodes, run_episodes_grouped
+from lwh.schema import EvalSchema
 
 if TYPE_CHECKING:
     from lwh.config import Settings
 
-#: Seed of the evaluation tasks: shared by all runs, algorithms and training seeds.
-EVAL_SEED = 20_240_601
+#: Seed of the evaluation tasks: shared by all runs, algorithms and training seeds (the
+#: default of ``eval.seed``).
+EVAL_SEED: int = EvalSchema.seed
 
 
 def evaluate_policy(
