@@ -24,11 +24,11 @@ from typing import Any
 from omegaconf import OmegaConf
 
 from lwh.runlock import LOCK_NAME, STALE_S, is_locked
+from lwh.schema import TrainSchema
 from lwh.sweep import Cell, expand, preset_grid, variant
 
 #: Where the presets live (run.py's ``LWH_EXPERIMENTS``).
 PRESET_DIR = Path(os.environ.get("LWH_EXPERIMENTS", Path(__file__).resolve().parent)) / "experiment"
-CONFIG = Path(__file__).resolve().parent.parent / "conf" / "config.yaml"
 
 _TAGS = ("lwh.variant", "lwh.cell", "lwh.progress", "lwh.sweep_args", "run_dir")
 _METRICS = ("eval/success_rate", "eval/best_success_rate")
@@ -89,12 +89,11 @@ def load_preset(name: str) -> Preset:
         known = sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
         raise SystemExit(f"error: no preset {name!r}; the presets are {', '.join(known)}")
     node = OmegaConf.to_container(OmegaConf.load(path))
-    base = OmegaConf.to_container(OmegaConf.load(CONFIG))
-    assert isinstance(node, dict) and isinstance(base, dict)
+    assert isinstance(node, dict)
     sweeper = node.get("hydra", {}).get("sweeper", {})
     grid_name, subgrids = preset_grid(sweeper.get("grids"))
     params = {str(k): str(v) for k, v in (sweeper.get("params") or {}).items()}
-    total = node.get("train", {}).get("total_steps", base["train"]["total_steps"])
+    total = node.get("train", {}).get("total_steps", TrainSchema.total_steps)
     experiment = node.get("tracking", {}).get("experiment", name)
     return Preset(grid_name or name, experiment, subgrids, params, int(total))
 
