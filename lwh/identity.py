@@ -142,7 +142,7 @@ def neutral_values() -> dict[str, Any]:
         ValueError: two declarations of one key with different values.
     """
     from lwh.algos import ALGOS  # lazily: the algorithms import this module
-    from lwh.config import ConfigSchema
+    from lwh.schema import ConfigSchema
 
     out: dict[str, Any] = {}
     origin: dict[str, str] = {}
@@ -157,7 +157,7 @@ def neutral_values_of(algo: str) -> dict[str, Any]:
     (``algo.<field>``) and the config schema's; only the schema's for an algorithm that is
     not registered here."""
     from lwh.algos import ALGOS  # lazily: the algorithms import this module
-    from lwh.config import ConfigSchema
+    from lwh.schema import ConfigSchema
 
     out = dict(neutral_fields(ConfigSchema))
     if algo in ALGOS:
