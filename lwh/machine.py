@@ -15,11 +15,15 @@ import os
 import platform
 from pathlib import Path
 
-#: The tag that names the machine a run started on (CPU, BLAS kernels, torch's kernels).
-MACHINE_TAG = "host.machine"
-#: The machines a resumed run was resumed on, each once, in the order first seen, joined by
-#: MACHINES_SEP (a run resumed twice on the machine it started on names that machine once).
-RESUMED_ON_TAG = "host.resumed_on"
+from lwh.tracking.tags import CPUS_TAG, PLATFORM_TAG, PYTHON_TAG
+
+# Named in lwh.tracking.tags, re-exported here where their values are made: MACHINE_TAG names
+# the machine a run started on (CPU, BLAS kernels, torch's kernels); RESUMED_ON_TAG the
+# machines a resumed run was resumed on, each once, in the order first seen, joined by
+# MACHINES_SEP (a run resumed twice on the machine it started on names that machine once).
+from lwh.tracking.tags import MACHINE_TAG as MACHINE_TAG
+from lwh.tracking.tags import RESUMED_ON_TAG as RESUMED_ON_TAG
+
 #: What joins the machines of ``host.resumed_on``.
 MACHINES_SEP = " | "
 
@@ -102,7 +106,7 @@ def machine_tags() -> dict[str, str]:
     )
     return {
         MACHINE_TAG: machine,
-        "host.cpus": str(cpus),
-        "host.platform": platform.platform(),
-        "host.python": platform.python_version(),
+        CPUS_TAG: str(cpus),
+        PLATFORM_TAG: platform.platform(),
+        PYTHON_TAG: platform.python_version(),
     }

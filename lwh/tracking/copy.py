@@ -17,12 +17,11 @@ from pathlib import Path
 from mlflow.entities import Metric, Param, RunTag
 from mlflow.tracking import MlflowClient
 
-from lwh.tracking.previous import RUN_KEY_TAG
+from lwh.tracking.tags import COPIED_FROM_TAG, RUN_KEY_TAG
+
+__all__ = ["COPIED_FROM_TAG", "copy_run", "write_run"]
 
 log = logging.getLogger(__name__)
-
-#: The tag a copy carries: ``<experiment name>/<run id>`` of the run it was copied from.
-COPIED_FROM_TAG = "lwh.copied_from"
 
 # MLflow's limits on one log_batch call.
 _MAX_METRICS = 1000

@@ -19,8 +19,10 @@ import sqlalchemy.exc
 from mlflow.entities import Dataset, DatasetInput, InputTag, Metric, Param, RunTag
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
+from mlflow.utils.mlflow_tags import MLFLOW_DATASET_CONTEXT
 
-from lwh.tracking.uri import refuse_credentials
+from lwh.tracking.tags import BUFFERED_MAX_TAG, DROPPED_POINTS_TAG, OUTAGES_TAG, RESUMED_TAG, RUN_DIR_TAG
+from lwh.tracking.uri import refuse_credentials, resolve_tracking_uri
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -118,12 +120,9 @@ def retry_transient(fn: Callable[..., T], *args: Any, attempts: int = WRITE_ATTE
 
 
 def default_tracking_uri(launch_dir: Path) -> str:
-    """``$MLFLOW_TRACKING_URI`` if set, else an sqlite store ``mlflow.db`` in ``launch_dir``."""
-    env = os.environ.get("MLFLOW_TRACKING_URI")
-    if env:
-        refuse_credentials(env, "MLFLOW_TRACKING_URI")
-        return env
-    return f"sqlite:///{(launch_dir / 'mlflow.db').resolve()}"
+    """``$MLFLOW_TRACKING_URI`` if set, else an sqlite store ``mlflow.db`` in ``launch_dir``
+    (:func:`lwh.tracking.uri.resolve_tracking_uri` with nothing configured)."""
+    return resolve_tracking_uri(None, launch_dir)
 
 
 def is_server(tracking_uri: str) -> bool:
@@ -131,16 +130,49 @@ def is_server(tracking_uri: str) -> bool:
     return urlsplit(tracking_uri).scheme in ("http", "https")
 
 
-def prepare_store(tracking_uri: str, experiment: str, artifact_root: Path) -> None:
-    """Create the store (its tables) and the experiment now. Processes that open a new
-    sqlite store at the same moment race on its schema migration; a launcher calls this
-    once before it starts them."""
+def open_store(tracking_uri: str) -> MlflowClient:
+    """A client of the store at ``tracking_uri``, for writing: a URI with credentials is
+    refused (:class:`~lwh.tracking.uri.CredentialsInUriError`), and a tracking server gets
+    :data:`HTTP_CLIENT_ENV` where the environment does not set it."""
     refuse_credentials(tracking_uri, "the tracking URI")
     if is_server(tracking_uri):
         for key, value in HTTP_CLIENT_ENV.items():
             os.environ.setdefault(key, value)
+    return MlflowClient(tracking_uri=tracking_uri)
+
+
+def experiment_id(client: MlflowClient, experiment: str, artifact_root: Path) -> str:
+    """The experiment's id, creating it if needed. Runs started together (a launcher's
+    processes) may race to create it: the loser reads the winner's. On a tracking server
+    the server places the artifacts (``--artifacts-destination``); otherwise they go under
+    ``artifact_root``."""
+    exp = retry_transient(client.get_experiment_by_name, experiment)
+    if exp is not None:
+        return exp.experiment_id
+    location = None
+    if not is_server(client.tracking_uri):
+        artifact_root.mkdir(parents=True, exist_ok=True)
+        location = artifact_root.resolve().as_uri()
     try:
-        MlflowTracker._experiment_id(MlflowClient(tracking_uri=tracking_uri), experiment, artifact_root)
+        return retry_transient(client.create_experiment, experiment, artifact_location=location)
+    except MlflowException:
+        exp = retry_transient(client.get_experiment_by_name, experiment)
+        if exp is None:
+            raise
+        return exp.experiment_id
+
+
+def prepare_store(tracking_uri: str, experiment: str, artifact_root: Path) -> str:
+    """Create the store (its tables) and the experiment now, and return the experiment's id.
+    Processes that open a new sqlite store at the same moment race on its schema migration;
+    a launcher calls this once before it starts them, ``experiments adopt`` before it writes
+    a run, and a tracker at its run's start (:func:`experiment_id`).
+
+    Raises:
+        TrackingUnavailableError: the store cannot be reached.
+    """
+    try:
+        return experiment_id(open_store(tracking_uri), experiment, artifact_root)
     except Exception as err:
         if is_transient(err):
             raise _unreachable(tracking_uri, "cannot create the experiment", err) from err
@@ -206,14 +238,10 @@ class MlflowTracker:
         flush_every_s: float = 30.0,
         retry_every_s: float | None = None,
     ):
-        refuse_credentials(tracking_uri, "the tracking URI")
-        if is_server(tracking_uri):
-            for key, value in HTTP_CLIENT_ENV.items():
-                os.environ.setdefault(key, value)
-        self.client = MlflowClient(tracking_uri=tracking_uri)
+        self.client = open_store(tracking_uri)
         self.tracking_uri = tracking_uri
         self.run_name = run_name
-        self.run_dir = tags.get("run_dir")  # where the run's files stay if the store is lost
+        self.run_dir = tags.get(RUN_DIR_TAG)  # where the run's files stay if the store is lost
         self.flush_every_s = flush_every_s
         self.retry_every_s = max(flush_every_s, 1.0) if retry_every_s is None else retry_every_s
         self._store = _STORES.setdefault(tracking_uri, _StoreState())
@@ -252,7 +280,7 @@ class MlflowTracker:
         resume_run_id: str | None,
     ) -> str:
         if resume_run_id is None:
-            exp_id = self._experiment_id(self.client, experiment, artifact_root)
+            exp_id = experiment_id(self.client, experiment, artifact_root)
             return retry_transient(self.client.create_run, exp_id, run_name=run_name, tags=tags).info.run_id
         run = retry_transient(self.client.get_run, resume_run_id)
         self.previous_tags = dict(run.data.tags)
@@ -260,30 +288,9 @@ class MlflowTracker:
             history = retry_transient(self.client.get_metric_history, resume_run_id, key)
             self._logged_up_to[key] = max(m.step for m in history)
         retry_transient(self.client.update_run, resume_run_id, status="RUNNING")
-        resumed = str(int(run.data.tags.get("resumed", "0")) + 1)
-        retry_transient(self.client.set_tag, resume_run_id, "resumed", resumed)
+        resumed = str(int(run.data.tags.get(RESUMED_TAG, "0")) + 1)
+        retry_transient(self.client.set_tag, resume_run_id, RESUMED_TAG, resumed)
         return resume_run_id
-
-    @staticmethod
-    def _experiment_id(client: MlflowClient, experiment: str, artifact_root: Path) -> str:
-        """The experiment's id, creating it if needed. Runs started together (a launcher's
-        processes) may race to create it: the loser reads the winner's. On a tracking
-        server the server places the artifacts (``--artifacts-destination``); otherwise
-        they go under ``artifact_root``."""
-        exp = retry_transient(client.get_experiment_by_name, experiment)
-        if exp is not None:
-            return exp.experiment_id
-        location = None
-        if not is_server(client.tracking_uri):
-            artifact_root.mkdir(parents=True, exist_ok=True)
-            location = artifact_root.resolve().as_uri()
-        try:
-            return retry_transient(client.create_experiment, experiment, artifact_location=location)
-        except MlflowException:
-            exp = retry_transient(client.get_experiment_by_name, experiment)
-            if exp is None:
-                raise
-            return exp.experiment_id
 
     def log_params(self, params: dict[str, Any]) -> None:
         """Write all params (strings of at most 6000 characters); fails hard (run start)."""
@@ -301,7 +308,7 @@ class MlflowTracker:
         """An MLflow input dataset (``Dataset`` with its digest, a local file as its source,
         ``profile`` as JSON), tagged with its context (``mlflow.data.context``)."""
         dataset = Dataset(name, digest, "local", json.dumps({"uri": source}), profile=json.dumps(profile))
-        tag = InputTag("mlflow.data.context", context)
+        tag = InputTag(MLFLOW_DATASET_CONTEXT, context)
         retry_transient(self.client.log_inputs, self.run_id, datasets=[DatasetInput(dataset, tags=[tag])])
         self._store.reached()
 
@@ -471,9 +478,9 @@ class MlflowTracker:
         self._attempt(self._write_pending)
 
     def _outage_tags(self) -> dict[str, str]:
-        tags = {"tracking.outages": str(self._outages), "tracking.buffered_max": str(self._buffered_max)}
+        tags = {OUTAGES_TAG: str(self._outages), BUFFERED_MAX_TAG: str(self._buffered_max)}
         if self._dropped:
-            tags["tracking.dropped_points"] = str(self._dropped)
+            tags[DROPPED_POINTS_TAG] = str(self._dropped)
         return tags
 
     def _give_up(self, status: str) -> None:
