@@ -1,11 +1,12 @@
 """Load: the runs of MLflow experiments -> a :class:`Dataset` of tidy tables.
 
 Params and metric names are the interface (README, "Tracking"); nothing here imports
-``lwh.algos``. An sqlite store (``sqlite:///relative.db``, ``sqlite:////abs.db`` or a bare path
-to a ``.db`` file) is read directly with ``sqlite3``, read-only, one query per table; any other
-URI (an MLflow server) goes through :class:`mlflow.tracking.MlflowClient`: ``search_runs``
-paged with page tokens, metric histories fetched per run and key in a thread pool.
-``via="client"`` sends an sqlite store through the client too (the tests compare both).
+``lwh.algos``. The store is read by :func:`lwh.tracking.runs.read_tables`: an sqlite store
+(``sqlite:///relative.db``, ``sqlite:////abs.db`` or a bare path to a ``.db`` file) directly,
+read-only, one query per table; any other URI (an MLflow server) through
+:class:`mlflow.tracking.MlflowClient`: ``search_runs`` paged with page tokens, metric
+histories fetched per run and key in a thread pool. ``via="client"`` sends an sqlite store
+through the client too (the tests compare both).
 
 Metric histories are de-duplicated per (run, metric, step), the last logged value winning (a
 resumed run may have written a step twice). :func:`on_grid` puts curves on a common grid.
@@ -14,11 +15,8 @@ resumed run may have written a step twice). :func:`on_grid` puts curves on a com
 from __future__ import annotations
 
 import json
-import os
-import sqlite3
 import tempfile
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,6 +24,13 @@ from urllib.parse import unquote, urlparse
 
 import numpy as np
 import pandas as pd
+
+from lwh.tracking.runs import METRIC_TABLE_COLUMNS, RUN_TABLE_COLUMNS, client_for, read_tables
+from lwh.tracking.runs import UnknownExperimentError as UnknownExperimentError
+from lwh.tracking.runs import list_experiments as list_experiments
+from lwh.tracking.runs import sqlite_path as sqlite_path
+from lwh.tracking.tags import CELL_TAG, GIT_COMMIT_TAG, RUN_DIR_TAG
+from lwh.tracking.uri import resolve_tracking_uri
 
 #: Config columns of every run: column -> the param it is read from. A param a run lacks
 #: (DDPGfD has no ``algo.update``) leaves "-" in a text column and NA in a numeric one.
@@ -78,17 +83,6 @@ TRAJECTORY_COLUMNS = ["run_id", "episode", "t", "x", "y", "speed_mps", "success"
 
 class AnalysisError(RuntimeError):
     """The data cannot make what was asked (no runs to draw, an artifact not in an export)."""
-
-
-class UnknownExperimentError(LookupError):
-    """An experiment asked for is not in the store (or the export)."""
-
-    def __init__(self, missing: Sequence[str], available: Sequence[str], where: str):
-        self.missing, self.available, self.where = list(missing), sorted(available), where
-        super().__init__(
-            f"no experiment named {', '.join(map(repr, self.missing))} in {where}; "
-            f"experiments there: {', '.join(self.available) or '(none)'}"
-        )
 
 
 @dataclass
@@ -166,39 +160,9 @@ class Dataset:
 
 
 def default_uri() -> str:
-    """``$MLFLOW_TRACKING_URI``, else ./mlflow.db (run.py's default store)."""
-    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{Path('mlflow.db').resolve()}"
-
-
-def sqlite_path(uri: str) -> Path | None:
-    """The file of an sqlite store (SQLAlchemy's form: ``sqlite:///rel`` or ``sqlite:////abs``;
-    a bare path ending in .db also counts), else None."""
-    if uri.startswith("sqlite:///"):
-        return Path(uri[len("sqlite:///") :])
-    if "://" not in uri and uri.endswith((".db", ".sqlite")):
-        return Path(uri)
-    return None
-
-
-def list_experiments(uri: str) -> list[str]:
-    """Names of the active experiments in the store."""
-    path = sqlite_path(uri)
-    if path is not None:
-        con = _connect(path)
-        try:
-            return sorted(r[0] for r in con.execute(_EXPERIMENTS_SQL))
-        finally:
-            con.close()
-    from mlflow.entities import ViewType
-
-    client = _client(uri)
-    names, token = [], None
-    while True:
-        page = client.search_experiments(view_type=ViewType.ACTIVE_ONLY, max_results=1000, page_token=token)
-        names += [e.name for e in page]
-        token = page.token
-        if not token:
-            return sorted(names)
+    """``$MLFLOW_TRACKING_URI``, else ./mlflow.db (run.py's default store); credentials in
+    the environment's URI are refused (:func:`lwh.tracking.uri.resolve_tracking_uri`)."""
+    return resolve_tracking_uri(None, Path.cwd())
 
 
 def load(
@@ -220,18 +184,16 @@ def load(
         page_size: runs per ``search_runs`` page (client path).
         threads: concurrent metric-history requests (client path).
     """
-    path = sqlite_path(uri)
-    if via == "sqlite" or (via == "auto" and path is not None):
-        if path is None:
-            raise ValueError(f"{uri!r} is not an sqlite store")
-        runs, params, tags, metric_rows = _read_sqlite(path, experiments, metrics)
-    else:
-        runs, params, tags, metric_rows = _read_client(uri, experiments, metrics, page_size, threads)
-    return assemble(runs, params, tags, metric_rows, {"tracking_uri": uri, "experiments": list(experiments)})
+    t = read_tables(uri, experiments, metrics, via=via, page_size=page_size, threads=threads)
+    runs = pd.DataFrame(t.runs, columns=RAW_RUN_COLUMNS)
+    m = pd.DataFrame(t.metrics, columns=list(METRIC_TABLE_COLUMNS))
+    m["value"] = m["value"].astype(float)  # None where a NaN was logged
+    source = {"tracking_uri": uri, "experiments": list(experiments)}
+    return assemble(runs, _kv(t.params), _kv(t.tags), m, source)
 
 
 #: Columns of the raw runs table that :func:`assemble` takes.
-RAW_RUN_COLUMNS = ["experiment", "run_id", "run_name", "status", "start_time", "end_time", "artifact_uri"]
+RAW_RUN_COLUMNS = list(RUN_TABLE_COLUMNS)
 
 
 def empty_dataset(source: dict[str, Any]) -> Dataset:
@@ -258,9 +220,9 @@ def assemble(
         runs[col] = runs["run_id"].map(wide_p.get(key, {}))
     runs["eval_every"] = runs["run_id"].map(wide_p.get("eval.every", {}))
     runs["log_every"] = runs["run_id"].map(wide_p.get("train.log_every", {}))
-    runs["git_commit"] = runs["run_id"].map(wide_t.get("git.commit", {}))
-    runs["run_dir"] = runs["run_id"].map(wide_t.get("run_dir", {}))
-    runs["sweep_cell"] = runs["run_id"].map(wide_t.get("lwh.cell", {}))
+    runs["git_commit"] = runs["run_id"].map(wide_t.get(GIT_COMMIT_TAG, {}))
+    runs["run_dir"] = runs["run_id"].map(wide_t.get(RUN_DIR_TAG, {}))
+    runs["sweep_cell"] = runs["run_id"].map(wide_t.get(CELL_TAG, {}))
     runs = coerce_runs(runs)
     m = metric_rows.sort_values(["run_id", "metric", "step", "timestamp"], kind="stable")
     m = m.drop_duplicates(["run_id", "metric", "step"], keep="last")
@@ -313,129 +275,6 @@ def _wide(df: pd.DataFrame) -> dict[str, dict[str, str]]:
 
 def _now() -> str:
     return pd.Timestamp.now(tz="UTC").isoformat(timespec="seconds")
-
-
-# -- sqlite, read directly --------------------------------------------------------------------
-
-_EXPERIMENTS_SQL = "SELECT name FROM experiments WHERE lifecycle_stage = 'active'"
-_RUNS_SQL = """
-SELECT e.name AS experiment, r.run_uuid AS run_id, r.name AS run_name, r.status, r.start_time,
-       r.end_time, r.artifact_uri
-FROM runs r JOIN experiments e ON e.experiment_id = r.experiment_id
-WHERE e.name IN ({names}) AND e.lifecycle_stage = 'active' AND r.lifecycle_stage = 'active'
-"""
-_CHILD_SQL = """
-SELECT x.run_uuid AS run_id, x.key, x.value FROM {table} x
-JOIN runs r ON r.run_uuid = x.run_uuid JOIN experiments e ON e.experiment_id = r.experiment_id
-WHERE e.name IN ({names}) AND e.lifecycle_stage = 'active' AND r.lifecycle_stage = 'active'
-"""
-_METRICS_SQL = """
-SELECT m.run_uuid AS run_id, m.key AS metric, m.step, m.value, m.is_nan, m.timestamp FROM metrics m
-JOIN runs r ON r.run_uuid = m.run_uuid JOIN experiments e ON e.experiment_id = r.experiment_id
-WHERE e.name IN ({names}) AND e.lifecycle_stage = 'active' AND r.lifecycle_stage = 'active' {keys}
-"""
-
-
-def _connect(path: Path) -> sqlite3.Connection:
-    if not path.is_file():
-        raise FileNotFoundError(f"no MLflow store at {path}")
-    # Read-only: the analysis never writes to a store (a running sweep may be writing to it).
-    return sqlite3.connect(f"file:{path.resolve()}?mode=ro", uri=True, timeout=30)
-
-
-def _read_sqlite(
-    path: Path, experiments: Sequence[str], metrics: Sequence[str] | None
-) -> tuple[pd.DataFrame, ...]:
-    con = _connect(path)
-    try:
-        available = [r[0] for r in con.execute(_EXPERIMENTS_SQL)]
-        missing = [e for e in experiments if e not in available]
-        if missing:
-            raise UnknownExperimentError(missing, available, f"sqlite:///{path}")
-        names = ",".join("?" * len(experiments))
-        args = tuple(experiments)
-        runs = pd.read_sql_query(_RUNS_SQL.format(names=names), con, params=args)
-        params = pd.read_sql_query(_CHILD_SQL.format(table="params", names=names), con, params=args)
-        tags = pd.read_sql_query(_CHILD_SQL.format(table="tags", names=names), con, params=args)
-        keys, key_args = "", ()
-        if metrics is not None:
-            # substr, not LIKE: '_' would be a wildcard there.
-            keys = (
-                "AND (" + " OR ".join("substr(m.key, 1, ?) = ?" for _ in metrics) + ")"
-                if metrics
-                else "AND 0"
-            )
-            key_args = tuple(a for p in metrics for a in (len(p), p))
-        rows = con.execute(_METRICS_SQL.format(names=names, keys=keys), args + key_args).fetchall()
-    finally:
-        con.close()
-    m = pd.DataFrame(rows, columns=["run_id", "metric", "step", "value", "is_nan", "timestamp"])
-    m["value"] = m["value"].astype(float).where(m["is_nan"].astype(bool) == 0, np.nan)
-    return runs, params, tags, m.drop(columns="is_nan")
-
-
-# -- any store, through the client ------------------------------------------------------------
-
-
-def _client(uri: str) -> Any:
-    from mlflow.tracking import MlflowClient
-
-    path = sqlite_path(uri)
-    return MlflowClient(tracking_uri=f"sqlite:///{path}" if path is not None else uri)
-
-
-def _read_client(
-    uri: str, experiments: Sequence[str], metrics: Sequence[str] | None, page_size: int, threads: int
-) -> tuple[pd.DataFrame, ...]:
-    from mlflow.entities import ViewType
-
-    client = _client(uri)
-    exps = {name: client.get_experiment_by_name(name) for name in experiments}
-    missing = [n for n, e in exps.items() if e is None or e.lifecycle_stage != "active"]
-    if missing:
-        raise UnknownExperimentError(missing, list_experiments(uri), uri)
-    name_of = {e.experiment_id: n for n, e in exps.items()}
-    found, token = [], None
-    while True:  # search_runs caps a page (max_results): follow the page tokens
-        page = client.search_runs(
-            list(name_of), run_view_type=ViewType.ACTIVE_ONLY, max_results=page_size, page_token=token
-        )
-        found += list(page)
-        token = page.token
-        if not token:
-            break
-    runs = pd.DataFrame(
-        [
-            {
-                "experiment": name_of[r.info.experiment_id],
-                "run_id": r.info.run_id,
-                "run_name": r.info.run_name,
-                "status": r.info.status,
-                "start_time": r.info.start_time,
-                "end_time": r.info.end_time,
-                "artifact_uri": r.info.artifact_uri,
-            }
-            for r in found
-        ],
-        columns=RAW_RUN_COLUMNS,
-    )
-    params = _kv([(r.info.run_id, k, v) for r in found for k, v in r.data.params.items()])
-    tags = _kv([(r.info.run_id, k, v) for r in found for k, v in r.data.tags.items()])
-    wanted = [
-        (r.info.run_id, key)
-        for r in found
-        for key in r.data.metrics  # the run's latest metrics name every key it logged
-        if metrics is None or key.startswith(tuple(metrics))
-    ]
-
-    def history(item: tuple[str, str]) -> list[tuple[str, str, int, float, int]]:
-        rid, key = item
-        return [(rid, key, m.step, m.value, m.timestamp) for m in client.get_metric_history(rid, key)]
-
-    with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
-        rows = [row for chunk in pool.map(history, wanted) for row in chunk]
-    m = pd.DataFrame(rows, columns=["run_id", "metric", "step", "value", "timestamp"])
-    return runs, params, tags, m
 
 
 def _kv(rows: list[tuple[str, str, str]]) -> pd.DataFrame:
@@ -499,7 +338,7 @@ def _read_trajectory_artifact(
     if local is None and tracking_uri:
         try:
             with tempfile.TemporaryDirectory() as tmp:
-                got = _client(tracking_uri).download_artifacts(run_id, TRAJECTORY_ARTIFACT, tmp)
+                got = client_for(tracking_uri).download_artifacts(run_id, TRAJECTORY_ARTIFACT, tmp)
                 with np.load(got) as data:
                     return {k: data[k] for k in data.files}
         except Exception:  # no such artifact on the server: the caller says what is missing

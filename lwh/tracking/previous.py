@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from mlflow.entities import ViewType
-from mlflow.tracking import MlflowClient
+from lwh.tracking.runs import UnknownExperimentError, iter_runs
+from lwh.tracking.tags import PROGRESS_TAG, RETIRED_TAG, RUN_DIR_TAG, RUN_KEY_TAG, Progress
 
-#: The tag that holds a run's key (``lwh.sweep.run_key``).
-RUN_KEY_TAG = "lwh.run_key"
+__all__ = ["RUN_KEY_TAG", "PreviousRun", "previous_runs", "retire_run", "tag_run"]
 
 
 @dataclass(frozen=True)
@@ -26,33 +24,24 @@ class PreviousRun:
 
 
 def previous_runs(tracking_uri: str, experiment: str, run_key: str) -> list[PreviousRun]:
-    """The active (not deleted) runs tagged with ``run_key`` in ``experiment``, newest first."""
-    client = MlflowClient(tracking_uri=tracking_uri)
-    exp = client.get_experiment_by_name(experiment)
-    if exp is None:
+    """The active (not deleted) runs tagged with ``run_key`` in ``experiment``, newest first
+    (none if the store or the experiment does not exist yet)."""
+    try:
+        found = list(iter_runs(tracking_uri, [experiment], tags={RUN_KEY_TAG: run_key}, params=False))
+    except (UnknownExperimentError, FileNotFoundError):
         return []
-    runs = client.search_runs(
-        [exp.experiment_id],
-        filter_string=f"tags.`{RUN_KEY_TAG}` = '{run_key}'",
-        run_view_type=ViewType.ACTIVE_ONLY,
-        order_by=["attributes.start_time DESC"],
-        max_results=100,
-    )
     out = []
-    for r in runs:
-        run_dir = r.data.tags.get("run_dir")
-        try:
-            beat = float(json.loads(r.data.tags.get("lwh.progress", "{}")).get("time", 0))
-        except (ValueError, AttributeError):
-            beat = 0.0
+    for r in found:
+        run_dir = r.tags.get(RUN_DIR_TAG)
+        beat = Progress.parse(r.tags.get(PROGRESS_TAG))
         out.append(
             PreviousRun(
-                run_id=r.info.run_id,
-                status=r.info.status,
+                run_id=r.run_id,
+                status=r.status,
                 run_dir=Path(run_dir) if run_dir else None,
-                start_time_ms=int(r.info.start_time or 0),
-                success_rate=r.data.metrics.get("eval/success_rate"),
-                last_seen_s=max(beat, (r.info.start_time or 0) / 1000),
+                start_time_ms=int(r.start_time or 0),
+                success_rate=r.metrics.get("eval/success_rate"),
+                last_seen_s=max(float(beat.time or 0) if beat else 0.0, (r.start_time or 0) / 1000),
             )
         )
     return out
@@ -61,13 +50,17 @@ def previous_runs(tracking_uri: str, experiment: str, run_key: str) -> list[Prev
 def retire_run(tracking_uri: str, run_id: str, reason: str) -> None:
     """Soft-delete an interrupted run that left no checkpoint (its replacement starts from
     scratch; ``mlflow runs restore`` brings it back), with ``reason`` as a tag."""
+    from mlflow.tracking import MlflowClient
+
     client = MlflowClient(tracking_uri=tracking_uri)
-    client.set_tag(run_id, "lwh.retired", reason[:5000])
+    client.set_tag(run_id, RETIRED_TAG, reason[:5000])
     client.delete_run(run_id)
 
 
 def tag_run(tracking_uri: str, run_id: str, tags: dict[str, str]) -> None:
     """Set tags on an existing run."""
+    from mlflow.tracking import MlflowClient
+
     client = MlflowClient(tracking_uri=tracking_uri)
     for key, value in tags.items():
         client.set_tag(run_id, key, value)

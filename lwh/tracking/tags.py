@@ -9,6 +9,7 @@ every run already in a store (``tests/test_run_keys_stable.py`` guards the run k
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -76,9 +77,17 @@ DROPPED_POINTS_TAG = "tracking.dropped_points"
 SWEEP_PREFIX = "lwh."
 
 
+#: The fields of :class:`Progress`, in the order training writes them.
+_PROGRESS_FIELDS = ("steps", "total", "fps", "time", "start_steps")
+
+
 @dataclass(frozen=True)
 class Progress:
     """A run's heartbeat: what ``lwh.progress`` holds.
+
+    Training writes every field. A field read back as None was not in the tag, or was not a
+    number there: heartbeats written before ``start_steps`` was recorded lack it, and the
+    readers treat each missing field on its own (no ``time``: judge the run by its start).
 
     Attributes:
         steps: env steps done.
@@ -86,34 +95,33 @@ class Progress:
         fps: env steps per second since this process took the run on (evaluations included).
         time: unix time of the beat, whole seconds (never later than the beat).
         start_steps: the env steps done when this process took the run on (0 at a start, more
-            after a resume): ``fps`` counts from there. None in heartbeats written before it
-            was recorded.
+            after a resume): ``fps`` counts from there.
     """
 
-    steps: int
-    total: int
-    fps: float
-    time: int
+    steps: int | None = None
+    total: int | None = None
+    fps: float | None = None
+    time: int | None = None
     start_steps: int | None = None
 
     def to_tag(self) -> str:
         """The tag's value: JSON with the keys in the order training has always written them,
-        ``fps`` rounded to one decimal and ``time`` an int (``start_steps`` left out if None)."""
-        record: dict[str, Any] = {
-            "steps": int(self.steps),
-            "total": int(self.total),
-            "fps": round(float(self.fps), 1),
-            "time": int(self.time),
-        }
-        if self.start_steps is not None:
-            record["start_steps"] = int(self.start_steps)
+        ``fps`` rounded to one decimal and ``time`` an int; a field that is None is left out."""
+        record: dict[str, Any] = {}
+        for name in _PROGRESS_FIELDS:
+            value = getattr(self, name)
+            if value is not None:
+                record[name] = round(float(value), 1) if name == "fps" else int(value)
         return json.dumps(record)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The fields that are not None, by name, in the tag's order."""
+        return {name: getattr(self, name) for name in _PROGRESS_FIELDS if getattr(self, name) is not None}
 
     @classmethod
     def parse(cls, text: str | None) -> Progress | None:
-        """The heartbeat in a tag's value; None where there is none or it is unreadable (not
-        JSON, not an object, or ``steps``, ``total``, ``fps`` or ``time`` missing or not a
-        number). A heartbeat from before ``start_steps`` was recorded has it None."""
+        """The heartbeat in a tag's value; None where there is none (no tag, not JSON, not a
+        JSON object). A field missing from the object, or not a number there, is None."""
         if not text:
             return None
         try:
@@ -122,14 +130,19 @@ class Progress:
             return None
         if not isinstance(record, dict):
             return None
-        try:
-            start = record.get("start_steps")
-            return cls(
-                steps=int(record["steps"]),
-                total=int(record["total"]),
-                fps=float(record["fps"]),
-                time=int(float(record["time"])),
-                start_steps=None if start is None else int(start),
-            )
-        except (KeyError, TypeError, ValueError, OverflowError):
-            return None
+        return cls(
+            steps=_number(record.get("steps"), int),
+            total=_number(record.get("total"), int),
+            fps=_number(record.get("fps"), float),
+            time=_number(record.get("time"), int),
+            start_steps=_number(record.get("start_steps"), int),
+        )
+
+
+def _number(value: Any, kind: type) -> Any:
+    """``value`` as ``kind`` (int: truncated from a float), None if it is not a number."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    if kind is int:
+        return int(value) if math.isfinite(value) else None
+    return float(value)
