@@ -36,6 +36,7 @@ from analysis.load import (
     coerce_runs,
 )
 from analysis.provenance import analysis_commit
+from lwh.tracking.tags import COPIED_FROM_TAG
 
 FORMAT = "lwh-analysis-export/1"
 TABLES = ["runs", "params", "tags", "metrics", "trajectories"]
@@ -135,7 +136,7 @@ def _without_copied_originals(ds: Dataset) -> Dataset:
     restored from an export into a new store (``experiments adopt --from-export``,
     ``lwh.copied_from`` = ``export:<file>#<run id>``) is exported again under a new id, and an
     older export read beside the newer one must not count it twice."""
-    copies = ds.tags[ds.tags["key"] == "lwh.copied_from"]
+    copies = ds.tags[ds.tags["key"] == COPIED_FROM_TAG]
     if copies.empty:
         return ds
     experiment = dict(zip(ds.runs["run_id"], ds.runs["experiment"], strict=True))

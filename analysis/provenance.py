@@ -15,7 +15,8 @@ import pandas as pd
 from analysis import stats
 from analysis.cells import Cell
 from analysis.load import MISSING, Dataset
-from lwh.machine import MACHINE_TAG, MACHINES_SEP, RESUMED_ON_TAG, machines_in  # noqa: F401
+from lwh.machine import MACHINES_SEP, machines_in  # noqa: F401
+from lwh.tracking.tags import MACHINE_TAG, RESUMED_ON_TAG
 
 STATISTICS = {
     "interval": f"percentile bootstrap {stats.CONFIDENCE:.0%} interval of the mean over seeds",

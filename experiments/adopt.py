@@ -32,10 +32,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from experiments.status import PRESET_DIR, default_uri, load_preset
+from experiments.status import PRESET_DIR, load_preset
 from lwh.sweep import KEY_EXCLUDED, KEY_EXCLUDED_PREFIXES, KEY_NEUTRAL, expand, run_key, variant
-from lwh.tracking.copy import COPIED_FROM_TAG, copy_run
+from lwh.tracking.copy import copy_run
 from lwh.tracking.previous import previous_runs
+from lwh.tracking.runs import StoredRun, UnknownExperimentError, iter_runs, list_experiments
+from lwh.tracking.tags import CELL_TAG, COPIED_FROM_TAG, RUN_KEY_TAG, SWEEP_ARGS_TAG, SWEEP_TAG, VARIANT_TAG
+from lwh.tracking.uri import CredentialsInUriError, resolve_tracking_uri
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 
@@ -70,36 +73,27 @@ def compose_flat(overrides: list[str]) -> dict[str, Any]:
         return flatten(compose("config", overrides=overrides))
 
 
-def _all_runs(client: Any, experiment_id: str) -> list[Any]:
-    """An experiment's active runs, every page."""
-    from mlflow.entities import ViewType
-
-    runs, token = [], None
-    while True:
-        page = client.search_runs(
-            [experiment_id], run_view_type=ViewType.ACTIVE_ONLY, max_results=1000, page_token=token
-        )
-        runs += list(page)
-        token = page.token
-        if not token:
-            return runs
+def _all_runs(uri: str, experiment: str) -> list[StoredRun]:
+    """An experiment's active runs, newest first (none if it is not an active experiment)."""
+    try:
+        return list(iter_runs(uri, [experiment]))
+    except UnknownExperimentError:
+        return []
 
 
 def _copy_from_sources(
-    client: Any, source_runs: list[Any], key: str, flat: dict[str, Any], taken: set[str]
-) -> Any | None:
+    source_runs: list[StoredRun], key: str, flat: dict[str, Any], taken: set[str]
+) -> StoredRun | None:
     """The newest finished run of the sources with run key ``key`` (else untagged with
     params equal to ``flat``) not yet taken; None if there is none."""
-    finished = [r for r in source_runs if r.info.status == "FINISHED" and r.info.run_id not in taken]
-    keyed = [r for r in finished if r.data.tags.get("lwh.run_key") == key]
+    finished = [r for r in source_runs if r.status == "FINISHED" and r.run_id not in taken]
+    keyed = [r for r in finished if r.tags.get(RUN_KEY_TAG) == key]
     if not keyed:
-        keyed = [
-            r for r in finished if "lwh.run_key" not in r.data.tags and not differences(flat, r.data.params)
-        ]
+        keyed = [r for r in finished if RUN_KEY_TAG not in r.tags and not differences(flat, r.params)]
     if not keyed:
         return None
-    run = max(keyed, key=lambda r: r.info.start_time or 0)
-    taken.add(run.info.run_id)
+    run = max(keyed, key=lambda r: r.start_time or 0)
+    taken.add(run.run_id)
     return run
 
 
@@ -108,8 +102,7 @@ def _create_experiment(client: Any, uri: str, name: str) -> Any:
     from lwh.tracking.mlflow_tracker import prepare_store
 
     print(f"creating MLflow experiment {name!r} at {uri} (artifacts under {Path.cwd() / 'mlruns'})")
-    prepare_store(uri, name, Path.cwd() / "mlruns")
-    return client.get_experiment_by_name(name)
+    return client.get_experiment(prepare_store(uri, name, Path.cwd() / "mlruns"))
 
 
 def main(argv: Sequence[str]) -> int:
@@ -151,9 +144,12 @@ def main(argv: Sequence[str]) -> int:
         if missing:
             raise SystemExit(f"error: --from-export: no file {', '.join(missing)}")
         exported = ExportRuns(args.exports)  # SystemExit naming a file that is not an export
-    uri = args.tracking_uri or default_uri()
-    client = MlflowClient(tracking_uri=uri)
-    names = sorted(e.name for e in client.search_experiments())
+    try:
+        uri = resolve_tracking_uri(args.tracking_uri, Path.cwd(), "--tracking-uri")
+    except CredentialsInUriError as err:
+        raise SystemExit(f"error: {err}") from None
+    client = MlflowClient(tracking_uri=uri)  # creates an sqlite store that is not there yet
+    names = list_experiments(uri)
     for source in args.sources:
         if source == preset.experiment:
             raise SystemExit(f"error: --from {source!r} is the preset's own experiment")
@@ -162,10 +158,10 @@ def main(argv: Sequence[str]) -> int:
     exp = client.get_experiment_by_name(preset.experiment)
     if exp is None and not args.sources and exported is None:
         raise SystemExit(f"error: no MLflow experiment {preset.experiment!r} at {uri}; there are {names}")
-    runs = _all_runs(client, exp.experiment_id) if exp is not None else []
+    runs = _all_runs(uri, preset.experiment) if exp is not None else []
     source_runs = []
     for name in args.sources:
-        source_runs += _all_runs(client, client.get_experiment_by_name(name).experiment_id)
+        source_runs += _all_runs(uri, name)
     command = [f"+experiment={args.preset}", *args.overrides]
     cells = expand(preset.subgrids, preset.params, command, hydra_parser())
     taken: set[str] = set()
@@ -173,38 +169,36 @@ def main(argv: Sequence[str]) -> int:
     for cell in cells:
         flat = compose_flat(cell.overrides)
         key = run_key(flat)
-        tagged = [r for r in runs if r.data.tags.get("lwh.run_key") == key]
+        tagged = [r for r in runs if r.tags.get(RUN_KEY_TAG) == key]
         tags = {
-            "lwh.run_key": key,
-            "lwh.sweep": preset.name,
-            "lwh.variant": variant(cell.fixed),
-            "lwh.cell": cell.label,
-            "lwh.sweep_args": json.dumps(command),
+            RUN_KEY_TAG: key,
+            SWEEP_TAG: preset.name,
+            VARIANT_TAG: variant(cell.fixed),
+            CELL_TAG: cell.label,
+            SWEEP_ARGS_TAG: json.dumps(command),
         }
-        done = [r for r in tagged if r.info.status == "FINISHED"]
+        done = [r for r in tagged if r.status == "FINISHED"]
         if tagged and (done or exported is None or not exported.has(key, taken)):
             run = (done or tagged)[0]
-            print(f"{cell.label}: already has its run ({run.info.run_id}, {run.info.status})")
+            print(f"{cell.label}: already has its run ({run.run_id}, {run.status})")
             continue
         # Runs a copy or restore cut short (marked, never keyed) are no one's.
         free = [
             r
             for r in runs
-            if "lwh.run_key" not in r.data.tags
-            and COPIED_FROM_TAG not in r.data.tags
-            and r.info.run_id not in taken
+            if RUN_KEY_TAG not in r.tags and COPIED_FROM_TAG not in r.tags and r.run_id not in taken
         ]
-        matches = [r for r in free if not differences(flat, r.data.params)] if not tagged else []
-        usable = [r for r in matches if r.info.status in ("FINISHED", "RUNNING")]
+        matches = [r for r in free if not differences(flat, r.params)] if not tagged else []
+        usable = [r for r in matches if r.status in ("FINISHED", "RUNNING")]
         if not tagged and not usable and source_runs:
-            copied = _copy_from_sources(client, source_runs, key, flat, taken)
+            copied = _copy_from_sources(source_runs, key, flat, taken)
             if copied is not None:
                 verb = "would copy" if args.dry_run else "copied"
-                where = f"{client.get_experiment(copied.info.experiment_id).name}/{copied.info.run_id}"
+                where = f"{copied.experiment}/{copied.run_id}"
                 if not args.dry_run:
                     if exp is None:
                         exp = _create_experiment(client, uri, preset.experiment)
-                    new_id = copy_run(client, copied.info.run_id, exp.experiment_id, tags)
+                    new_id = copy_run(client, copied.run_id, exp.experiment_id, tags)
                     where += f" as {new_id}"
                 print(f"{cell.label}: {verb} {where}")
                 adopted += 1
@@ -227,24 +221,24 @@ def main(argv: Sequence[str]) -> int:
                 adopted += 1
                 continue
         if not matches:
-            closest = min(free, key=lambda r: len(differences(flat, r.data.params)), default=None)
-            why = f"; the closest differs in {differences(flat, closest.data.params)[:6]}" if closest else ""
+            closest = min(free, key=lambda r: len(differences(flat, r.params)), default=None)
+            why = f"; the closest differs in {differences(flat, closest.params)[:6]}" if closest else ""
             if exported is not None:
                 why += exported.why_not(key)
             print(f"{cell.label}: no matching run{why}")
             continue
         order = {"FINISHED": 0, "RUNNING": 1}
-        matches.sort(key=lambda r: (order.get(r.info.status, 2), -(r.info.start_time or 0)))
+        matches.sort(key=lambda r: (order.get(r.status, 2), -(r.start_time or 0)))
         run = matches[0]
-        if run.info.status not in order:
-            print(f"{cell.label}: only {run.info.status} matches ({run.info.run_id}); the sweep reruns it")
+        if run.status not in order:
+            print(f"{cell.label}: only {run.status} matches ({run.run_id}); the sweep reruns it")
             continue
-        taken.add(run.info.run_id)
+        taken.add(run.run_id)
         verb = "would adopt" if args.dry_run else "adopted"
-        print(f"{cell.label}: {verb} {run.info.run_id} ({run.info.status})")
+        print(f"{cell.label}: {verb} {run.run_id} ({run.status})")
         if not args.dry_run:
             for k, v in tags.items():
-                client.set_tag(run.info.run_id, k, v)
+                client.set_tag(run.run_id, k, v)
         adopted += 1
     print(
         f"{adopted} of {len(cells)} cells {'would be' if args.dry_run else ''} given an earlier run".replace(

@@ -13,7 +13,7 @@ tags aside), the exported metric histories (each point timestamped with the run'
 time: exports keep no timestamps), its status and times, and, when the export has them, the
 first episodes of its final evaluation as ``evaluation/final_trajectories.npz`` (x, y and
 speed rounded as exported; ``success`` for those episodes only). It is tagged
-:data:`~lwh.tracking.copy.COPIED_FROM_TAG` = ``export:<file>#<run id>``. Checkpoints and the
+:data:`~lwh.tracking.tags.COPIED_FROM_TAG` = ``export:<file>#<run id>``. Checkpoints and the
 other artifacts are not in an export and are not restored.
 """
 
@@ -28,11 +28,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from lwh.tracking.copy import COPIED_FROM_TAG, write_run
-from lwh.tracking.previous import RUN_KEY_TAG
-
-#: On a restored run that was itself a copy: the original's ``lwh.copied_from``.
-EARLIER_COPY_TAG = "lwh.copied_from_earlier"
+from lwh.tracking.copy import write_run
+from lwh.tracking.tags import COPIED_FROM_TAG, RUN_KEY_TAG
+from lwh.tracking.tags import EARLIER_COPY_TAG as EARLIER_COPY_TAG  # on a restored copy: its original's
 
 
 class ExportRuns:

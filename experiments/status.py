@@ -1,7 +1,8 @@
 """``python -m experiments status <preset> [overrides ...]``: where a preset's sweeps stand.
 
-It reads MLflow only (the runs' ``lwh.*`` tags and latest metrics; an sqlite store is read
-directly, which keeps a 96-run report well under a second) and composes no config: the
+It reads MLflow only (the runs' ``lwh.*`` tags and latest metrics, through
+:func:`lwh.tracking.runs.iter_runs`: an sqlite store is read directly, which keeps a 96-run
+report well under a second) and composes no config: the
 cells come from the preset's grid (``lwh.sweep.expand``) and from the sweep commands the
 runs recorded. Each sweep setting (the command line's overrides besides the grid, the
 ``lwh.variant`` tag) is one table, with a row per cell: done (final and best success),
@@ -14,7 +15,6 @@ from __future__ import annotations
 
 import json
 import os
-import sqlite3
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -25,12 +25,23 @@ from omegaconf import OmegaConf
 
 from lwh.runlock import LOCK_NAME, STALE_S, is_locked
 from lwh.sweep import Cell, expand, preset_grid, variant
+from lwh.tracking.runs import UnknownExperimentError, iter_runs
+from lwh.tracking.tags import (
+    CELL_TAG,
+    PROGRESS_TAG,
+    RUN_DIR_TAG,
+    SWEEP_ARGS_TAG,
+    SWEEP_TAG,
+    VARIANT_TAG,
+    Progress,
+)
+from lwh.tracking.uri import CredentialsInUriError, resolve_tracking_uri
 
 #: Where the presets live (run.py's ``LWH_EXPERIMENTS``).
 PRESET_DIR = Path(os.environ.get("LWH_EXPERIMENTS", Path(__file__).resolve().parent)) / "experiment"
 CONFIG = Path(__file__).resolve().parent.parent / "conf" / "config.yaml"
 
-_TAGS = ("lwh.variant", "lwh.cell", "lwh.progress", "lwh.sweep_args", "run_dir")
+_TAGS = (VARIANT_TAG, CELL_TAG, PROGRESS_TAG, SWEEP_ARGS_TAG, RUN_DIR_TAG)
 _METRICS = ("eval/success_rate", "eval/best_success_rate")
 
 
@@ -46,11 +57,10 @@ class RunRecord:
 
     @property
     def progress(self) -> dict[str, Any]:
-        """Its last heartbeat: steps, total, fps, time ({} if none)."""
-        try:
-            return json.loads(self.tags.get("lwh.progress", "{}"))
-        except ValueError:
-            return {}
+        """Its last heartbeat (:class:`~lwh.tracking.tags.Progress`): steps, total, fps, time,
+        start_steps, those the tag has ({} if none or unreadable)."""
+        beat = Progress.parse(self.tags.get(PROGRESS_TAG))
+        return {} if beat is None else beat.as_dict()
 
     def state(self, now: float) -> str:
         """done, running, stalled, failed or killed."""
@@ -100,87 +110,27 @@ def load_preset(name: str) -> Preset:
 
 
 def default_uri() -> str:
-    """``$MLFLOW_TRACKING_URI``, else ./mlflow.db (run.py's default store)."""
-    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{Path('mlflow.db').resolve()}"
+    """``$MLFLOW_TRACKING_URI``, else ./mlflow.db (run.py's default store); credentials in
+    the environment's URI are refused (:func:`lwh.tracking.uri.resolve_tracking_uri`)."""
+    return resolve_tracking_uri(None, Path.cwd())
 
 
-def read_runs(uri: str, experiment: str, sweep: str) -> list[RunRecord] | None:
-    """The active runs tagged ``lwh.sweep=<sweep>`` in ``experiment`` (None: no such
-    experiment)."""
-    if uri.startswith("sqlite:///"):
-        return _read_sqlite(Path(uri[len("sqlite:///") :]), experiment, sweep)
-    return _read_client(uri, experiment, sweep)
-
-
-_RUNS_SQL = """
-SELECT r.run_uuid, r.status, r.start_time FROM runs r JOIN tags t ON t.run_uuid = r.run_uuid
-WHERE r.experiment_id = ? AND r.lifecycle_stage = 'active' AND t.key = 'lwh.sweep' AND t.value = ?
-"""
-_TAGS_SQL = """
-SELECT t.run_uuid, t.key, t.value FROM tags t JOIN runs r ON r.run_uuid = t.run_uuid
-JOIN tags s ON s.run_uuid = r.run_uuid
-WHERE r.experiment_id = ? AND t.key IN ({marks}) AND s.key = 'lwh.sweep' AND s.value = ?
-"""
-_METRICS_SQL = """
-SELECT m.run_uuid, m.key, m.value FROM latest_metrics m JOIN tags s ON s.run_uuid = m.run_uuid
-WHERE m.key IN ({marks}) AND s.key = 'lwh.sweep' AND s.value = ?
-"""
-
-
-def _read_sqlite(path: Path, experiment: str, sweep: str) -> list[RunRecord] | None:
-    if not path.is_file():
-        return None
-    con = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30)
+def read_runs(uri: str, experiment: str, sweep: str, via: str = "auto") -> list[RunRecord] | None:
+    """The active runs tagged ``lwh.sweep=<sweep>`` in ``experiment``, newest first (None: no
+    such experiment, or no store yet); ``via``: as :func:`lwh.tracking.runs.iter_runs`."""
     try:
-        row = con.execute(
-            "SELECT experiment_id FROM experiments WHERE name = ? AND lifecycle_stage = 'active'",
-            (experiment,),
-        ).fetchone()
-        if row is None:
-            return None
-        runs = {
-            rid: RunRecord(rid, status, int(start or 0))
-            for rid, status, start in con.execute(_RUNS_SQL, (row[0], sweep))
-        }
-        if runs:
-            sql = _TAGS_SQL.format(marks=",".join("?" * len(_TAGS)))
-            for rid, key, value in con.execute(sql, (row[0], *_TAGS, sweep)):
-                if rid in runs:
-                    runs[rid].tags[key] = value
-            sql = _METRICS_SQL.format(marks=",".join("?" * len(_METRICS)))
-            for rid, key, value in con.execute(sql, (*_METRICS, sweep)):
-                if rid in runs:
-                    runs[rid].metrics[key] = float(value)
-    finally:
-        con.close()
-    return list(runs.values())
-
-
-def _read_client(uri: str, experiment: str, sweep: str) -> list[RunRecord] | None:
-    from mlflow.entities import ViewType
-    from mlflow.tracking import MlflowClient
-
-    client = MlflowClient(tracking_uri=uri)
-    exp = client.get_experiment_by_name(experiment)
-    if exp is None:
+        return [
+            RunRecord(
+                r.run_id,
+                r.status,
+                int(r.start_time or 0),
+                {k: v for k, v in r.tags.items() if k in _TAGS},
+                {k: v for k, v in r.metrics.items() if k in _METRICS},
+            )
+            for r in iter_runs(uri, [experiment], tags={SWEEP_TAG: sweep}, params=False, via=via)
+        ]
+    except (UnknownExperimentError, FileNotFoundError):
         return None
-    out, token = [], None
-    while True:
-        page = client.search_runs(
-            [exp.experiment_id],
-            filter_string=f"tags.`lwh.sweep` = '{sweep}'",
-            run_view_type=ViewType.ACTIVE_ONLY,
-            max_results=1000,
-            page_token=token,
-        )
-        for r in page:
-            rec = RunRecord(r.info.run_id, r.info.status, int(r.info.start_time or 0))
-            rec.tags = {k: v for k, v in r.data.tags.items() if k in _TAGS}
-            rec.metrics = {k: v for k, v in r.data.metrics.items() if k in _METRICS}
-            out.append(rec)
-        token = page.token
-        if not token:
-            return out
 
 
 @dataclass
@@ -223,7 +173,7 @@ def sections(preset: Preset, runs: list[RunRecord], overrides: Sequence[str], no
     and for another setting, the cells the recorded sweep commands asked for."""
     by_variant: dict[str, list[RunRecord]] = {}
     for r in runs:
-        by_variant.setdefault(r.tags.get("lwh.variant", ""), []).append(r)
+        by_variant.setdefault(r.tags.get(VARIANT_TAG, ""), []).append(r)
     commands: dict[str, list[list[str]]] = {}
     if overrides:
         cells = _cells_of(preset, overrides)
@@ -231,7 +181,7 @@ def sections(preset: Preset, runs: list[RunRecord], overrides: Sequence[str], no
         commands[wanted] = [list(overrides)]
     else:
         for v, rs in sorted(by_variant.items()):
-            seen = {r.tags.get("lwh.sweep_args", "[]") for r in rs}
+            seen = {r.tags.get(SWEEP_ARGS_TAG, "[]") for r in rs}
             commands[v] = [_args(a) for a in sorted(seen)]
         # The preset as it is shows its whole grid, the cells no sweep has started yet
         # included, when its sweeps only narrowed it (prior=senavo): they are parts of the
@@ -256,7 +206,7 @@ def sections(preset: Preset, runs: list[RunRecord], overrides: Sequence[str], no
         # A cell's run: its newest finished run, else its newest (as a sweep decides).
         newest: dict[str, RunRecord] = {}
         for r in sorted(by_variant.get(v, []), key=lambda r: (r.status == "FINISHED", r.start_time_ms)):
-            newest[r.tags.get("lwh.cell", "")] = r
+            newest[r.tags.get(CELL_TAG, "")] = r
         rows = []
         for label in labels:
             run = newest.get(label)
@@ -409,11 +359,14 @@ def main(argv: Sequence[str]) -> int:
     args = parser.parse_args(list(argv))
     preset = load_preset(args.preset)
     overrides = [o for o in args.overrides if not o.startswith("tracking.tracking_uri=")]
-    uri = (
-        args.tracking_uri
-        or next((o.split("=", 1)[1] for o in args.overrides if o.startswith("tracking.tracking_uri=")), None)
-        or default_uri()
+    configured = next(
+        (o.split("=", 1)[1] for o in args.overrides if o.startswith("tracking.tracking_uri=")), None
     )
+    source = "--tracking-uri" if args.tracking_uri else "tracking.tracking_uri"
+    try:
+        uri = resolve_tracking_uri(args.tracking_uri or configured, Path.cwd(), source)
+    except CredentialsInUriError as err:
+        raise SystemExit(f"error: {err}") from None
     experiment = next(
         (o.split("=", 1)[1] for o in overrides if o.startswith("tracking.experiment=")), preset.experiment
     )
