@@ -145,25 +145,25 @@ def test_an_unknown_or_deleted_experiment_is_named_with_those_there(store):
     for via in ("sqlite", "client"):
         named = r"no experiment named 'gone', 'nope' in .*: Default, a, b$"
         with pytest.raises(UnknownExperimentError, match=named):
-            list(iter_runs(uri, ["a", "gone", "nope"], via=via))
+            iter_runs(uri, ["a", "gone", "nope"], via=via)  # at the call
         with pytest.raises(UnknownExperimentError) as err:
             read_tables(uri, ["nope"], via=via)
         assert err.value.available == ["Default", "a", "b"]
 
 
-def test_bad_arguments_are_refused_before_reading(store, tmp_path):
+def test_bad_arguments_are_refused_at_the_call(store, tmp_path):
     uri, _ = store
     with pytest.raises(ValueError, match=r"view='live': must be one of active, deleted, all"):
-        list(iter_runs(uri, ["a"], view="live"))
+        iter_runs(uri, ["a"], view="live")
     with pytest.raises(ValueError, match=r"via='sql': must be one of auto, sqlite, client"):
-        list(iter_runs(uri, ["a"], via="sql"))
+        iter_runs(uri, ["a"], via="sql")
     with pytest.raises(ValueError, match=r"page_size=0: must be at least 1"):
-        list(iter_runs(uri, ["a"], page_size=0))
+        iter_runs(uri, ["a"], page_size=0)
     with pytest.raises(ValueError, match=r"'http://host:5000' is not an sqlite store"):
-        list(iter_runs("http://host:5000", ["a"], via="sqlite"))
+        iter_runs("http://host:5000", ["a"], via="sqlite")
     missing = tmp_path / "none.db"
     with pytest.raises(FileNotFoundError, match="no MLflow store at"):
-        list(iter_runs(f"sqlite:///{missing}", ["a"]))
+        iter_runs(f"sqlite:///{missing}", ["a"])
     assert not missing.exists()  # reading never creates a store
 
 

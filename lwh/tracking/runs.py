@@ -177,7 +177,8 @@ def iter_runs(
     page_size: int = 1000,
 ) -> Iterator[StoredRun]:
     """The runs of ``experiments`` (newest start first, then by run id), each with its params,
-    tags and latest metrics.
+    tags and latest metrics. The arguments and the experiments are checked at the call; on
+    the client path the pages are then fetched as the runs are iterated.
 
     Args:
         uri: tracking URI (an sqlite store or an MLflow server).
@@ -199,9 +200,8 @@ def iter_runs(
         raise ValueError(f"page_size={page_size}: must be at least 1")
     path = _direct(uri, via)
     if path is not None:
-        yield from _sqlite_runs(path, experiments, dict(tags or {}), VIEWS[view], params)
-    else:
-        yield from _client_runs(uri, experiments, dict(tags or {}), view, params, page_size)
+        return iter(_sqlite_runs(path, experiments, dict(tags or {}), VIEWS[view], params))
+    return _client_runs(uri, experiments, dict(tags or {}), view, params, page_size)
 
 
 def read_tables(
@@ -287,7 +287,7 @@ def _check_experiments(con: sqlite3.Connection, experiments: Sequence[str], path
 
 def _sqlite_runs(
     path: Path, experiments: Sequence[str], tags: dict[str, str], stages: Sequence[str], with_params: bool
-) -> Iterator[StoredRun]:
+) -> list[StoredRun]:
     con = connect_readonly(path)
     try:
         _check_experiments(con, experiments, path)
@@ -302,8 +302,10 @@ def _sqlite_runs(
             children[rid]["metrics"][key] = math.nan if is_nan else float(value)
     finally:
         con.close()
-    for experiment, rid, name, status, start, end, artifact_uri in rows:
-        yield StoredRun(rid, experiment, name, status, start, end, artifact_uri, **children[rid])
+    return [
+        StoredRun(rid, experiment, name, status, start, end, artifact_uri, **children[rid])
+        for experiment, rid, name, status, start, end, artifact_uri in rows
+    ]
 
 
 def _sqlite_tables(path: Path, experiments: Sequence[str], metrics: Sequence[str] | None) -> RunTables:
@@ -390,9 +392,11 @@ def _client_runs(
     uri: str, experiments: Sequence[str], tags: dict[str, str], view: str, with_params: bool, page_size: int
 ) -> Iterator[StoredRun]:
     client = client_for(uri)
-    name_of = _experiment_ids(client, uri, experiments)
-    for run in _search(client, list(name_of), tags, view, page_size):
-        yield _record(run, name_of[run.info.experiment_id], with_params)
+    name_of = _experiment_ids(client, uri, experiments)  # checked now, before the first page
+    return (
+        _record(run, name_of[run.info.experiment_id], with_params)
+        for run in _search(client, list(name_of), tags, view, page_size)
+    )
 
 
 def _client_tables(

@@ -73,8 +73,9 @@ BUFFERED_MAX_TAG = "tracking.buffered_max"
 #: Metric points dropped because the buffer was full.
 DROPPED_POINTS_TAG = "tracking.dropped_points"
 
-#: The prefix of the tags that place a run in a sweep (a resumed run has them set again).
-SWEEP_PREFIX = "lwh."
+#: The prefix of the project's own run tags (the key and the sweep's: a resumed run has
+#: those of its new sweep set).
+LWH_TAG_PREFIX = "lwh."
 
 
 #: The fields of :class:`Progress`, in the order training writes them.
