@@ -18,7 +18,6 @@ from __future__ import annotations
 import math
 import sqlite3
 from collections.abc import Iterator, Mapping, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -402,6 +401,8 @@ def _client_runs(
 def _client_tables(
     uri: str, experiments: Sequence[str], metrics: Sequence[str] | None, page_size: int, threads: int
 ) -> RunTables:
+    from concurrent.futures import ThreadPoolExecutor
+
     client = client_for(uri)
     name_of = _experiment_ids(client, uri, experiments)
     found = [
