@@ -1,0 +1,149 @@
+"""Every MLflow tag a run of this project carries, named once (as ``mlflow.utils.mlflow_tags``
+names MLflow's own), and the heartbeat record ``lwh.progress`` holds.
+
+Training writes these tags; ``experiments status``, ``experiments adopt``, the analysis and
+a re-run sweep read them. Their values are the interface: renaming a tag's string orphans
+every run already in a store (``tests/test_run_keys_stable.py`` guards the run keys).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from typing import Any
+
+# -- a run's place in a sweep ------------------------------------------------------------------
+
+#: The run's key (``lwh.sweep.run_key`` of its config): what a re-run sweep finds it by.
+RUN_KEY_TAG = "lwh.run_key"
+#: The preset (sweep) the run belongs to.
+SWEEP_TAG = "lwh.sweep"
+#: The sweep setting: the command line's overrides besides the grid ("" for the preset as it is).
+VARIANT_TAG = "lwh.variant"
+#: The run's cell of the grid (its label, e.g. ``prior=senavo sigma_h=0.2 seed=0``).
+CELL_TAG = "lwh.cell"
+#: The sweep command's arguments, as a JSON list.
+SWEEP_ARGS_TAG = "lwh.sweep_args"
+#: The run's last heartbeat (:class:`Progress` as JSON).
+PROGRESS_TAG = "lwh.progress"
+
+# -- where and how it ran ------------------------------------------------------------------------
+
+#: The run's directory (checkpoints, result.json, the run lock), absolute.
+RUN_DIR_TAG = "run_dir"
+#: A failed run's error message (at most 5000 characters).
+FAILURE_TAG = "failure"
+#: The run's place in its population, ``<k>/<n>``.
+POPULATION_TAG = "population"
+#: The job's Hydra overrides, space-separated.
+OVERRIDES_TAG = "hydra.overrides"
+#: The commit of the code that trained it ("unknown" outside a git checkout).
+GIT_COMMIT_TAG = "git.commit"
+#: Whether that checkout had uncommitted changes: "true", "false" or "unknown".
+GIT_DIRTY_TAG = "git.dirty"
+#: How often the run was resumed (a count, as text).
+RESUMED_TAG = "resumed"
+#: The machine a run started on: CPU, BLAS kernels, torch's kernels (``lwh.machine``).
+MACHINE_TAG = "host.machine"
+#: The machines a resumed run was resumed on, each once, in the order first seen.
+RESUMED_ON_TAG = "host.resumed_on"
+#: The CPUs the training process could use.
+CPUS_TAG = "host.cpus"
+#: ``platform.platform()`` of the training machine.
+PLATFORM_TAG = "host.platform"
+#: The Python version that trained it.
+PYTHON_TAG = "host.python"
+
+# -- what was done to the run later ----------------------------------------------------------
+
+#: Why an interrupted run without a checkpoint was soft-deleted (its replacement starts anew).
+RETIRED_TAG = "lwh.retired"
+#: On a copy: ``<experiment>/<run id>`` (or ``export:<file>#<run id>``) of the run it copies.
+COPIED_FROM_TAG = "lwh.copied_from"
+#: On a restored run that was itself a copy: the original's :data:`COPIED_FROM_TAG`.
+EARLIER_COPY_TAG = "lwh.copied_from_earlier"
+
+# -- the tracking store's outages (``MlflowTracker``) ------------------------------------------
+
+#: How many outages of the store the run lived through.
+OUTAGES_TAG = "tracking.outages"
+#: The most metric points buffered during them.
+BUFFERED_MAX_TAG = "tracking.buffered_max"
+#: Metric points dropped because the buffer was full.
+DROPPED_POINTS_TAG = "tracking.dropped_points"
+
+#: The prefix of the project's own run tags (the key and the sweep's: a resumed run has
+#: those of its new sweep set).
+LWH_TAG_PREFIX = "lwh."
+
+
+#: The fields of :class:`Progress`, in the order training writes them.
+_PROGRESS_FIELDS = ("steps", "total", "fps", "time", "start_steps")
+
+
+@dataclass(frozen=True)
+class Progress:
+    """A run's heartbeat: what ``lwh.progress`` holds.
+
+    Training writes every field. A field read back as None was not in the tag, or was not a
+    number there: heartbeats written before ``start_steps`` was recorded lack it, and the
+    readers treat each missing field on its own (no ``time``: judge the run by its start).
+
+    Attributes:
+        steps: env steps done.
+        total: env steps the run trains for (``train.total_steps``).
+        fps: env steps per second since this process took the run on (evaluations included).
+        time: unix time of the beat, whole seconds (never later than the beat).
+        start_steps: the env steps done when this process took the run on (0 at a start, more
+            after a resume): ``fps`` counts from there.
+    """
+
+    steps: int | None = None
+    total: int | None = None
+    fps: float | None = None
+    time: int | None = None
+    start_steps: int | None = None
+
+    def to_tag(self) -> str:
+        """The tag's value: JSON with the keys in the order training has always written them,
+        ``fps`` rounded to one decimal and ``time`` an int; a field that is None is left out."""
+        record: dict[str, Any] = {}
+        for name in _PROGRESS_FIELDS:
+            value = getattr(self, name)
+            if value is not None:
+                record[name] = round(float(value), 1) if name == "fps" else int(value)
+        return json.dumps(record)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The fields that are not None, by name, in the tag's order."""
+        return {name: getattr(self, name) for name in _PROGRESS_FIELDS if getattr(self, name) is not None}
+
+    @classmethod
+    def parse(cls, text: str | None) -> Progress | None:
+        """The heartbeat in a tag's value; None where there is none (no tag, not JSON, not a
+        JSON object). A field missing from the object, or not a number there, is None."""
+        if not text:
+            return None
+        try:
+            record = json.loads(text)
+        except ValueError:
+            return None
+        if not isinstance(record, dict):
+            return None
+        return cls(
+            steps=_number(record.get("steps"), int),
+            total=_number(record.get("total"), int),
+            fps=_number(record.get("fps"), float),
+            time=_number(record.get("time"), int),
+            start_steps=_number(record.get("start_steps"), int),
+        )
+
+
+def _number(value: Any, kind: type) -> Any:
+    """``value`` as ``kind`` (int: truncated from a float), None if it is not a number."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    if kind is int:
+        return int(value) if math.isfinite(value) else None
+    return float(value)
