@@ -18,6 +18,7 @@ from lwh.algos import ALGOS, Runner
 from lwh.machine import MACHINE_TAG, RESUMED_ON_TAG, machine_tags, resumed_on, resumed_on_tag
 from lwh.progress import ProgressLine
 from lwh.runlock import RunLock
+from lwh.tracking.tags import FAILURE_TAG, LWH_TAG_PREFIX, OVERRIDES_TAG, POPULATION_TAG, RUN_DIR_TAG
 from lwh.train.hooks import standard_hooks
 from lwh.train.jobs import Member
 from lwh.train.loop import LoopState, train_loop
@@ -96,14 +97,14 @@ def _track(members: list[Member], launch_dir: Path) -> None:
         member_tags = {
             **tags,
             **sweep_tags(m),
-            "hydra.overrides": " ".join(m.job.overrides),
-            "run_dir": str(m.run_dir.resolve()),
-            "population": f"{k + 1}/{len(members)}",
+            OVERRIDES_TAG: " ".join(m.job.overrides),
+            RUN_DIR_TAG: str(m.run_dir.resolve()),
+            POPULATION_TAG: f"{k + 1}/{len(members)}",
         }
         resume_id = m.ckpt.get("run_id") if m.ckpt else None
         m.tracker = TimedTracker(make_tracker(m.s, launch_dir, m.name, member_tags, resume_id))
         if resume_id is not None:  # its first machine stays in host.machine
-            resumed = {key: v for key, v in member_tags.items() if key.startswith("lwh.")}
+            resumed = {key: v for key, v in member_tags.items() if key.startswith(LWH_TAG_PREFIX)}
             m.resumed_on = resumed_on(resumed_before(m), member_tags[MACHINE_TAG])
             m.tracker.set_tags({**resumed, RESUMED_ON_TAG: resumed_on_tag(m.resumed_on)})
 
@@ -158,7 +159,7 @@ def _close(members: list[Member]) -> None:
         if m.tracker is not None:
             if m.status == "FAILED" and m.error is not None:
                 try:
-                    m.tracker.set_tags({"failure": str(m.error)[:5000]})
+                    m.tracker.set_tags({FAILURE_TAG: str(m.error)[:5000]})
                 except Exception:  # the tracker is what failed: still try to close it
                     log.exception("could not tag %s", m.name)
             try:

@@ -11,7 +11,8 @@ from pathlib import Path
 
 from lwh.checkpoint import CheckpointError, find_checkpoint, load_checkpoint
 from lwh.config import Settings
-from lwh.runlock import LOCK_NAME, STALE_S, is_locked
+from lwh.identity import is_alive
+from lwh.tracking.uri import resolve_tracking_uri
 
 log = logging.getLogger(__name__)
 
@@ -29,9 +30,7 @@ class Earlier:
 
 def tracking_uri(s: Settings, launch_dir: Path) -> str:
     """The run's MLflow store."""
-    from lwh.tracking.mlflow_tracker import default_tracking_uri
-
-    return s.tracking_uri or default_tracking_uri(launch_dir)
+    return resolve_tracking_uri(s.tracking_uri, launch_dir)
 
 
 def earlier_result_in(run_dir: Path) -> dict[str, float] | None:
@@ -63,12 +62,8 @@ def decide(s: Settings, key: str, launch_dir: Path, retire: bool = True) -> Earl
         if prev.status == "FAILED":
             log.info("run %s (key %s) failed before: training it anew", prev.run_id, key)
             return Earlier("train")  # the failed run stays, for its record
-        # RUNNING or KILLED: alive elsewhere, or interrupted (kill -9 leaves RUNNING). The
-        # run directory's lock tells; where there is none to see, a recent heartbeat.
-        lock_seen = prev.run_dir is not None and (prev.run_dir / LOCK_NAME).is_file()
-        if lock_seen and is_locked(prev.run_dir):
-            return Earlier("skip", prev.run_dir, "running elsewhere")
-        if not lock_seen and prev.status == "RUNNING" and time.time() - prev.last_seen_s < STALE_S:
+        # RUNNING or KILLED: alive elsewhere, or interrupted (kill -9 leaves RUNNING).
+        if is_alive(prev.run_dir, prev.status, prev.last_seen_s, time.time()):
             return Earlier("skip", prev.run_dir, "running elsewhere")
         if prev.run_dir is None or not prev.run_dir.is_dir():
             # Its directory (and any checkpoint) is not on this machine: train anew, and leave

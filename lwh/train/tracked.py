@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import subprocess
 import time
@@ -12,6 +11,18 @@ from typing import Any
 from lwh.config import Settings
 from lwh.machine import RESUMED_ON_TAG, machines_in
 from lwh.tracking import NullTracker, Tracker
+from lwh.tracking.tags import (
+    CELL_TAG,
+    GIT_COMMIT_TAG,
+    GIT_DIRTY_TAG,
+    PROGRESS_TAG,
+    RUN_KEY_TAG,
+    SWEEP_ARGS_TAG,
+    SWEEP_TAG,
+    VARIANT_TAG,
+    Progress,
+)
+from lwh.tracking.uri import resolve_tracking_uri
 from lwh.train.jobs import Member
 
 log = logging.getLogger(__name__)
@@ -40,8 +51,8 @@ def git_tags(directory: Path) -> dict[str, str]:
             timeout=10,
         ).stdout
     except (OSError, subprocess.SubprocessError):
-        return {"git.commit": "unknown", "git.dirty": "unknown"}
-    return {"git.commit": commit, "git.dirty": str(bool(status.strip())).lower()}
+        return {GIT_COMMIT_TAG: "unknown", GIT_DIRTY_TAG: "unknown"}
+    return {GIT_COMMIT_TAG: commit, GIT_DIRTY_TAG: str(bool(status.strip())).lower()}
 
 
 def make_tracker(
@@ -50,9 +61,9 @@ def make_tracker(
     """MLflow (default) or nothing."""
     if s.tracking_backend == "none":
         return NullTracker()
-    from lwh.tracking.mlflow_tracker import MlflowTracker, default_tracking_uri
+    from lwh.tracking.mlflow_tracker import MlflowTracker
 
-    uri = s.tracking_uri or default_tracking_uri(launch_dir)
+    uri = resolve_tracking_uri(s.tracking_uri, launch_dir)
     return MlflowTracker(
         uri, s.experiment, launch_dir / "mlruns", run_name, tags, resume_run_id, s.flush_every_s
     )
@@ -60,12 +71,12 @@ def make_tracker(
 
 def sweep_tags(m: Member) -> dict[str, str]:
     """The run's key and its place in a sweep, as MLflow tags."""
-    tags = {"lwh.run_key": m.key}
+    tags = {RUN_KEY_TAG: m.key}
     if m.s.sweep_name:
-        tags["lwh.sweep"] = m.s.sweep_name
-        tags["lwh.variant"] = m.s.sweep_variant
-        tags["lwh.cell"] = m.s.sweep_cell
-        tags["lwh.sweep_args"] = m.s.sweep_args
+        tags[SWEEP_TAG] = m.s.sweep_name
+        tags[VARIANT_TAG] = m.s.sweep_variant
+        tags[CELL_TAG] = m.s.sweep_cell
+        tags[SWEEP_ARGS_TAG] = m.s.sweep_args
     return tags
 
 
@@ -75,16 +86,12 @@ def heartbeat(m: Member, steps: int, fps: float, force: bool = False) -> None:
     ``experiments status`` reads); at most every HEARTBEAT_S seconds."""
     now = time.time()
     if force or now - m.last_beat >= HEARTBEAT_S:
-        progress = {
-            "steps": int(steps),
-            "total": m.s.total_steps,
-            "fps": round(fps, 1),
-            "time": int(now),  # whole seconds, never later than the beat
-            "start_steps": m.start_steps,  # where this process took it on: fps is since then
-        }
+        # time: whole seconds, never later than the beat; fps is since start_steps, where this
+        # process took the run on.
+        progress = Progress(int(steps), m.s.total_steps, fps, int(now), m.start_steps)
         m.last_beat = now
         try:
-            m.tracker.set_tags({"lwh.progress": json.dumps(progress)})
+            m.tracker.set_tags({PROGRESS_TAG: progress.to_tag()})
         except Exception as err:  # a tracking outage must not stop training
             log.warning("%s: could not write its progress tag (%s)", m.name, err)
 
