@@ -76,7 +76,9 @@ def train_case(tree: Path, case: str, out: Path, steps: int) -> float:
         **os.environ,
         "MLFLOW_TRACKING_URI": f"sqlite:///{out / 'mlflow.db'}",
         "LWH_EXPERIMENTS": str(tree / "experiments"),
-        "PYTHONPATH": "",
+        # Worker processes (spawn, fork server) start interpreters of their own: the tree
+        # goes first on their path too, before the editable install's finder.
+        "PYTHONPATH": str(tree),
     }
     args = [
         *CASES[case],
