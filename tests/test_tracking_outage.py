@@ -15,6 +15,7 @@ from mlflow.tracking import MlflowClient
 from mlflow_server import MlflowServer, free_port
 
 import lwh.tracking.mlflow_tracker as mt
+import lwh.tracking.store as store
 from lwh.tracking.mlflow_tracker import MlflowTracker, TrackingUnavailableError, is_transient, prepare_store
 
 KEYS = ("train/episode_return", "loss/policy", "eval/success_rate")
@@ -152,7 +153,7 @@ def test_transient_errors_are_told_from_refusals():
 
 
 def test_a_timeout_is_not_retried_in_place_a_refused_connection_is(monkeypatch):
-    monkeypatch.setattr(mt, "WRITE_BACKOFF_S", 0.0)
+    monkeypatch.setattr(store, "WRITE_BACKOFF_S", 0.0)
     calls = []
 
     def write(err):
@@ -189,7 +190,7 @@ def test_sqlite_busy_is_retried_in_place_and_a_long_outage_drops_the_oldest(
     sqlite_uri, tmp_path, caplog, monkeypatch
 ):
     caplog.set_level(logging.INFO, logger=LOGGER)
-    monkeypatch.setattr(mt, "WRITE_BACKOFF_S", 0.01)
+    monkeypatch.setattr(store, "WRITE_BACKOFF_S", 0.01)
     monkeypatch.setattr(mt, "MAX_BUFFERED_POINTS", 30)
     uri = sqlite_uri
     tracker = MlflowTracker(uri, "lwh", tmp_path / "mlruns", "busy", {}, flush_every_s=0.0, retry_every_s=0.0)
