@@ -13,7 +13,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from lwh.envs import core
+import lwh.envs.core as core  # the module, not through the package (whose __init__ imports this one)
 from lwh.envs.params import NavParams
 from lwh.envs.rewards import StepOutcome, get_reward_fn
 from lwh.envs.scenario import Scenario, sample_endpoints, validate_scenario
