@@ -95,9 +95,9 @@ def simulator_seconds_per_step(num_envs: int = 256, seconds: float = 2.0) -> flo
 def breakdown(seconds: float = 2.0) -> list[tuple[str, float]]:
     """Milliseconds of each piece of a synchronous iteration (J = 16, t_max = 20), in process."""
     from lwh.algos.lwh import LwHConfig, LwHRunner, lwh_loss_grad, segment_major, update
-    from lwh.algos.registry import RunContext
     from lwh.envs import make_params
     from lwh.priors import NaiveLegs
+    from lwh.runs.context import RunContext
 
     def per_call(fn, n_min: int = 20) -> float:
         for _ in range(5):
@@ -167,9 +167,9 @@ def population_breakdown(members: int, seconds: float = 3.0) -> dict[str, float]
     import torch
 
     from lwh.algos.lwh import LwHConfig, LwHRunner, segment_major, update
-    from lwh.algos.registry import RunContext
     from lwh.envs import make_params
     from lwh.priors import NaiveLegs
+    from lwh.runs.context import RunContext
 
     ctx = RunContext(make_params("paper"), "sparse", "senavo", 0.4, False, NaiveLegs(), 5e-5, 16, 0)
     threadpool_limits(1)

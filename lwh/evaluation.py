@@ -10,7 +10,7 @@ import numpy as np
 
 from lwh.envs.gym_task import GymTask
 from lwh.envs.params import NavParams
-from lwh.rollout import BatchPolicy, EpisodeStats, run_episodes, run_episodes_grouped
+from lwh.runs.rollout import BatchPolicy, EpisodeStats, run_episodes, run_episodes_grouped
 
 if TYPE_CHECKING:
     from lwh.config import Settings

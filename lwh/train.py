@@ -35,8 +35,8 @@ from lwh.envs.vector_env import UavNavVectorEnv
 from lwh.evaluation import eval_metrics, evaluate_run_policies
 from lwh.machine import MACHINE_TAG, RESUMED_ON_TAG, machine_tags, machines_in, resumed_on, resumed_on_tag
 from lwh.progress import ProgressLine
-from lwh.rollout import EpisodeStats
 from lwh.runlock import LOCK_NAME, STALE_S, RunLock, is_locked
+from lwh.runs.rollout import EpisodeStats
 from lwh.sweep import KEY_EXCLUDED, KEY_EXCLUDED_PREFIXES, KEY_NEUTRAL, run_key
 from lwh.tracking import NullTracker, Tracker
 from lwh.viz import plot_trajectory

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from lwh.demos import DemoError, DemoSpec, ensure, generate, load, save
+from lwh.runs.demos import DemoError, DemoSpec, ensure, generate, load, save
 
 SMALL = DemoSpec("naive", transitions=3000, num_envs=8, env_overrides=(("max_steps", 60),))
 

@@ -9,9 +9,9 @@ from mlflow.tracking import MlflowClient
 from test_train import make_cfg
 
 from lwh.config import ConfigError, validate
-from lwh.demos import DemoSpec, generate
 from lwh.envs.gym_task import GymTask
 from lwh.priors import make_gym_prior
+from lwh.runs.demos import DemoSpec, generate
 from lwh.train import train
 
 MC = "MountainCarContinuous-v0"

@@ -16,9 +16,9 @@ from lwh.algos import ALGOS
 from lwh.algos.actor_critic import ActorCritic
 from lwh.algos.adam import FlatAdam
 from lwh.algos.lwh import LwHConfig, LwHRunner, check, log_prob, lwh_loss_grad, ppo_update, update
-from lwh.algos.registry import RunContext
 from lwh.envs import make_params
 from lwh.priors import NaiveLegs
+from lwh.runs.context import RunContext
 
 
 def _torch_ppo_loss(layers, b, old, clip, entropy_coef=0.01, value_coef=0.5):

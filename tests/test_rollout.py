@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from lwh.envs import make_params
-from lwh.rollout import run_episodes, wilson_interval
+from lwh.runs.rollout import run_episodes, wilson_interval
 
 P = make_params("paper")
 

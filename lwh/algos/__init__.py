@@ -10,13 +10,13 @@ from lwh.algos.registry import (
     ALGOS,
     AlgoSpec,
     Lockstep,
-    RunContext,
     Runner,
     SoloRunner,
     check_population,
     register_algo,
     solo,
 )
+from lwh.runs.context import RunContext  # what a plugin's factory takes, one per member
 
 register_algo("lwh", lwh.LwHConfig(), lwh.make_runner, lwh.check, lwh.shareable)
 # A3C: the same learner with no prior (pi_b = pi_theta).

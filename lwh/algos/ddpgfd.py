@@ -27,9 +27,10 @@ import torch
 from lwh.algos.batched_mlp import BatchedMLP, adam_load_member, adam_member_state
 from lwh.algos.demo_source import check_digest, load_run_demos
 from lwh.algos.onpolicy import EpisodeWindow, env_base_seed, env_rows, load_env_rows
-from lwh.algos.registry import PopulationBase, RunContext, Runner, check_population, seed_stream
+from lwh.algos.registry import PopulationBase, Runner, check_population, seed_stream
 from lwh.algos.replay import PrioritizedReplay, Sample
-from lwh.rollout import BatchPolicy
+from lwh.runs.context import RunContext
+from lwh.runs.rollout import BatchPolicy
 
 
 # ----------------------------------------------------------------------------- config

@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from lwh.algos.registry import RunContext
-from lwh.demos import DemoSpec, ensure
+from lwh.runs.context import RunContext
+from lwh.runs.demos import DemoSpec, ensure
 
 log = logging.getLogger(__name__)
 

@@ -20,9 +20,10 @@ import numpy as np
 from lwh.algos.actor_critic import ActorCritic, ForwardCache, heads_backward, split_heads
 from lwh.algos.adam import FlatAdam
 from lwh.algos.onpolicy import Collector, Rollout, env_base_seed, gaussian_product
-from lwh.algos.registry import PopulationBase, RunContext, Runner, check_population, seed_stream
+from lwh.algos.registry import PopulationBase, Runner, check_population, seed_stream
 from lwh.priors import prior_std
-from lwh.rollout import BatchPolicy
+from lwh.runs.context import RunContext
+from lwh.runs.rollout import BatchPolicy
 
 LOG_2PI = math.log(2.0 * math.pi)
 

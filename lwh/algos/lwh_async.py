@@ -26,9 +26,10 @@ from lwh.algos.actor_critic import ActorCritic
 from lwh.algos.adam import FlatAdam
 from lwh.algos.lwh import LwHConfig, decayed_prior_std, lwh_loss_grad, prior_variance_scale, segment_major
 from lwh.algos.onpolicy import Collector, env_base_seed
-from lwh.algos.registry import RunContext, seed_stream
+from lwh.algos.registry import seed_stream
 from lwh.priors import prior_std
-from lwh.rollout import BatchPolicy
+from lwh.runs.context import RunContext
+from lwh.runs.rollout import BatchPolicy
 
 #: Seconds ``close`` waits for the workers to finish their segment and exit.
 CLOSE_TIMEOUT_S = 5.0

@@ -14,8 +14,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from lwh.algos.actor_critic import ActorCritic
-from lwh.algos.registry import RunContext
 from lwh.priors import RulePrior
+from lwh.runs.context import RunContext
 
 
 def env_base_seed(seed: int) -> int:

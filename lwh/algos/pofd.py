@@ -26,7 +26,8 @@ from lwh.algos.demo_source import check_digest, load_run_demos
 from lwh.algos.lwh import LwHConfig, LwHRunner
 from lwh.algos.lwh import check as lwh_check
 from lwh.algos.onpolicy import Rollout
-from lwh.algos.registry import RunContext, Runner, seed_stream
+from lwh.algos.registry import Runner, seed_stream
+from lwh.runs.context import RunContext
 
 LOG_FLOOR = 1e-8  # log(D + 1e-8): the bound on the reshaped reward (SPEC section 5)
 

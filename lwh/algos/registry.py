@@ -13,73 +13,16 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
-from gymnasium.vector import AutoresetMode
 from hydra.core.config_store import ConfigStore
 
-from lwh.envs.gym_task import GymTask, GymVectorEnv
-from lwh.envs.params import NavParams
-from lwh.envs.vector_env import UavNavVectorEnv
-from lwh.priors import NaiveLegs, make_gym_prior, make_prior
-from lwh.rollout import BatchPolicy
-
-
-@dataclass(frozen=True)
-class RunContext:
-    """What every algorithm gets besides its own config: the task, the prior, the seed.
-
-    Attributes:
-        prior: a prior's name, or ``"none"``.
-        sigma_h: the prior's spread (a standard deviation unless ``sigma_is_variance``).
-        beta: the prior's decay rate (eq. 25), for algorithms that decay it.
-        num_envs: J, envs (or workers) of the run.
-        params: the simulator's parameters (None on a gymnasium task).
-        env_preset, env_overrides: what ``params`` was made from (demonstration sets are
-            keyed by them); ``"gym"`` and ``(("id", <env id>),)`` on a gymnasium task.
-        task: the gymnasium task (``env=gym``), None on the UAV simulator.
-    """
-
-    params: NavParams | None
-    reward: str
-    prior: str
-    sigma_h: float
-    sigma_is_variance: bool
-    naive_legs: NaiveLegs
-    beta: float
-    num_envs: int
-    seed: int
-    env_preset: str = "paper"
-    env_overrides: tuple[tuple[str, Any], ...] = ()
-    task: GymTask | None = None
-
-    @property
-    def obs_dim(self) -> int:
-        """Observation size."""
-        return self.task.obs_dim if self.task is not None else self.params.obs_dim  # type: ignore[union-attr]
-
-    @property
-    def act_dim(self) -> int:
-        """Action size (2 on the UAV: steer, throttle)."""
-        return self.task.act_dim if self.task is not None else 2
-
-    def make_env(self, num_envs: int) -> UavNavVectorEnv | GymVectorEnv:
-        """``num_envs`` training envs with same-step autoreset (actions in [-1, 1])."""
-        if self.task is not None:
-            return self.task.make_vector(num_envs)
-        return UavNavVectorEnv(
-            num_envs, preset=self.params, reward=self.reward, autoreset_mode=AutoresetMode.SAME_STEP
-        )
-
-    def make_prior(self) -> Any:
-        """A fresh prior of this run (None for ``prior=none``)."""
-        if self.prior == "none":
-            return None
-        if self.task is not None:
-            return make_gym_prior(self.prior, self.task.id, self.sigma_h, self.sigma_is_variance)
-        assert self.params is not None
-        return make_prior(self.prior, self.params, self.sigma_h, self.sigma_is_variance, self.naive_legs)
+if TYPE_CHECKING:
+    # For annotations only: the seam imports neither the simulator nor the priors
+    # (tests/test_import_graph.py checks it).
+    from lwh.runs.context import RunContext
+    from lwh.runs.rollout import BatchPolicy
 
 
 #: The RunContext fields in which members of one population may differ.
@@ -93,7 +36,7 @@ def check_population(ctxs: list[RunContext]) -> None:
         raise ValueError("a population needs at least one member")
     first = ctxs[0]
     for ctx in ctxs[1:]:
-        for f in dataclasses.fields(RunContext):
+        for f in dataclasses.fields(first):
             if f.name not in MEMBER_FIELDS and getattr(ctx, f.name) != getattr(first, f.name):
                 raise ValueError(
                     f"members of a population may differ only in {', '.join(MEMBER_FIELDS)}; "

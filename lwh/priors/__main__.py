@@ -15,7 +15,7 @@ import numpy as np
 from lwh.envs.params import PRESETS, make_params
 from lwh.priors.rules import PRIORS, NaiveLegs, make_prior
 from lwh.progress import ProgressLine
-from lwh.rollout import run_episodes
+from lwh.runs.rollout import run_episodes
 
 
 def _parser() -> argparse.ArgumentParser:
