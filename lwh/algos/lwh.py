@@ -3,9 +3,10 @@ no-prior special case.
 
 Reads top to bottom: config (Table II and the SPEC section 4 switches), prior schedule
 (eq. 25), loss and its gradient (eq. 19, released-code form), the two updates with A3C's
-optimizer-step count, the synchronous runner (a population of K runs), and the factory.
-The network is ``actor_critic.ActorCritic``; acting, the rollout record and GAE are
-``onpolicy``'s. Every array carries the members on its first axis (after time).
+optimizer-step count, and the synchronous runner (a population of K runs); the factory
+that picks it or the async one (``lwh_async``) is ``lwh_factory.make_runner``. The network
+is ``actor_critic.ActorCritic``; acting, the rollout record and GAE are ``onpolicy``'s.
+Every array carries the members on its first axis (after time).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import numpy as np
 from lwh.algos.actor_critic import ActorCritic, ForwardCache, heads_backward, split_heads
 from lwh.algos.adam import FlatAdam
 from lwh.algos.onpolicy import Collector, Rollout, env_base_seed, gaussian_product
-from lwh.algos.registry import PopulationBase, Runner, check_population, seed_stream
+from lwh.algos.registry import PopulationBase, check_population, seed_stream
 from lwh.priors import prior_std
 from lwh.runs.context import RunContext
 from lwh.runs.rollout import BatchPolicy
@@ -502,17 +503,6 @@ class LwHRunner(PopulationBase):
     def close(self) -> None:
         """Close the envs (idempotent; the state stays readable)."""
         self.collector.env.close()
-
-
-def make_runner(cfg: LwHConfig, ctxs: list[RunContext]) -> Runner:
-    """The synchronous runner (any number of members), or the async one
-    (``algo.runner=async``, one member)."""
-    if cfg.runner == "async":
-        from lwh.algos.lwh_async import AsyncLwHRunner
-        from lwh.algos.registry import Lockstep
-
-        return Lockstep([AsyncLwHRunner(cfg, ctx) for ctx in ctxs])
-    return LwHRunner(cfg, ctxs)
 
 
 def shareable(cfg: LwHConfig) -> bool:
