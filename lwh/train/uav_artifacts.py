@@ -10,7 +10,7 @@ import numpy as np
 
 from lwh.config import Settings
 from lwh.envs.vector_env import UavNavVectorEnv
-from lwh.rollout import EpisodeStats
+from lwh.runs.rollout import EpisodeStats
 from lwh.train.jobs import Member
 from lwh.viz import plot_trajectory
 
