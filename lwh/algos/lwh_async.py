@@ -171,6 +171,10 @@ class AsyncLwHRunner:
         snapshot = ActorCritic(self.ctx.obs_dim, self.ctx.act_dim, flat=self.net.flat.copy())
         return lambda obs, start: snapshot.forward(obs[None]).mu[0]
 
+    def datasets(self) -> list[dict[str, Any]]:
+        """None: it learns from its own experience only."""
+        return []
+
     def close(self) -> None:
         """Stop the workers and wait for them to exit (idempotent).
 

@@ -86,6 +86,12 @@ class Runner(Protocol):
         """Continue every member from its :meth:`state_dict` (one per member)."""
         ...
 
+    def datasets(self, k: int) -> list[dict[str, Any]]:
+        """Member k's input datasets, which the loop records with the run
+        (``Tracker.log_dataset`` keyword arguments: name, digest, source, profile, context);
+        empty for an algorithm that learns from its own experience only."""
+        ...
+
     def close(self) -> None:
         """Stop training and release workers and files. The loop calls it when the step
         budget is reached (before the final evaluation and checkpoint), and again on the way
@@ -110,6 +116,10 @@ class PopulationBase:
     def global_steps(self) -> int:
         """Env steps of each member, over its J envs."""
         return self.steps
+
+    def datasets(self, k: int) -> list[dict[str, Any]]:
+        """None by default (an algorithm with demonstrations lists them)."""
+        return []
 
 
 class SoloRunner(Protocol):
@@ -139,6 +149,10 @@ class SoloRunner(Protocol):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Continue from a :meth:`state_dict`."""
+        ...
+
+    def datasets(self) -> list[dict[str, Any]]:
+        """Its input datasets (see :meth:`Runner.datasets`)."""
         ...
 
     def close(self) -> None:
@@ -191,6 +205,10 @@ class Lockstep:
             raise ValueError(f"got {len(states)} member states for {len(self.runners)} members")
         for r, state in zip(self.runners, states, strict=True):
             r.load_state_dict(state)
+
+    def datasets(self, k: int) -> list[dict[str, Any]]:
+        """Member k's datasets."""
+        return list(self.runners[k].datasets())
 
     def close(self) -> None:
         """Close every member."""

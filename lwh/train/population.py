@@ -128,9 +128,8 @@ def _begin(members: list[Member], runner: Runner, label: str | None) -> LoopStat
             m.run_dir.mkdir(parents=True, exist_ok=True)
             (m.run_dir / "config.yaml").write_text(OmegaConf.to_yaml(m.job.cfg, resolve=True))
             m.tracker.log_artifact(m.run_dir / "config.yaml")
-        datasets = getattr(runner, "datasets", None)
         for k, m in enumerate(members):
-            for ds in datasets(k) if datasets is not None else []:
+            for ds in runner.datasets(k):
                 m.tracker.log_dataset(**ds)
     progress = ProgressLine(
         _label(members, label), total=s.total_steps, start=runner.global_steps, runs=len(members)

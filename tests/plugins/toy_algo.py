@@ -65,6 +65,10 @@ class ToyRunner:
         self.rng.bit_generator.state = state["rng"]
         self.window.load_state_dict(state["window"])
 
+    def datasets(self) -> list[dict[str, Any]]:
+        """None: it learns from its own experience only."""
+        return []
+
     def close(self) -> None:
         pass
 
