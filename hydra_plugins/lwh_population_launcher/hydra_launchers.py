@@ -36,8 +36,8 @@ from hydra_plugins.hydra_submitit_launcher.submitit_launcher import LocalLaunche
 from omegaconf import DictConfig, OmegaConf
 
 from .jobenv import THREAD_VARS, cap_thread_env, prepare_tracking_stores, thread_report
-from .population_launcher import _shown
 from .submitit_backend import no_result_error
+from .sweep_jobs import shown
 
 log = logging.getLogger(__name__)
 
@@ -117,7 +117,7 @@ class _LwhSubmitit(_LwhLaunch):
         log.info(f"Submitit '{self._EXECUTOR}' sweep output dir : {sweep_dir}")
         job_params = []
         for idx, overrides in enumerate(job_overrides, start=initial_job_idx):
-            log.info(f"\t#{idx} : {' '.join(_shown(overrides))}")
+            log.info(f"\t#{idx} : {' '.join(shown(overrides))}")
             job_params.append(
                 (list(overrides), "hydra.sweep.dir", idx, f"job_id_for_{idx}", Singleton.get_state())
             )

@@ -16,55 +16,58 @@ Where the groups run is the ``backend``:
   that many groups, one process each; groups are halved only to fill a job's cores, never to
   the cores of the machine that launches, and ``processes`` is not used.
 
-Each job keeps the output directory, ``.hydra/`` files and log file it would get from the
-basic launcher. The multirun ends with a per-job summary; a failed job fails the multirun
-(after all groups ran).
+The launcher plans, ``lwh.train`` trains: the jobs are planned once, here
+(``lwh.train.plan``: each validated, its earlier runs looked up and its checkpoint found);
+jobs that need not train (finished before, training elsewhere, a bad config) are answered
+here at once. Every job runs through Hydra's ``run_job`` with the real task function, so job
+callbacks, ``hydra.job.env_set``, ``.hydra/`` files and JobReturns are Hydra's; a population's
+jobs wait in ``lwh.train``'s population gate and train together (``group_run``). Jobs that
+differ in ``env_set`` (or, with ``hydra.job.chdir``, in working directory) never share a
+population. The multirun ends with a per-job summary; a failed job fails the multirun (after
+all groups ran).
 
-This launcher runs lwh training jobs (``run.py``'s task); ``hydra/launcher=basic`` runs any
-task one job after another.
+A task that is not lwh's (its config is not conf/config.yaml's schema) runs job by job, each
+job in a process of its own, as it would under any launcher.
 """
 
-import contextlib
-import copy
 import logging
-import multiprocessing
-import multiprocessing.connection
 import os
-import signal
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
-from hydra.core.hydra_config import HydraConfig
-from hydra.core.utils import (
-    JobReturn,
-    JobStatus,
-    _save_config,
-    configure_log,
-    filter_overrides,
-    setup_globals,
-)
+from hydra.core.utils import JobReturn, JobStatus, configure_log, setup_globals
 from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
-from omegaconf import DictConfig, OmegaConf, open_dict, read_write
+from omegaconf import DictConfig, OmegaConf
 
-from .jobenv import cap_thread_env, thread_report
+from lwh.train.plan import fill, form_groups, pack
+
+from .group_run import Group, run_group, run_settled
+from .jobenv import cap_thread_env
+from .processes import START_METHODS, check_start_method, default_start_method, run_in_processes, ship
 from .submitit_backend import SubmititConf, run_on_submitit
+from .sweep_jobs import JobResult, SweepJob, SweepPlan, failed_return, plan_sweep, shown, sweep_job
 
 log = logging.getLogger(__name__)
 
+__all__ = [
+    "BACKENDS",
+    "START_METHODS",
+    "PopulationLauncher",
+    "PopulationLauncherConf",
+    "available_cores",
+    "default_start_method",
+    "plan_groups",
+    "plan_jobs",
+    "run_in_processes",
+]
+
 #: Where the groups train: worker processes here, or submitit jobs.
 BACKENDS = ("local", "submitit")
-#: How worker processes start. ``forkserver``: forked from a server process that imported
-#: the training code once (a worker starts in ~0.1 s, not the ~3 s of importing torch and
-#: MLflow); ``spawn``: a fresh interpreter each.
-START_METHODS = ("forkserver", "spawn")
-#: What the fork server imports before it forks any worker (it imports the training code,
-#: and logs a warning instead of failing if that fails).
-FORKSERVER_PRELOAD = "hydra_plugins.lwh_population_launcher.preload"
 
 
 @dataclass
@@ -91,16 +94,6 @@ ConfigStore.instance().store(
 )
 
 
-@dataclass
-class _PreparedJob:
-    idx: int
-    overrides: list[str]
-    cfg: DictConfig  # the task's config (no hydra node)
-    hydra_cfg: DictConfig
-    output_dir: Path
-    log_name: str
-
-
 def available_cores() -> int:
     """Cores this process may run on."""
     try:
@@ -109,201 +102,25 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def plan_groups(keys: list[str | None], max_members: int, processes: int) -> list[list[int]]:
+def plan_groups(keys: Sequence[Hashable | None], max_members: int, processes: int) -> list[list[int]]:
     """Job indices grouped into populations.
 
     Jobs with the same key (None: cannot share) go together, at most ``max_members`` per
     group, in job order; then, while there are fewer groups than ``processes``, the
     largest group is halved.
     """
-    if max_members < 1:
-        raise ValueError(f"hydra.launcher.max_members={max_members} must be >= 1")
     if processes < 1:
         raise ValueError(f"hydra.launcher.processes={processes} must be >= 1")
-    by_key: dict[str, list[int]] = {}
-    groups: list[list[int]] = []
-    for i, key in enumerate(keys):
-        if key is None:
-            groups.append([i])
-        else:
-            by_key.setdefault(key, []).append(i)
-    for members in by_key.values():
-        groups += [members[j : j + max_members] for j in range(0, len(members), max_members)]
-    return _fill(groups, processes)
+    return sorted(fill(form_groups(keys, max_members), processes), key=lambda g: g[0])
 
 
-def _fill(groups: list[list[int]], slots: int) -> list[list[int]]:
-    """Halve the largest group while there are fewer groups than ``slots``."""
-    groups = list(groups)
-    while len(groups) < slots:
-        largest = max(groups, key=len, default=[])
-        if len(largest) < 2:
-            break
-        half = (len(largest) + 1) // 2
-        groups.remove(largest)
-        groups += [largest[:half], largest[half:]]
-    return sorted(groups, key=lambda g: g[0])
-
-
-def plan_jobs(keys: list[str | None], max_members: int, per_job: int) -> list[list[list[int]]]:
+def plan_jobs(keys: Sequence[Hashable | None], max_members: int, per_job: int) -> list[list[list[int]]]:
     """Groups (as :func:`plan_groups` makes them, without halving) packed into jobs of
     ``per_job`` groups, a job's cores; a job left with fewer groups than cores halves its
     largest to fill them."""
-    if per_job < 1:
+    if per_job < 1:  # before the groups are formed: the error names the setting
         raise ValueError(f"hydra.launcher.submitit.cpus_per_task={per_job} must be >= 1")
-    groups = plan_groups(keys, max_members, processes=1)
-    return [_fill(groups[j : j + per_job], per_job) for j in range(0, len(groups), per_job)]
-
-
-def _train_group(
-    jobs: list[tuple[DictConfig, str, list[str], str]], launch_dir: str, in_worker: bool
-) -> list[tuple[str, float | None, BaseException | None]]:
-    """Train one group (in a worker process or here): (status, success rate, error) per job.
-    Each job's log ends with the process's thread pools as the group trained
-    (:func:`~.jobenv.thread_report`)."""
-    if in_worker:
-        cap_thread_env()  # before numpy and torch load (spawn; a fork server's are loaded)
-    from lwh.train import Job, train_population
-
-    if in_worker:
-        logging.basicConfig(
-            level=logging.INFO, format="[%(asctime)s][%(name)s][%(levelname)s] - %(message)s", force=True
-        )
-    root = logging.getLogger()
-    handlers = []
-    for _, run_dir, _, log_name in jobs:
-        Path(run_dir).mkdir(parents=True, exist_ok=True)
-        handler = logging.FileHandler(Path(run_dir) / log_name)
-        handler.setFormatter(logging.Formatter("[%(asctime)s][%(name)s][%(levelname)s] - %(message)s"))
-        root.addHandler(handler)
-        handlers.append(handler)
-    try:
-        outcomes = train_population(
-            [Job(cfg, Path(run_dir), overrides, reuse=True) for cfg, run_dir, overrides, _ in jobs],
-            Path(launch_dir),
-        )
-        log.info("%s", thread_report())
-    finally:
-        for handler in handlers:
-            root.removeHandler(handler)
-            handler.close()
-    return [_as_result(o) for o in outcomes]
-
-
-def _as_result(o: Any) -> tuple[str, float | None, BaseException | None]:
-    """An ``lwh.train.Outcome`` as (status, success rate, picklable error); a run that
-    finished in an earlier sweep is SKIPPED."""
-    rate = o.result["eval/success_rate"] if o.result else None
-    error = o.error
-    if o.skipped == "running elsewhere":
-        error = RuntimeError(f"another process trains this run now ({o.run_dir})")
-    status = "SKIPPED" if o.skipped == "finished before" else o.status
-    if error is not None and not _picklable(error):
-        error = RuntimeError(f"{type(error).__name__}: {error}")
-    return status, rate, error
-
-
-def default_start_method() -> str:
-    """``forkserver`` where the platform has it, else ``spawn``."""
-    return "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
-
-
-def _check_start_method(start_method: str) -> str:
-    available = [m for m in START_METHODS if m in multiprocessing.get_all_start_methods()]
-    if start_method not in available:
-        raise ValueError(
-            f"hydra.launcher.start_method={start_method!r} must be one of {', '.join(available)} "
-            "(or null: the first of them)"
-        )
-    return start_method
-
-
-def _worker_main(payload: list, launch_dir: str, conn: Any, env: dict[str, str] | None = None) -> None:
-    """A worker process: train one group, send its outcomes, exit. Ctrl-C is the parent's
-    to handle (it stops the workers with SIGTERM, which ends their runs KILLED).
-
-    ``env`` is the launcher's environment when it started this worker: a fork server's
-    worker would otherwise have the server's, from when the server started (its
-    ``sys.path`` and working directory multiprocessing sends itself)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if env is not None:
-        os.environ.clear()
-        os.environ.update(env)
-    try:
-        conn.send(_train_group(payload, launch_dir, in_worker=True))
-    except KeyboardInterrupt:  # SIGTERM from the parent: the runs already ended KILLED
-        conn.send([("KILLED", None, RuntimeError("stopped by the launcher"))] * len(payload))
-    finally:
-        conn.close()
-
-
-def run_in_processes(
-    payloads: list[list],
-    launch_dir: str,
-    workers: int,
-    groups: list[list[int]],
-    start_method: str | None = None,
-) -> Iterator[tuple[list[int], list]]:
-    """Each group in a process of its own, at most ``workers`` at a time; yields (group,
-    outcomes) as they end. A process that dies fails its own jobs only. On Ctrl-C the
-    running processes are stopped (their runs end KILLED), the waiting groups never start,
-    and KeyboardInterrupt is raised again. ``start_method``: see :data:`START_METHODS`
-    (None: :func:`default_start_method`)."""
-    method = _check_start_method(start_method or default_start_method())
-    context = multiprocessing.get_context(method)
-    cap_thread_env()  # before the fork server starts: its BLAS and OpenMP read it once
-    if method == "forkserver":
-        context.set_forkserver_preload([FORKSERVER_PRELOAD])  # no effect once the server runs
-    pending = list(zip(groups, payloads, strict=True))
-    # Each worker's pipe, not its sentinel, tells that it ended: it alone holds the pipe's
-    # other end, whereas a fork server that dies would fire every sentinel at once.
-    running: dict[Any, tuple[Any, list[int]]] = {}  # pipe -> (process, group)
-    try:
-        while pending or running:
-            while pending and len(running) < workers:
-                group, payload = pending.pop(0)
-                recv, send = context.Pipe(duplex=False)
-                env = dict(os.environ) if method == "forkserver" else None
-                proc = context.Process(target=_worker_main, args=(payload, launch_dir, send, env))
-                proc.start()
-                send.close()
-                running[recv] = (proc, group)
-            for recv in multiprocessing.connection.wait(list(running)):
-                proc, group = running.pop(recv)
-                outcome = None
-                with contextlib.suppress(EOFError, OSError):
-                    outcome = recv.recv()  # EOF: the worker died before it sent anything
-                recv.close()
-                proc.join()
-                if outcome is None:
-                    error = RuntimeError(f"its worker process exited with code {proc.exitcode}")
-                    outcome = [("FAILED", None, error)] * len(group)
-                yield group, outcome
-    except BaseException:
-        for proc, _ in running.values():
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(proc.pid, signal.SIGTERM)  # the run loop ends its runs KILLED
-        for recv, (proc, _) in running.items():
-            proc.join(timeout=60)
-            if proc.is_alive():
-                proc.kill()
-            recv.close()
-        raise
-
-
-def _shown(overrides: Sequence[str]) -> list[str]:
-    """A job's overrides as the log shows them (without hydra.* and the sweep's record)."""
-    return [o for o in filter_overrides(overrides) if not o.startswith("sweep.")]
-
-
-def _picklable(err: BaseException) -> bool:
-    import pickle
-
-    try:
-        pickle.loads(pickle.dumps(err))
-    except Exception:
-        return False
-    return True
+    return [sorted(job, key=lambda g: g[0]) for job in pack(form_groups(keys, max_members), per_job)]
 
 
 class PopulationLauncher(Launcher):
@@ -319,7 +136,7 @@ class PopulationLauncher(Launcher):
     ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"hydra.launcher.backend={backend!r} must be one of {', '.join(BACKENDS)}")
-        self.start_method = _check_start_method(start_method or default_start_method())
+        self.start_method = check_start_method(start_method or default_start_method())
         if OmegaConf.is_config(submitit):  # resolved here, where ${hydra.sweep.dir} is known
             submitit = OmegaConf.to_container(submitit, resolve=True)
         self.max_members = max_members
@@ -336,148 +153,125 @@ class PopulationLauncher(Launcher):
         self.hydra_context = hydra_context
         self.task_function = task_function
 
-    def _prepare(self, idx: int, overrides: Sequence[str]) -> _PreparedJob:
-        """A job's config, output directory and ``.hydra/`` files, as Hydra's ``run_job``
-        makes them."""
-        assert self.hydra_context is not None and self.config is not None
-        config = self.hydra_context.config_loader.load_sweep_config(self.config, list(overrides))
-        with open_dict(config):
-            config.hydra.job.id = idx
-            config.hydra.job.num = idx
-        HydraConfig.instance().set_config(config)
-        output_dir = Path(str(config.hydra.sweep.dir)) / str(config.hydra.sweep.subdir)
-        with read_write(config.hydra.runtime), open_dict(config.hydra.runtime):
-            config.hydra.runtime.output_dir = str(output_dir.resolve())
-        HydraConfig.instance().set_config(config)
-        task_cfg = copy.deepcopy(config)
-        with read_write(task_cfg), open_dict(task_cfg):
-            del task_cfg["hydra"]
-        hydra_cfg = copy.deepcopy(HydraConfig.instance().cfg)
-        output_dir.mkdir(parents=True, exist_ok=True)
-        if config.hydra.output_subdir is not None:
-            hydra_output = output_dir / str(config.hydra.output_subdir)
-            _save_config(task_cfg, "config.yaml", hydra_output)
-            _save_config(hydra_cfg, "hydra.yaml", hydra_output)
-            _save_config(config.hydra.overrides.task, "overrides.yaml", hydra_output)
-        task_overrides = OmegaConf.to_container(config.hydra.overrides.task)
-        assert isinstance(task_overrides, list)
-        return _PreparedJob(
-            idx,
-            [str(o) for o in task_overrides],
-            task_cfg,
-            hydra_cfg,
-            output_dir,
-            f"{config.hydra.job.name}.log",
-        )
-
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
-        """Train the jobs as populations; one JobReturn per job, in order."""
+        """Run the jobs, as populations where they are lwh's; one JobReturn per job, in order."""
         setup_globals()
-        assert self.config is not None
+        assert self.config is not None and self.hydra_context is not None and self.task_function is not None
         configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
-        jobs = [self._prepare(initial_job_idx + i, o) for i, o in enumerate(job_overrides)]
+        jobs = [
+            sweep_job(self.hydra_context, self.config, initial_job_idx + i, list(o))
+            for i, o in enumerate(job_overrides)
+        ]
         launch_dir = os.getcwd()
-        # Each job validated and its earlier runs looked up once: a re-run sweep's runs that
-        # finished before (or train elsewhere now) are settled, so the populations re-form
-        # from the unfinished runs.
-        from lwh.train import Job, plan
+        # A re-run sweep's runs that finished before (or train elsewhere now) are settled,
+        # so the populations re-form from the unfinished runs.
+        planned = plan_sweep(jobs, Path(launch_dir))
+        if planned.settled:
+            log.info("%d of %d jobs finished before (or train elsewhere now, or cannot start)",
+                     len(planned.settled), len(jobs))  # fmt: skip
+        results: dict[int, JobResult] = {}
+        for i, outcome in planned.settled.items():  # answered here, at once
+            results[i] = run_settled(jobs[i], outcome, self.task_function, self.hydra_context, launch_dir)
+            configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
+        t0 = time.perf_counter()
+        groups = self._run_groups(jobs, planned, launch_dir, results)
+        self._summary(jobs, results, groups, time.perf_counter() - t0)
+        returns = []
+        for i, job in enumerate(jobs):
+            r = results[i]
+            returns.append(r.ret if r.ret is not None else failed_return(job, _error(r), launch_dir))
+        return returns
 
-        planned = plan(
-            [Job(j.cfg, j.output_dir, j.overrides, reuse=True) for j in jobs],
-            Path(launch_dir),
-            prepare_stores=True,
-        )
-        results = {i: _as_result(o) for i, o in planned.settled.items()}
-        population_of = {i: n for n, group in enumerate(planned.populations) for i in group}
-        todo = sorted(population_of)
-        if results:
-            log.info("%d of %d jobs finished before (or train elsewhere now)", len(results), len(jobs))
-        todo_keys: list[str | None] = [str(population_of[i]) for i in todo]
-        cap_thread_env()  # the workers and submitit jobs inherit it
+    def _groups(self, planned: SweepPlan) -> tuple[list[list[list[int]]], str]:
+        """The groups to run, as jobs of groups (one group each, backend=local), and where."""
+        todo = sorted([*planned.members, *planned.foreign])
+        keys = [planned.keys.get(i) for i in todo]
         if self.backend == "submitit":
             if self.processes is not None:
                 log.warning("hydra.launcher.processes is not used with backend=submitit: "
                             "a job trains submitit.cpus_per_task populations at once")  # fmt: skip
-            planned = plan_jobs(todo_keys, self.max_members, self.submitit.cpus_per_task)
-            job_groups = [[[todo[k] for k in g] for g in job] for job in planned]
-            groups = [g for job in job_groups for g in job]
+            packed = plan_jobs(keys, self.max_members, self.submitit.cpus_per_task)
             where = (
-                f"in {len(job_groups)} submitit job(s) "
+                f"in {len(packed)} submitit job(s) "
                 f"({self.submitit.cluster}, {self.submitit.cpus_per_task} core(s) each)"
             )
         else:
             processes = self.processes if self.processes is not None else available_cores()
-            groups = [[todo[k] for k in g] for g in plan_groups(todo_keys, self.max_members, processes)]
-            workers = min(processes, len(groups))
-            where = f"on {workers} process(es)"
-        if todo:
-            log.info(
-                "Launching %d jobs as %d population(s) (sizes %s) %s",
-                len(todo), len(groups), ",".join(str(len(g)) for g in groups), where,
-            )  # fmt: skip
+            packed = [[g] for g in plan_groups(keys, self.max_members, processes)]
+            where = f"on {min(processes, len(packed))} process(es)"
+        return [[[todo[k] for k in g] for g in job] for job in packed], where
+
+    def _run_groups(
+        self, jobs: list[SweepJob], planned: SweepPlan, launch_dir: str, results: dict[int, JobResult]
+    ) -> list[list[int]]:
+        """Run every group that trains (or is not lwh's); their results into ``results``."""
+        assert self.config is not None and self.hydra_context is not None and self.task_function is not None
+        packed, where = self._groups(planned)
+        groups = [g for job in packed for g in job]
+        if groups:
+            sizes = ",".join(str(len(g)) for g in groups)
+            log.info("Launching %d jobs as %d population(s) (sizes %s) %s",
+                     sum(map(len, groups)), len(groups), sizes, where)  # fmt: skip
         else:
             log.info("Nothing to launch: every job finished before (or trains elsewhere now)")
-        for group_no, group in enumerate(groups):
+        for n, group in enumerate(groups):
             for i in group:
-                log.info(
-                    "\t#%d (population %d): %s",
-                    jobs[i].idx,
-                    group_no,
-                    " ".join(_shown(jobs[i].overrides)),
-                )
+                what = f"population {n}" if i in planned.members else "not an lwh training job"
+                log.info("\t#%d (%s): %s", jobs[i].idx, what, " ".join(shown(jobs[i].overrides)))
 
-        def payload(group: list[int]) -> list:
-            return [(jobs[i].cfg, str(jobs[i].output_dir.resolve()), jobs[i].overrides, jobs[i].log_name)
-                    for i in group]  # fmt: skip
+        def of(group: list[int]) -> Group:
+            members = [planned.members[i] for i in group] if group[0] in planned.members else None
+            resume = members[0].resume_point if members else ()
+            return Group(self.task_function, self.hydra_context, [jobs[i] for i in group], members, resume)  # type: ignore[arg-type]
 
-        t0 = time.perf_counter()
+        cap_thread_env()  # the workers and submitit jobs inherit it
         if self.backend == "submitit":
-            job_payloads = [[payload(g) for g in job] for job in job_groups]
-            ended = run_on_submitit(self.submitit, job_groups, job_payloads, launch_dir, self.start_method)
-        elif workers == 1:
-            ended = ((g, _train_group(payload(g), launch_dir, in_worker=False)) for g in groups)
+            payloads = [[ship(of(g)) for g in job] for job in packed]
+            ended: Any = run_on_submitit(self.submitit, packed, payloads, launch_dir, self.start_method)
+        elif (workers := min(self.processes or available_cores(), len(groups))) <= 1:
+            ended = self._here(groups, of, launch_dir)
         else:
-            payloads = [payload(g) for g in groups]
+            payloads = [ship(of(g)) for g in groups]
             ended = run_in_processes(payloads, launch_dir, workers, groups, self.start_method)
-        for group, outcome in ended:
-            for i, r in zip(group, outcome, strict=True):
-                results[i] = r
-        wall = time.perf_counter() - t0
-        returns = []
-        for i, job in enumerate(jobs):
-            status, rate, error = results[i]
-            ret = JobReturn(
-                overrides=job.overrides,
-                cfg=job.cfg,
-                hydra_cfg=job.hydra_cfg,
-                working_dir=launch_dir,
-                task_name=str(job.hydra_cfg.hydra.job.name),
-            )
-            if status in ("FINISHED", "SKIPPED"):  # SKIPPED: it finished in an earlier sweep
-                ret.status, ret.return_value = JobStatus.COMPLETED, rate
-            else:
-                ret.status = JobStatus.FAILED
-                ret.return_value = error if error is not None else RuntimeError(f"job ended {status}")
-            returns.append(ret)
-        self._summary(jobs, results, groups, wall)
-        return returns
+        for group, group_results in ended:
+            results.update(zip(group, group_results, strict=True))
+        return groups
+
+    def _here(self, groups: list[list[int]], of: Any, launch_dir: str) -> Any:
+        """The groups one after another in this process (one process: no worker needed)."""
+        assert self.config is not None
+        for group in groups:
+            yield group, run_group(of(group), launch_dir, in_worker=False)
+            configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
 
     @staticmethod
-    def _summary(jobs: list[_PreparedJob], results: dict, groups: list[list[int]], wall: float) -> None:
-        failed = sum(1 for s, _, _ in results.values() if s not in ("FINISHED", "SKIPPED"))
+    def _summary(
+        jobs: list[SweepJob], results: dict[int, JobResult], groups: list[list[int]], wall: float
+    ) -> None:
+        failed = sum(1 for r in results.values() if not r.ok)
         lines = [
             f"multirun summary: {len(jobs)} jobs, {len(groups)} population(s), {wall:.0f} s, {failed} failed"
         ]
         for i, job in enumerate(jobs):
-            status, rate, error = results[i]
+            r = results[i]
+            error = _error(r) if not r.ok else None
             what = (
-                f"success {rate:.2f}"
-                if rate is not None
-                else str(error).splitlines()[0][:160]
+                f"success {r.rate:.2f}"
+                if r.rate is not None
+                else (str(error).splitlines() or [""])[0][:160]
                 if error
                 else ""
             )
-            args = " ".join(_shown(job.overrides))
-            lines.append(f"  #{job.idx} {status:8s} {args}: {what}  [{job.output_dir}]")
+            args = " ".join(shown(job.overrides))
+            lines.append(f"  #{job.idx} {r.status:8s} {args}: {what}  [{job.output_dir}]")
         log.info("\n".join(lines))
+
+
+def _error(r: JobResult) -> BaseException:
+    """A failed job's error (its JobReturn's where it has one)."""
+    if r.error is not None:
+        return r.error
+    if r.ret is not None and r.ret.status == JobStatus.FAILED:
+        return r.ret._return_value
+    return RuntimeError(f"job ended {r.status}")

@@ -16,6 +16,11 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
+from .group_run import run_group
+from .jobenv import cap_thread_env
+from .processes import run_in_processes
+from .sweep_jobs import JobResult
+
 log = logging.getLogger(__name__)
 
 #: Executors of ``submitit.AutoExecutor`` this backend takes.
@@ -57,9 +62,10 @@ class SubmititConf:
 
 
 class GroupsJob:
-    """One submitit job: train its groups and return each group's outcomes, in order.
+    """One submitit job: run its groups (``processes.ship``'s payloads) and return each
+    group's results, in order.
 
-    One group trains in the job's process; several train in a process each. submitit calls
+    One group runs in the job's process; several run in a process each. submitit calls
     :meth:`checkpoint` on pre-emption or at a time-out: the job is resubmitted as it was.
     """
 
@@ -67,14 +73,15 @@ class GroupsJob:
         self.in_worker = in_worker  # False: the debug executor runs the job in the launcher
         self.start_method = start_method  # of the job's worker processes (None: the default)
 
-    def __call__(self, groups: list[list[int]], payloads: list[list], launch_dir: str) -> list[list]:
-        from .jobenv import cap_thread_env
-        from .population_launcher import _train_group, run_in_processes
+    def __call__(
+        self, groups: list[list[int]], payloads: list[bytes], launch_dir: str
+    ) -> list[list[JobResult]]:
+        import cloudpickle
 
         cap_thread_env()
         with _requeue_signal_stops_runs() if self.in_worker else contextlib.nullcontext():
             if len(payloads) == 1:
-                return [_train_group(payloads[0], launch_dir, in_worker=self.in_worker)]
+                return [run_group(cloudpickle.loads(payloads[0]), launch_dir, in_worker=self.in_worker)]
             by_group = {
                 tuple(g): o
                 for g, o in run_in_processes(
@@ -83,7 +90,7 @@ class GroupsJob:
             }
             return [by_group[tuple(g)] for g in groups]
 
-    def checkpoint(self, groups: list[list[int]], payloads: list[list], launch_dir: str) -> Any:
+    def checkpoint(self, groups: list[list[int]], payloads: list[bytes], launch_dir: str) -> Any:
         """Resubmit the same groups; each run resumes from its own checkpoint."""
         import submitit
 
@@ -164,13 +171,13 @@ def make_executor(conf: SubmititConf) -> Any:
 def run_on_submitit(
     conf: SubmititConf,
     jobs: list[list[list[int]]],
-    payloads: list[list[list]],
+    payloads: list[list[bytes]],
     launch_dir: str,
     start_method: str | None = None,
-) -> Iterator[tuple[list[int], list]]:
+) -> Iterator[tuple[list[int], list[JobResult]]]:
     """Submit one submitit job per entry of ``jobs`` (its groups, with their payloads) and
-    yield (group, outcomes) as the jobs end. A job without a result fails its groups'
-    runs. On Ctrl-C the jobs still running are cancelled (their runs end KILLED) and
+    yield (group, results) as the jobs end. A job without a result fails its groups' jobs
+    (results without a JobReturn). On Ctrl-C the jobs still running are cancelled (their runs end KILLED) and
     KeyboardInterrupt is raised again."""
     import submitit
 
@@ -200,7 +207,7 @@ def run_on_submitit(
             except Exception as err:  # failed, cancelled, killed, out of requeues
                 error = no_result_error(job, err)
                 log.error("%s (stdout and stderr: %s)", error, job.paths.folder)
-                outcomes = [[("FAILED", None, error)] * len(g) for g in groups]
+                outcomes = [[JobResult("FAILED", None, error)] * len(g) for g in groups]
             yield from zip(groups, outcomes, strict=True)
     except BaseException:
         for job in submitted:

@@ -8,7 +8,8 @@ found, once; populations formed), :mod:`~lwh.train.reuse` (what a sweep does wit
 earlier runs), :mod:`~lwh.train.population` (locks, tracked runs, runner, signals),
 :mod:`~lwh.train.loop` and :mod:`~lwh.train.hooks` (the loop and what it does on schedules),
 :mod:`~lwh.train.tracked` (tags, heartbeat), :mod:`~lwh.train.uav_artifacts` (what the
-simulator adds at the end).
+simulator adds at the end), :mod:`~lwh.train.gate` (planned populations whose jobs each come
+through their own ``train`` call: a launcher's).
 """
 
 from __future__ import annotations
@@ -18,12 +19,15 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from lwh.config import ConfigError
+from lwh.train import gate
+from lwh.train.gate import Gated, train_gated
 from lwh.train.jobs import Job, Member, Outcome
 from lwh.train.plan import Plan, plan, prepare
 from lwh.train.population import Terminated, run_population
 
 __all__ = [
     "ConfigError",
+    "Gated",
     "Job",
     "Member",
     "Outcome",
@@ -33,6 +37,7 @@ __all__ = [
     "prepare",
     "run_population",
     "train",
+    "train_gated",
     "train_planned",
     "train_population",
 ]
@@ -55,6 +60,9 @@ def train(
         overrides: the command-line overrides, recorded as a tag.
         reuse: a sweep's job (see :attr:`Job.reuse`).
 
+    Under a population gate (:func:`train_gated`: a launcher that planned this job) the call
+    waits for its population to train and answers with its own member's outcome.
+
     Returns:
         The final evaluation's metrics (of the earlier run, if it was skipped as finished).
 
@@ -62,7 +70,9 @@ def train(
         ConfigError: a bad setting (nothing was written); the run's error if it failed;
         KeyboardInterrupt if it was interrupted.
     """
-    (outcome,) = train_population([Job(cfg, run_dir, list(overrides or []), reuse)], launch_dir)
+    outcome = gate.answer(run_dir)
+    if outcome is None:
+        (outcome,) = train_population([Job(cfg, run_dir, list(overrides or []), reuse)], launch_dir)
     if outcome.error is not None:
         raise outcome.error
     if outcome.skipped == "running elsewhere":

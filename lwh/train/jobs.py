@@ -63,6 +63,7 @@ class Member:
     status: str = "FAILED"
     error: BaseException | None = None
     result: dict[str, float] | None = None
+    ckpt_path: Path | None = None  # the file ``ckpt`` was read from (a launcher's worker rereads it)
 
     @property
     def resume_point(self) -> tuple:

@@ -1,18 +1,24 @@
 """Planning a set of jobs, once: each job is validated, its earlier runs looked up and its
 checkpoint found (:func:`prepare`); the jobs that need not train are settled, and the others
 are formed into populations (:func:`plan`). ``train_population`` and the population launcher
-both train what this plans."""
+both train what this plans; a launcher that ships a planned member to another process sends it
+without its checkpoint's state (:func:`without_checkpoint`) and rereads it there
+(:func:`reload_checkpoint`)."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from omegaconf import OmegaConf
+
 from lwh.algos import ALGOS
 from lwh.checkpoint import CHECKPOINT_NAME, PREVIOUS_NAME, CheckpointError, find_checkpoint, load_checkpoint
-from lwh.config import ConfigError, flatten, validate
+from lwh.config import ConfigError, ConfigSchema, flatten, validate
 from lwh.identity import check_resumable, population_key, run_key
 from lwh.train.jobs import Job, Member, Outcome
 from lwh.train.reuse import decide, tracking_uri
@@ -62,7 +68,7 @@ def prepare(job: Job, launch_dir: Path) -> Member:
             ckpt_path = run_dir / "checkpoints" / PREVIOUS_NAME
     if ckpt_path.is_file():
         try:
-            ckpt_state, _ = load_checkpoint(ckpt_path)
+            ckpt_state, ckpt_path = load_checkpoint(ckpt_path)
         except CheckpointError as err:
             raise ConfigError(str(err)) from None
         check_resumable(ckpt_state["config"], flat, sweep=resuming)
@@ -75,7 +81,16 @@ def prepare(job: Job, launch_dir: Path) -> Member:
                 f"the run in {run_dir} already finished at {done} steps; "
                 "raise train.total_steps to continue it"
             )
-    return Member(job, s, flat, run_dir, ckpt_state, name=name, key=key)
+    return Member(
+        job,
+        s,
+        flat,
+        run_dir,
+        ckpt_state,
+        name=name,
+        key=key,
+        ckpt_path=ckpt_path if ckpt_state is not None else None,
+    )
 
 
 @dataclass
@@ -108,7 +123,7 @@ def plan(
     if max_members is not None and max_members < 1:
         raise ValueError(f"hydra.launcher.max_members={max_members} must be >= 1")
     out = Plan()
-    by_key: dict[tuple, list[int]] = {}
+    keys: list[Hashable | None] = [None] * len(jobs)
     stores: set[tuple[str, str]] = set()
     for i, job in enumerate(jobs):
         try:
@@ -135,12 +150,79 @@ def plan(
         key: tuple = (population_key(member.flat), member.resume_point)
         if not ALGOS[s.algo_name].can_share(s.algo):
             key += (i,)
-        by_key.setdefault(key, []).append(i)
-    size = max_members or max(len(jobs), 1)
-    for group in by_key.values():
-        out.populations += [group[j : j + size] for j in range(0, len(group), size)]
-    out.populations.sort(key=lambda g: g[0])
+        keys[i] = key
+    groups = form_groups(keys, max_members or max(len(jobs), 1))
+    out.populations = [g for g in groups if keys[g[0]] is not None]
     return out
+
+
+def form_groups(keys: Sequence[Hashable | None], max_members: int) -> list[list[int]]:
+    """Indices grouped by key (None: alone), at most ``max_members`` a group, each group in
+    index order and the groups in order of their first index.
+
+    Raises:
+        ValueError: ``max_members`` below 1.
+    """
+    if max_members < 1:
+        raise ValueError(f"hydra.launcher.max_members={max_members} must be >= 1")
+    by_key: dict[Hashable, list[int]] = {}
+    groups: list[list[int]] = []
+    for i, key in enumerate(keys):
+        if key is None:
+            groups.append([i])
+        else:
+            by_key.setdefault(key, []).append(i)
+    for group in by_key.values():
+        groups += [group[j : j + max_members] for j in range(0, len(group), max_members)]
+    return sorted(groups, key=lambda g: g[0])
+
+
+def pack(groups: list[list[Any]], per_slot: int) -> list[list[list[Any]]]:
+    """Groups packed ``per_slot`` at a time (a job of that many cores), each pack filled
+    (:func:`fill`) to its ``per_slot`` groups where it has fewer.
+
+    Raises:
+        ValueError: ``per_slot`` below 1.
+    """
+    if per_slot < 1:
+        raise ValueError(f"hydra.launcher.submitit.cpus_per_task={per_slot} must be >= 1")
+    return [fill(groups[j : j + per_slot], per_slot) for j in range(0, len(groups), per_slot)]
+
+
+def is_training_config(cfg: Any) -> bool:
+    """Whether a composed config is an lwh run's (conf/config.yaml's schema), one that
+    :func:`plan` can plan; a launcher runs other tasks' jobs without planning them."""
+    return OmegaConf.is_config(cfg) and OmegaConf.get_type(cfg) is ConfigSchema
+
+
+def without_checkpoint(member: Member) -> Member:
+    """A planned member to ship to another process: the same without its checkpoint's state
+    (a replay buffer can be gigabytes), which :func:`reload_checkpoint` reads back there."""
+    return dataclasses.replace(member, ckpt=None)
+
+
+def reload_checkpoint(member: Member, resume_point: tuple) -> None:
+    """Read a shipped member's checkpoint back (:func:`without_checkpoint`); a member planned
+    without one is left as it is.
+
+    Raises:
+        ConfigError: the checkpoint cannot be read now, or it no longer resumes where the
+            population was planned to (``resume_point``: another process trained the run
+            meanwhile).
+    """
+    if member.ckpt is not None or member.ckpt_path is None:
+        return
+    try:
+        member.ckpt, _ = load_checkpoint(member.ckpt_path)
+    except CheckpointError as err:
+        raise ConfigError(str(err)) from None
+    if member.resume_point != resume_point:
+        found = member.resume_point[0] if member.resume_point else 0
+        planned = resume_point[0] if resume_point else 0
+        raise ConfigError(
+            f"the checkpoint {member.ckpt_path} moved on since the sweep was planned (step {planned} -> "
+            f"{found}): another process trained the run meanwhile; launch the sweep again"
+        )
 
 
 def fill(groups: list[list[Any]], slots: int) -> list[list[Any]]:

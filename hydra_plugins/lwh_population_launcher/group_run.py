@@ -1,0 +1,154 @@
+"""One group of a multirun run in this process: every job through Hydra's own ``run_job`` with
+the real task function, so job callbacks, ``hydra.job.env_set``, ``.hydra/`` files and each
+job's JobReturn are Hydra's.
+
+A population (:class:`Group` with members) runs through ``lwh.train.train_gated``: each job's
+``run_job`` in a thread of its own; run.py's task calls ``lwh.train.train``, which waits in the
+gate until every job of the group came in; the population then trains on this process's main
+thread, and each job's ``train`` returns its own member's result. A job that is not an lwh
+training job (another task) runs as it is, on the main thread.
+"""
+
+import contextlib
+import functools
+import logging
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.singleton import Singleton
+from hydra.core.utils import configure_log, run_job, setup_globals
+from hydra.types import HydraContext, TaskFunction
+
+from .jobenv import cap_thread_env, thread_report
+from .sweep_jobs import DIR_KEY, SUBDIR_KEY, JobResult, SweepJob, picklable, result_of
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Group:
+    """What one process runs: the task and Hydra's context, and the group's jobs; ``members``
+    are their planned ``lwh.train.Member``s (None: the one job is not an lwh training job),
+    which resume together at ``resume_point``."""
+
+    task_function: TaskFunction
+    hydra_context: HydraContext
+    jobs: list[SweepJob]
+    members: list[Any] | None = None
+    resume_point: tuple = ()
+    #: Hydra's singletons (config store, plugins) for a process that did not compose the sweep.
+    singletons: dict[str, Any] | None = None
+
+    def shipped(self) -> "Group":
+        """The group to send to another process: the members without their checkpoints'
+        state (reread there), Hydra's singletons with it."""
+        from lwh.train.plan import without_checkpoint
+
+        members = None if self.members is None else [without_checkpoint(m) for m in self.members]
+        return Group(
+            self.task_function,
+            self.hydra_context,
+            self.jobs,
+            members,
+            self.resume_point,
+            Singleton.get_state(),
+        )
+
+
+def run_group(group: Group, launch_dir: str, in_worker: bool) -> list[JobResult]:
+    """Run the group's jobs here (see the module's docstring); each job's result, in order.
+    A population's log lines go to every job's log file and end with this process's thread
+    pools (:func:`~.jobenv.thread_report`).
+
+    Raises:
+        KeyboardInterrupt: Ctrl-C or SIGTERM (a population's runs end KILLED).
+    """
+    if in_worker:
+        cap_thread_env()  # before numpy and torch load (spawn; a fork server's are loaded)
+    if group.singletons is not None:
+        Singleton.set_state(group.singletons)
+        setup_globals()
+    if group.members is None:
+        (job,) = group.jobs
+        ret = run_job(group.task_function, job.config, DIR_KEY, SUBDIR_KEY, group.hydra_context)
+        return [_sent(result_of(ret, None, None), in_worker)]
+    from lwh.train import ConfigError, Gated, Outcome, train_gated
+    from lwh.train.plan import reload_checkpoint
+
+    gated = []
+    for job, member in zip(group.jobs, group.members, strict=True):
+        planned: Any = member
+        try:
+            reload_checkpoint(member, group.resume_point)
+        except ConfigError as err:  # its job fails alone, through its task
+            planned = Outcome("FAILED", job.output_dir, error=err)
+        # One log set-up for the group (population_logging): run_job's would send the
+        # population's lines to the last job's file only.
+        call = functools.partial(
+            run_job, group.task_function, job.config, DIR_KEY, SUBDIR_KEY, group.hydra_context, False
+        )
+        gated.append(Gated(job.output_dir, planned, call))
+    with population_logging(group.jobs):
+        train_gated(gated, Path(launch_dir))
+        log.info("%s", thread_report())
+    return [_sent(result_of(g.returned, g.answer, g.raised), in_worker) for g in gated]
+
+
+def run_settled(
+    job: SweepJob, outcome: Any, task_function: TaskFunction, hydra_context: HydraContext, launch_dir: str
+) -> JobResult:
+    """A job the plan settled (finished before, training elsewhere, a bad config), through
+    ``run_job`` here: its ``train`` is answered with ``outcome`` at once."""
+    from lwh.train import Gated, train_gated
+
+    call = functools.partial(run_job, task_function, job.config, DIR_KEY, SUBDIR_KEY, hydra_context)
+    gated = Gated(job.output_dir, outcome, call)
+    train_gated([gated], Path(launch_dir))
+    return result_of(gated.returned, gated.answer, gated.raised)
+
+
+def _sent(result: JobResult, in_worker: bool) -> JobResult:
+    return picklable(result) if in_worker else result
+
+
+@contextlib.contextmanager
+def population_logging(jobs: list[SweepJob]) -> Iterator[None]:
+    """The group's log lines in every job's log file: the first job's ``hydra.job_logging``
+    set up as ``run_job`` would, and each file it opens in that job's output directory also
+    opened at the same place in each other job's (``<output_dir>/<job name>.log``)."""
+    first = jobs[0]
+    for job in jobs:
+        job.output_dir.mkdir(parents=True, exist_ok=True)
+    hydra_config = HydraConfig.instance()
+    before = hydra_config.cfg
+    try:
+        hydra_config.set_config(first.config)
+        configure_log(first.config.hydra.job_logging, first.config.hydra.verbose)
+    finally:
+        hydra_config.cfg = before
+    root = logging.getLogger()
+    added: list[logging.Handler] = []
+    for handler in list(root.handlers):
+        if not isinstance(handler, logging.FileHandler):
+            continue
+        where = Path(os.path.abspath(handler.baseFilename))
+        if not where.is_relative_to(first.output_dir):
+            continue
+        for job in jobs[1:]:
+            path = job.output_dir / where.relative_to(first.output_dir)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            copy = logging.FileHandler(path, mode=handler.mode, encoding=handler.encoding)
+            copy.setFormatter(handler.formatter)
+            copy.setLevel(handler.level)
+            root.addHandler(copy)
+            added.append(copy)
+    try:
+        yield
+    finally:
+        for handler in added:
+            root.removeHandler(handler)
+            handler.close()
