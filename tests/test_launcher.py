@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import os
 import re
 import signal
@@ -14,16 +15,22 @@ from multiprocessing import forkserver
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
+from hydra import initialize_config_dir
+from hydra._internal.callbacks import Callbacks
+from hydra.core.global_hydra import GlobalHydra
+from hydra.types import HydraContext, RunMode
 from mlflow.tracking import MlflowClient
 from running import start_training
 
+from hydra_plugins.lwh_population_launcher.group_run import Group
 from hydra_plugins.lwh_population_launcher.population_launcher import (
     PopulationLauncher,
     default_start_method,
     plan_groups,
     run_in_processes,
 )
+from hydra_plugins.lwh_population_launcher.processes import ship
+from hydra_plugins.lwh_population_launcher.sweep_jobs import plan_sweep, sweep_job
 from lwh.config import register_configs
 from lwh.runlock import LOCK_NAME, is_locked
 from lwh.tracking.mlflow_tracker import default_tracking_uri, prepare_store
@@ -45,13 +52,28 @@ def test_plan_groups_by_key_size_and_processes():
         plan_groups(keys, max_members=0, processes=1)
 
 
-def _one_run_group(run_dir: Path, seed: int = 0) -> list:
-    """A group of one tiny run, as the launcher hands it to a worker."""
+def run_task():
+    """run.py's task function (what Hydra's run_job calls), unwrapped from hydra.main."""
+    spec = importlib.util.spec_from_file_location("lwh_run_py", ROOT / "run.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.main.__wrapped__
+
+
+def _one_run_group(run_dir: Path, seed: int = 0, *extra: str) -> bytes:
+    """A group of one tiny run in ``run_dir``, planned here and shipped as the launcher ships
+    it to a worker."""
     register_configs()
-    overrides = [f"seed={seed}", *TINY]
+    overrides = [f"seed={seed}", *TINY, *extra]
+    where = [f"hydra.sweep.dir={run_dir.parent}", f"hydra.sweep.subdir={run_dir.name}"]
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("config", overrides=overrides)
-    return [(cfg, str(run_dir), overrides, "run.log")]
+        loader = GlobalHydra.instance().hydra.config_loader
+        config = loader.load_configuration("config", where, RunMode.MULTIRUN)
+        context = HydraContext(config_loader=loader, callbacks=Callbacks(config))
+        job = sweep_job(context, config, 0, overrides)
+        planned = plan_sweep([job], Path.cwd())
+        (member,) = planned.members.values()
+        return ship(Group(run_task(), context, [job], [member], member.resume_point))
 
 
 def test_a_worker_gets_the_launchers_environment_and_directory_as_they_are_now(tmp_path, monkeypatch):
@@ -64,12 +86,14 @@ def test_a_worker_gets_the_launchers_environment_and_directory_as_they_are_now(t
         launch.mkdir()
         monkeypatch.chdir(launch)
         if name != "first":  # relative: the worker must also be in the launch directory
-            monkeypatch.setenv("MLFLOW_TRACKING_URI", "sqlite:///named.db")
-        ((group, outcome),) = run_in_processes(
-            [_one_run_group(launch / "run")], str(launch), 1, [[0]], method
-        )
-        assert group == [0] and outcome[0][0] == "FINISHED", outcome
-        store = "mlflow.db" if name == "first" else "named.db"
+            # (a store name of its own: MLflow keeps a store open per URI in this process,
+            # where the run is planned)
+            monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{name}.db")
+        payload = _one_run_group(launch / "run")
+        ((group, results),) = run_in_processes([payload], str(launch), 1, [[0]], method)
+        assert group == [0] and results[0].status == "FINISHED", results
+        assert (launch / "run" / ".hydra" / "overrides.yaml").is_file()  # run_job's, in the worker
+        store = "mlflow.db" if name == "first" else f"{name}.db"
         assert sorted(p.name for p in launch.glob("*.db")) == [store], name
         client = MlflowClient(f"sqlite:///{launch / store}")
         (run,) = client.search_runs([client.get_experiment_by_name("lwh").experiment_id])
@@ -103,19 +127,19 @@ def test_a_dead_worker_fails_its_own_group_and_a_dead_fork_server_fails_none(tmp
         monkeypatch.delenv(key)
     monkeypatch.chdir(tmp_path)
     prepare_store(default_tracking_uri(tmp_path), "lwh", tmp_path / "mlruns")  # as the launcher does
-    long, short = _one_run_group(tmp_path / "long", 0), _one_run_group(tmp_path / "short", 1)
-    long[0][0].train.total_steps = 10_000_000
+    long = _one_run_group(tmp_path / "long", 0, "train.total_steps=10000000")
+    short = _one_run_group(tmp_path / "short", 1)
     ended = run_in_processes([long, short], str(tmp_path), 2, [[0], [1]], "forkserver")
     first = next(ended)  # the short group; the long one trains on
     os.kill(_pid_in_lock(tmp_path / "long"), signal.SIGKILL)
     outcomes = {tuple(g): o for g, o in [first, *ended]}
-    assert outcomes[(1,)][0][0] == "FINISHED", outcomes
-    ((status, rate, error),) = outcomes[(0,)]
-    assert status == "FAILED" and rate is None and "exited with code -9" in str(error), outcomes
+    assert outcomes[(1,)][0].status == "FINISHED", outcomes
+    (result,) = outcomes[(0,)]
+    assert result.status == "FAILED" and result.rate is None and result.ret is None, outcomes
+    assert "exited with code -9" in str(result.error)
 
-    groups = [_one_run_group(tmp_path / name, seed) for seed, name in enumerate(("a", "b"))]
-    for group in groups:
-        group[0][0].train.total_steps = group[0][0].eval.every = 20_000
+    budget = ("train.total_steps=20000", "eval.every=20000")
+    groups = [_one_run_group(tmp_path / name, seed, *budget) for seed, name in enumerate(("a", "b"))]
     found: list = []
     consumer = threading.Thread(
         target=lambda: found.extend(run_in_processes(groups, str(tmp_path), 2, [[0], [1]], "forkserver"))
@@ -125,7 +149,7 @@ def test_a_dead_worker_fails_its_own_group_and_a_dead_fork_server_fails_none(tmp
     os.kill(forkserver._forkserver._forkserver_pid, signal.SIGKILL)  # the server, not a worker
     assert all(is_locked(tmp_path / name) for name in ("a", "b"))  # both still train
     consumer.join(timeout=300)
-    assert sorted((g, o[0][0]) for g, o in found) == [([0], "FINISHED"), ([1], "FINISHED")], found
+    assert sorted((g, o[0].status) for g, o in found) == [([0], "FINISHED"), ([1], "FINISHED")], found
     deadline = time.monotonic() + 60  # they sent their outcomes; now they exit
     while [pid for pid in pids if _alive(pid)] and time.monotonic() < deadline:
         time.sleep(0.2)
@@ -184,8 +208,13 @@ def test_mixed_algorithms_form_separate_groups_on_two_processes(tmp_path):
 def test_a_failing_job_fails_the_multirun_after_the_others_finished(tmp_path):
     out = multirun(tmp_path, "eval.seed=0,-1", "hydra.launcher.processes=1")
     assert out.returncode != 0
-    assert "multirun summary: 2 jobs, 2 population(s)" in out.stderr and "1 failed" in out.stderr
+    # The bad job is settled by the plan (it never trains) and still runs through Hydra's
+    # run_job: its task reports the error, and it has its .hydra/ files.
+    assert "multirun summary: 2 jobs, 1 population(s)" in out.stderr and "1 failed" in out.stderr
     assert re.search(r"#1 FAILED .*eval.seed=-1 must be >= 0", out.stderr)
+    assert "error: eval.seed=-1 must be >= 0" in out.stderr  # run.py's own report
+    (bad,) = tmp_path.glob("multirun/*/*/1-*")
+    assert "- eval.seed=-1\n" in (bad / ".hydra" / "overrides.yaml").read_text()
     assert [r.info.status for r in runs(tmp_path)] == ["FINISHED"]
 
 

@@ -111,7 +111,7 @@ def plan_groups(keys: Sequence[Hashable | None], max_members: int, processes: in
     """
     if processes < 1:
         raise ValueError(f"hydra.launcher.processes={processes} must be >= 1")
-    return sorted(fill(form_groups(keys, max_members), processes), key=lambda g: g[0])
+    return fill(form_groups(keys, max_members), processes)
 
 
 def plan_jobs(keys: Sequence[Hashable | None], max_members: int, per_job: int) -> list[list[list[int]]]:
@@ -120,7 +120,7 @@ def plan_jobs(keys: Sequence[Hashable | None], max_members: int, per_job: int) -
     largest to fill them."""
     if per_job < 1:  # before the groups are formed: the error names the setting
         raise ValueError(f"hydra.launcher.submitit.cpus_per_task={per_job} must be >= 1")
-    return [sorted(job, key=lambda g: g[0]) for job in pack(form_groups(keys, max_members), per_job)]
+    return pack(form_groups(keys, max_members), per_job)
 
 
 class PopulationLauncher(Launcher):

@@ -1,6 +1,8 @@
 """The population launcher's groups in worker processes of this machine, one group each
-(:func:`run_in_processes`). A group travels pickled with cloudpickle (the task function can be
-run.py's ``main`` or a test's closure) and runs through :func:`~.group_run.run_group`."""
+(:func:`run_in_processes`). A group and its results travel pickled with cloudpickle: the task
+function can be run.py's ``main`` or a test's closure, and the configs' schema classes of
+these plugin modules are not always the ones their module holds now (Hydra's plugin scan runs
+each plugin module again, defining its classes anew), which plain pickle refuses."""
 
 import contextlib
 import multiprocessing
@@ -68,9 +70,9 @@ def _worker_main(payload: bytes, launch_dir: str, conn: Any, env: dict[str, str]
         os.environ.update(env)
     group: Group = cloudpickle.loads(payload)
     try:
-        conn.send(run_group(group, launch_dir, in_worker=True))
+        conn.send_bytes(cloudpickle.dumps(run_group(group, launch_dir, in_worker=True)))
     except KeyboardInterrupt:  # SIGTERM from the parent: the runs already ended KILLED
-        conn.send(stopped(len(group.jobs)))
+        conn.send_bytes(cloudpickle.dumps(stopped(len(group.jobs))))
     finally:
         conn.close()
 
@@ -111,7 +113,7 @@ def run_in_processes(
                 proc, group = running.pop(recv)
                 results = None
                 with contextlib.suppress(EOFError, OSError):
-                    results = recv.recv()  # EOF: the worker died before it sent anything
+                    results = cloudpickle.loads(recv.recv_bytes())  # EOF: it died before it sent any
                 recv.close()
                 proc.join()
                 if results is None:

@@ -227,13 +227,16 @@ def reload_checkpoint(member: Member, resume_point: tuple) -> None:
 
 def fill(groups: list[list[Any]], slots: int) -> list[list[Any]]:
     """Halve the largest group while there are fewer groups than ``slots`` (each slot a
-    process or a core), keeping the groups in order of their first item."""
-    groups = list(groups)
-    while len(groups) < slots:
-        largest = max(groups, key=len, default=[])
+    process or a core); the groups come back in the order of their first items. Of groups
+    equally large, one not halved yet goes first (halves queue behind the others): one
+    group of 5 over 4 slots is ``[2], [1], [1], [1]``."""
+    # Positions (group, index) stand in for the items, which need not compare.
+    queue = [[(n, k) for k in range(len(group))] for n, group in enumerate(groups)]
+    while len(queue) < slots:
+        largest = max(queue, key=len, default=[])
         if len(largest) < 2:
             break
         half = (len(largest) + 1) // 2
-        index = groups.index(largest)
-        groups[index : index + 1] = [largest[:half], largest[half:]]
-    return groups
+        queue.remove(largest)
+        queue += [largest[:half], largest[half:]]
+    return [[groups[n][k] for n, k in part] for part in sorted(queue, key=lambda part: part[0])]
