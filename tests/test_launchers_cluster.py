@@ -15,11 +15,16 @@ from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
+from hydra._internal.callbacks import Callbacks
+from hydra.core.global_hydra import GlobalHydra
+from hydra.types import HydraContext, RunMode
 from mlflow.tracking import MlflowClient
-from omegaconf import OmegaConf
 
+from hydra_plugins.lwh_population_launcher.group_run import Group
 from hydra_plugins.lwh_population_launcher.population_launcher import plan_jobs
+from hydra_plugins.lwh_population_launcher.processes import ship
 from hydra_plugins.lwh_population_launcher.submitit_backend import GroupsJob, SubmititConf, run_on_submitit
+from hydra_plugins.lwh_population_launcher.sweep_jobs import sweep_job
 from lwh.config import register_configs
 
 register_configs()
@@ -113,24 +118,36 @@ def test_plan_jobs_fills_each_jobs_cores_and_never_halves_to_the_launching_machi
         plan_jobs(keys, max_members=16, per_job=0)
 
 
+def _one_job_group(sweep_dir: Path, name: str) -> bytes:
+    """A group of one job that is not planned (its task is not lwh's training: it fails),
+    in ``sweep_dir/name``, shipped as the launcher ships it."""
+
+    def failing_task(cfg):  # a closure, shipped by value (the job cannot import this module)
+        raise ValueError(f"no good: seed {cfg.seed}")
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        loader = GlobalHydra.instance().hydra.config_loader
+        where = [f"hydra.sweep.dir={sweep_dir}", f"hydra.sweep.subdir={name}"]
+        config = loader.load_configuration("config", where, RunMode.MULTIRUN)
+        context = HydraContext(config_loader=loader, callbacks=Callbacks(config))
+        return ship(Group(failing_task, context, [sweep_job(context, config, 0, ["seed=3"])]))
+
+
 def test_a_submitit_job_without_a_result_fails_only_its_own_groups(tmp_path):
-    # Job 0: a group whose config is bad fails inside the job and returns that outcome.
-    # Job 1: its run directory cannot be made, so the job itself raises (as a killed job
-    # has no result either); both of its groups' runs fail, and job 0 is still read back.
+    # Job 0: a group whose task fails inside the job and returns that result (run_job's).
+    # Job 1: its output directory cannot be made, so the job itself raises (as a killed job
+    # has no result either); its group's job fails, and job 0 is still read back.
     (tmp_path / "a_file").write_text("")
-    bad_cfg = [(OmegaConf.create({"seed": 0}), str(tmp_path / "r0"), [], "run.log")]
-    unwritable = [
-        (OmegaConf.create({"seed": 1}), str(tmp_path / "a_file" / f"r{k}"), [], "run.log") for k in (1, 2)
-    ]
+    payloads = [[_one_job_group(tmp_path, "r0")], [_one_job_group(tmp_path / "a_file", "r1")]]
     conf = SubmititConf(cluster="local", folder=str(tmp_path / "submitit" / "%j"), timeout_min=5)
-    ended = dict(
-        (tuple(g), o)
-        for g, o in run_on_submitit(conf, [[[0]], [[1, 2]]], [[bad_cfg], [unwritable]], str(tmp_path))
-    )
-    assert ended[(0,)][0][0] == "FAILED" and ended[(0,)][0][2] is not None
-    assert [s for s, _, _ in ended[(1, 2)]] == ["FAILED", "FAILED"]
+    ended = dict((tuple(g), o) for g, o in run_on_submitit(conf, [[[0]], [[1]]], payloads, str(tmp_path)))
+    ((failed,), (lost,)) = ended[(0,)], ended[(1,)]
+    assert failed.status == "FAILED" and str(failed.error) == "no good: seed 3"
+    assert failed.ret is not None and failed.ret.overrides == ["seed=3"]
+    assert (tmp_path / "r0" / ".hydra" / "overrides.yaml").is_file()
+    assert lost.status == "FAILED" and lost.ret is None
     assert re.fullmatch(r"submitit job \d+ ended without a result: NotADirectoryError: .*a_file/r1'",
-                        str(ended[(1, 2)][0][2]))  # fmt: skip
+                        str(lost.error))  # fmt: skip
 
 
 def test_a_requeued_job_is_the_same_job():
