@@ -195,16 +195,16 @@ def test_populations_on_submitit_one_job_each_and_a_preempted_job_resumes(tmp_pa
         os.kill(pid, signal.SIGUSR2)
     proc.wait(timeout=240)
     out = subprocess.CompletedProcess(proc.args, proc.returncode, log.read_text())
-    expected = (
-        "Launching 4 jobs as 3 population(s) (sizes 2,1,1) in 3 submitit job(s) (local, 1 core(s) each)"
-    )
-    assert expected in out.stdout
+    # The bad jobs are settled by the launcher's plan (answered through run_job there); the
+    # good ones train as one population in one submitit job.
+    expected = "Launching 2 jobs as 1 population(s) (sizes 2) in 1 submitit job(s) (local, 1 core(s) each)"
+    assert expected in out.stdout, out.stdout[-3000:]
     found = check_good_and_bad(tmp_path, out)
     assert sorted(r.data.tags["population"] for r in found) == ["1/2", "2/2"]
     assert {r.data.tags.get("resumed") for r in found} == {"1"}, out.stdout[-3000:]
     # Both members trained in the one process of their (requeued) submitit job.
     assert len({thread_reports(Path(r.data.tags["run_dir"]))[0]["pid"] for r in found}) == 1
-    assert re.search(r"multirun summary: 4 jobs, 3 population\(s\), \d+ s, 2 failed", out.stdout)
+    assert re.search(r"multirun summary: 4 jobs, 1 population\(s\), \d+ s, 2 failed", out.stdout)
     assert len(re.findall(r"#\d FAILED .* sigma_h=-1\b.*: sigma_h=-1\.0 must be > 0\.0", out.stdout)) == 2
 
 

@@ -30,6 +30,8 @@ A task that is not lwh's (its config is not conf/config.yaml's schema) runs job 
 job in a process of its own, as it would under any launcher.
 """
 
+# lwh itself (torch, MLflow) is imported where it is used: Hydra's plugin scan imports this
+# module in every Hydra app of the environment.
 import logging
 import os
 import time
@@ -43,8 +45,6 @@ from hydra.core.utils import JobReturn, JobStatus, configure_log, setup_globals
 from hydra.plugins.launcher import Launcher
 from hydra.types import HydraContext, TaskFunction
 from omegaconf import DictConfig, OmegaConf
-
-from lwh.train.plan import fill, form_groups, pack
 
 from .group_run import Group, run_group, run_settled
 from .jobenv import cap_thread_env
@@ -109,6 +109,8 @@ def plan_groups(keys: Sequence[Hashable | None], max_members: int, processes: in
     group, in job order; then, while there are fewer groups than ``processes``, the
     largest group is halved.
     """
+    from lwh.train.plan import fill, form_groups
+
     if processes < 1:
         raise ValueError(f"hydra.launcher.processes={processes} must be >= 1")
     return fill(form_groups(keys, max_members), processes)
@@ -118,6 +120,8 @@ def plan_jobs(keys: Sequence[Hashable | None], max_members: int, per_job: int) -
     """Groups (as :func:`plan_groups` makes them, without halving) packed into jobs of
     ``per_job`` groups, a job's cores; a job left with fewer groups than cores halves its
     largest to fill them."""
+    from lwh.train.plan import form_groups, pack
+
     if per_job < 1:  # before the groups are formed: the error names the setting
         raise ValueError(f"hydra.launcher.submitit.cpus_per_task={per_job} must be >= 1")
     return pack(form_groups(keys, max_members), per_job)
