@@ -150,10 +150,11 @@ def test_a_submitit_job_without_a_result_fails_only_its_own_groups(tmp_path):
                         str(lost.error))  # fmt: skip
 
 
-def test_a_requeued_job_is_the_same_job():
-    job = GroupsJob()
-    delayed = job.checkpoint([[0, 1]], [["payload"]], "/launch")
-    assert delayed.function is job and delayed.args == ([[0, 1]], [["payload"]], "/launch")
+def test_a_requeued_job_is_the_same_job_planned_again():
+    job = GroupsJob(start_method="spawn")
+    delayed = job.checkpoint([[0, 1]], [b"payload"], "/launch")
+    assert delayed.args == ([[0, 1]], [b"payload"], "/launch")
+    assert (delayed.function.requeued, delayed.function.start_method, job.requeued) == (True, "spawn", False)
 
 
 def test_joblib_runs_each_job_in_a_process_and_a_bad_config_fails_alone(tmp_path):

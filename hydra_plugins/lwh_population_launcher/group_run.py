@@ -42,6 +42,9 @@ class Group:
     resume_point: tuple = ()
     #: Hydra's singletons (config store, plugins) for a process that did not compose the sweep.
     singletons: dict[str, Any] | None = None
+    #: Plan the members again before they train (a requeued submitit job: the runs trained
+    #: since the launcher planned them, and now resume from their checkpoints).
+    replan: bool = False
 
     def shipped(self) -> "Group":
         """The group to send to another process: the members without their checkpoints'
@@ -56,6 +59,7 @@ class Group:
             members,
             self.resume_point,
             Singleton.get_state(),
+            self.replan,
         )
 
 
@@ -76,26 +80,46 @@ def run_group(group: Group, launch_dir: str, in_worker: bool) -> list[JobResult]
         (job,) = group.jobs
         ret = run_job(group.task_function, job.config, DIR_KEY, SUBDIR_KEY, group.hydra_context)
         return [_sent(result_of(ret, None, None), in_worker)]
-    from lwh.train import ConfigError, Gated, Outcome, train_gated
-    from lwh.train.plan import reload_checkpoint
+    from lwh.train import Gated, train_gated
 
-    gated = []
-    for job, member in zip(group.jobs, group.members, strict=True):
-        planned: Any = member
-        try:
-            reload_checkpoint(member, group.resume_point)
-        except ConfigError as err:  # its job fails alone, through its task
-            planned = Outcome("FAILED", job.output_dir, error=err)
-        # One log set-up for the group (population_logging): run_job's would send the
-        # population's lines to the last job's file only.
-        call = functools.partial(
+    # One log set-up for the group (population_logging): run_job's would send the
+    # population's lines to the last job's file only.
+    calls = [
+        functools.partial(
             run_job, group.task_function, job.config, DIR_KEY, SUBDIR_KEY, group.hydra_context, False
         )
-        gated.append(Gated(job.output_dir, planned, call))
+        for job in group.jobs
+    ]
+    gated: dict[int, Gated] = {}
     with population_logging(group.jobs):
-        train_gated(gated, Path(launch_dir))
+        for batch in _planned(group, Path(launch_dir)):  # one population (or its settled jobs) each
+            gated.update({k: Gated(group.jobs[k].output_dir, planned, calls[k]) for k, planned in batch})
+            train_gated([gated[k] for k, _ in batch], Path(launch_dir))
         log.info("%s", thread_report())
-    return [_sent(result_of(g.returned, g.answer, g.raised), in_worker) for g in gated]
+    return [_sent(result_of(g.returned, g.answer, g.raised), in_worker) for _, g in sorted(gated.items())]
+
+
+def _planned(group: Group, launch_dir: Path) -> list[list[tuple[int, Any]]]:
+    """The group's jobs (by position) with what each is to do (a member, or the outcome of a
+    job that fails or need not train), one population a batch: the launcher's plan, the
+    members' checkpoints read back; or, planned again (``replan``), as many populations as
+    the runs' checkpoints now make."""
+    from lwh.train import ConfigError, Outcome, plan
+    from lwh.train.plan import reload_checkpoint
+
+    assert group.members is not None
+    if group.replan:
+        again = plan([m.job for m in group.members], launch_dir)
+        batches = [[(k, again.members[k]) for k in population] for population in again.populations]
+        return [sorted(again.settled.items()), *batches]
+    batch: list[tuple[int, Any]] = []
+    for k, (job, member) in enumerate(zip(group.jobs, group.members, strict=True)):
+        try:
+            reload_checkpoint(member, group.resume_point)
+            batch.append((k, member))
+        except ConfigError as err:  # its job fails alone, through its task
+            batch.append((k, Outcome("FAILED", job.output_dir, error=err)))
+    return [batch]
 
 
 def run_settled(

@@ -66,12 +66,17 @@ class GroupsJob:
     group's results, in order.
 
     One group runs in the job's process; several run in a process each. submitit calls
-    :meth:`checkpoint` on pre-emption or at a time-out: the job is resubmitted as it was.
+    :meth:`checkpoint` on pre-emption or at a time-out: the job is resubmitted with the same
+    groups, to be planned again where it runs (``requeued``): the launcher's plan is from
+    before the runs trained, and each run now resumes from its checkpoint.
     """
 
-    def __init__(self, in_worker: bool = True, start_method: str | None = None) -> None:
+    def __init__(
+        self, in_worker: bool = True, start_method: str | None = None, requeued: bool = False
+    ) -> None:
         self.in_worker = in_worker  # False: the debug executor runs the job in the launcher
         self.start_method = start_method  # of the job's worker processes (None: the default)
+        self.requeued = requeued
 
     def __call__(
         self, groups: list[list[int]], payloads: list[bytes], launch_dir: str
@@ -79,6 +84,8 @@ class GroupsJob:
         import cloudpickle
 
         cap_thread_env()
+        if getattr(self, "requeued", False):
+            payloads = [_replanned(p) for p in payloads]
         with _requeue_signal_stops_runs() if self.in_worker else contextlib.nullcontext():
             if len(payloads) == 1:
                 return [run_group(cloudpickle.loads(payloads[0]), launch_dir, in_worker=self.in_worker)]
@@ -91,10 +98,21 @@ class GroupsJob:
             return [by_group[tuple(g)] for g in groups]
 
     def checkpoint(self, groups: list[list[int]], payloads: list[bytes], launch_dir: str) -> Any:
-        """Resubmit the same groups; each run resumes from its own checkpoint."""
+        """Resubmit the same groups, planned again there; each run resumes from its own
+        checkpoint."""
         import submitit
 
-        return submitit.helpers.DelayedSubmission(self, groups, payloads, launch_dir)
+        requeued = GroupsJob(self.in_worker, getattr(self, "start_method", None), requeued=True)
+        return submitit.helpers.DelayedSubmission(requeued, groups, payloads, launch_dir)
+
+
+def _replanned(payload: bytes) -> bytes:
+    """A shipped group marked to be planned again where it runs (``Group.replan``)."""
+    import cloudpickle
+
+    group = cloudpickle.loads(payload)
+    group.replan = True
+    return cloudpickle.dumps(group)
 
 
 class RequeueSignal(KeyboardInterrupt):
