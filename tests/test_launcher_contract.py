@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from hydra import compose, initialize_config_dir
 from hydra.core.utils import JobStatus
 from hydra.experimental.callback import Callback
 from hydra.test_utils.launcher_common_tests import (
@@ -24,7 +25,8 @@ from hydra.test_utils.launcher_common_tests import (
 )
 from mlflow.tracking import MlflowClient
 
-from lwh.config import ConfigError
+from lwh.config import ConfigError, register_configs
+from lwh.train import Gated, Job, plan, train, train_gated
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["train.total_steps=1280", "train.log_every=640", "eval.every=1280", "eval.episodes=2",
@@ -77,6 +79,40 @@ def rate_in(run_dir: Path) -> float:
 def store_runs(db: Path) -> list:
     client = MlflowClient(f"sqlite:///{db}")
     return client.search_runs([client.get_experiment_by_name("lwh").experiment_id])
+
+
+def test_the_gate_trains_the_calls_that_came_in_and_lets_them_go_innermost_first(tmp_path):
+    """Three planned members, each job's call in its own thread: the second returns without
+    calling train, so the population trains without it; the others get their own member's
+    result, released in reverse order of their start."""
+    register_configs()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfgs = [compose("config", overrides=[f"seed={k}", "tracking=none", *TINY]) for k in range(3)]
+    dirs = [tmp_path / f"r{k}" for k in range(3)]
+    planned = plan([Job(cfg, d) for cfg, d in zip(cfgs, dirs, strict=True)], tmp_path)
+    assert planned.populations == [[0, 1, 2]]
+    order: list[str] = []
+
+    def call(k: int):
+        def run() -> object:
+            if k == 1:
+                order.append("1 returned")
+                return "no train"
+            result = train(cfgs[k], dirs[k], tmp_path)
+            order.append(f"{k} released")
+            return result
+
+        return run
+
+    gated = [Gated(dirs[k], planned.members[k], call(k)) for k in range(3)]
+    train_gated(gated, tmp_path)
+    assert order == ["1 returned", "2 released", "0 released"]
+    assert gated[1].answer is None and gated[1].returned == "no train"
+    assert not (dirs[1] / "result.json").exists()
+    for k in (0, 2):  # train returned its own member's final evaluation
+        assert gated[k].answer.status == "FINISHED" and gated[k].raised is None
+        assert gated[k].returned is gated[k].answer.result
+        assert gated[k].returned["eval/success_rate"] == rate_in(dirs[k])
 
 
 def test_an_in_process_population_validates_each_job_once_and_fires_its_callbacks(
