@@ -28,19 +28,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 TOPS = ("lwh", "analysis", "experiments", "hydra_plugins")
 
-#: Modules being rewritten on other branches: a cycle all of whose members lie under these
-#: is reported by nobody here (population_launcher <-> submitit_backend, for now).
-REWRITTEN_ELSEWHERE = ("lwh.train", "hydra_plugins.lwh_population_launcher")
-
 SEAM = "lwh.algos.registry"
-
-
-def _rewritten(name: str) -> bool:
-    return any(name == p or name.startswith(p + ".") for p in REWRITTEN_ELSEWHERE)
-
-
-def _untolerated(components: list[list[str]]) -> list[list[str]]:
-    return [c for c in components if not all(_rewritten(m) for m in c)]
 
 
 @pytest.fixture(scope="module")
@@ -66,13 +54,13 @@ def test_the_graph_covers_the_project(graph):
 
 
 def test_no_module_cycles(graph):
-    found = _untolerated(ig.cycles(graph.edges))
+    found = ig.cycles(graph.edges)
     assert not found, "import cycles between modules:\n" + ig.describe(graph.edges, found, ROOT)
 
 
 def test_no_package_cycles(graph):
     edges = graph.package_edges()
-    found = _untolerated(ig.cycles(edges))
+    found = ig.cycles(edges)
     assert not found, "import cycles between packages:\n" + ig.describe(edges, found, ROOT)
 
 

@@ -19,11 +19,10 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from lwh.config import ConfigError
-from lwh.train import gate
-from lwh.train.gate import Gated, train_gated
+from lwh.train.gate import Gated, answer, train_gated
 from lwh.train.jobs import Job, Member, Outcome
 from lwh.train.plan import Plan, plan, prepare
-from lwh.train.population import Terminated, run_population
+from lwh.train.population import Terminated, run_population, train_planned
 
 __all__ = [
     "ConfigError",
@@ -70,7 +69,7 @@ def train(
         ConfigError: a bad setting (nothing was written); the run's error if it failed;
         KeyboardInterrupt if it was interrupted.
     """
-    outcome = gate.answer(run_dir)
+    outcome = answer(run_dir)
     if outcome is None:
         (outcome,) = train_population([Job(cfg, run_dir, list(overrides or []), reuse)], launch_dir)
     if outcome.error is not None:
@@ -103,9 +102,3 @@ def train_population(
             zip(group, train_planned([planned.members[i] for i in group], launch_dir, label), strict=True)
         )
     return [outcomes[i] for i in range(len(jobs))]
-
-
-def train_planned(members: list[Member], launch_dir: Path, label: str | None = None) -> list[Outcome]:
-    """Train one planned population (:func:`plan`); each member's outcome, in order."""
-    run_population(members, launch_dir, label)
-    return [m.outcome() for m in members]

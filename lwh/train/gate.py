@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from lwh.train.jobs import Member, Outcome
+from lwh.train.population import train_planned
 
 __all__ = ["Gated", "answer", "train_gated"]
 
@@ -104,8 +105,6 @@ def train_gated(jobs: list[Gated], launch_dir: Path, label: str | None = None) -
             (the members end KILLED, each call is answered so and finished first).
         RuntimeError: a gate is already open in this process.
     """
-    from lwh.train import train_planned
-
     global _open
     if _open is not None:
         raise RuntimeError("a population gate is already open in this process")

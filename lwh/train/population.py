@@ -20,7 +20,7 @@ from lwh.progress import ProgressLine
 from lwh.runlock import RunLock
 from lwh.tracking.tags import FAILURE_TAG, LWH_TAG_PREFIX, OVERRIDES_TAG, POPULATION_TAG, RUN_DIR_TAG
 from lwh.train.hooks import standard_hooks
-from lwh.train.jobs import Member
+from lwh.train.jobs import Member, Outcome
 from lwh.train.loop import LoopState, train_loop
 from lwh.train.tracked import TimedTracker, git_tags, make_tracker, resumed_before, sweep_tags
 from lwh.train.uav_artifacts import final_artifacts
@@ -167,3 +167,9 @@ def _close(members: list[Member]) -> None:
                 log.exception("could not close %s's tracked run", m.name)
         if m.lock is not None:
             m.lock.release()
+
+
+def train_planned(members: list[Member], launch_dir: Path, label: str | None = None) -> list[Outcome]:
+    """Train one planned population (:func:`lwh.train.plan`); each member's outcome, in order."""
+    run_population(members, launch_dir, label)
+    return [m.outcome() for m in members]
