@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from budget import budget, tiny
 from mlflow.tracking import MlflowClient
 from running import start_training
 
@@ -58,8 +59,7 @@ def test_lwh_and_a3c_are_registered_runners():
 
 def test_a_registered_toy_algorithm_runs_through_run_py(tmp_path):
     out = run_toy(
-        ["train.total_steps=3200", "train.log_every=640", "eval.every=1600", "eval.episodes=4",
-         "eval.trajectories=1", "algo.throttle=0.8"],
+        [*tiny(steps=3200, eval_every=1600, episodes=4, max_steps=None), "algo.throttle=0.8"],
         tmp_path,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr[-3000:]
@@ -90,9 +90,8 @@ def test_the_toy_schema_validates(tmp_path, arg, needle):
 def test_async_run_exits_within_10_s_of_its_final_evaluation(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
     proc = subprocess.Popen(
-        [sys.executable, str(ROOT / "run.py"), "algo.runner=async", "train.num_envs=4",
-         "train.total_steps=4000", "eval.every=100000", "eval.episodes=4", "eval.trajectories=0",
-         "tracking=none"],
+        [sys.executable, str(ROOT / "run.py"), "algo.runner=async",
+         *budget(num_envs=4, steps=4000, eval_every=100000, episodes=4, trajectories=0), "tracking=none"],
         cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     final_at = None
@@ -124,8 +123,8 @@ def _children(pid: int) -> list[int]:
 def test_async_workers_exit_when_the_main_process_is_killed(tmp_path):
     # Wait until both workers train: two progress lines (10 s apart) after the first steps.
     proc, _ = start_training(
-        ["algo.runner=async", "train.num_envs=2", "train.total_steps=100000000", "eval.episodes=2",
-         "eval.every=100000000", "tracking=none"],
+        ["algo.runner=async", *budget(num_envs=2, steps=10**8, eval_every=10**8, episodes=2),
+         "tracking=none"],
         tmp_path,
     )  # fmt: skip
     workers = [k for k in _children(proc.pid) if "spawn_main" in Path(f"/proc/{k}/cmdline").read_text()]

@@ -10,16 +10,11 @@ import time
 from pathlib import Path
 
 import pytest
+from budget import budget
 from mlflow.tracking import MlflowClient
 
 ROOT = Path(__file__).resolve().parents[1]
-SMALL = [
-    "train.log_every=1600",
-    "eval.every=8000",
-    "eval.episodes=4",
-    "eval.trajectories=1",
-    "+env.overrides.max_steps=100",
-]
+SMALL = budget(log_every=1600, eval_every=8000, episodes=4, trajectories=1, max_steps=100)
 
 
 def run_py(args: list[str], cwd: Path, timeout: float = 240, **kw) -> subprocess.CompletedProcess:
@@ -62,7 +57,7 @@ def test_unknown_group_option_lists_the_valid_ones(tmp_path):
 
 
 def test_sweep_gives_one_finished_run_per_value(tmp_path):
-    out = run_py(["-m", "sigma_h=0.2,0.3", "train.total_steps=3200", *SMALL], tmp_path)
+    out = run_py(["-m", "sigma_h=0.2,0.3", *budget(steps=3200), *SMALL], tmp_path)
     assert out.returncode == 0, out.stderr[-2000:]
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     runs = client.search_runs([client.get_experiment_by_name("lwh").experiment_id])
@@ -80,7 +75,7 @@ def _histories(client: MlflowClient, run_id: str) -> dict[str, list[tuple[int, f
 
 
 def test_kill_9_then_resume_continues_the_same_run(tmp_path):
-    args = ["train.total_steps=48000", "train.checkpoint_every=8000", *SMALL]
+    args = [*budget(steps=48000, checkpoint_every=8000), *SMALL]
     # Reference: the same run, uninterrupted.
     ref_dir = tmp_path / "ref"
     ref_dir.mkdir()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from budget import budget
 from mlflow.tracking import MlflowClient
 from test_train import make_cfg
 
@@ -98,8 +99,8 @@ def test_every_algorithm_trains_on_a_gym_task_into_mlflow(tmp_path, monkeypatch,
     monkeypatch.setenv("LWH_DEMO_CACHE", str(tmp_path / "demos"))
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     cfg = make_cfg(
-        "env=gym", *algo, "train.total_steps=1600", "train.num_envs=4", "eval.every=800", "eval.episodes=3",
-        "train.log_every=400", "train.checkpoint_every=800", f"tracking.tracking_uri={uri}",
+        "env=gym", *algo, *budget(steps=1600, num_envs=4, eval_every=800, episodes=3, log_every=400,
+                                  checkpoint_every=800), f"tracking.tracking_uri={uri}",
         "algo.demo_transitions=500" if "prior=momentum" in algo and "algo=lwh" not in algo else "seed=0",
         "algo.learning_starts=100" if "ddpg" in algo[0] else "seed=0",
     )  # fmt: skip

@@ -14,6 +14,7 @@ from multiprocessing import forkserver
 from pathlib import Path
 
 import pytest
+from budget import TINY, budget
 from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 from running import start_training
@@ -29,8 +30,6 @@ from lwh.runlock import LOCK_NAME, is_locked
 from lwh.tracking.mlflow_tracker import default_tracking_uri, prepare_store
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["train.total_steps=1280", "train.log_every=640", "eval.every=1280", "eval.episodes=2",
-        "eval.trajectories=1", "+env.overrides.max_steps=40"]  # fmt: skip
 
 
 def test_plan_groups_by_key_size_and_processes():
@@ -198,8 +197,8 @@ def test_the_basic_launcher_still_runs_jobs_one_by_one(tmp_path):
 
 def test_ctrl_c_stops_every_group_and_ends_the_runs_killed(tmp_path):
     proc, log = start_training(
-        ["-m", "seed=0,1,2", "hydra.launcher.processes=2", "train.total_steps=100000000", "eval.episodes=2",
-         "eval.every=100000000"],
+        ["-m", "seed=0,1,2", "hydra.launcher.processes=2",
+         *budget(steps=10**8, eval_every=10**8, episodes=2)],
         tmp_path,
     )  # fmt: skip
     proc.send_signal(signal.SIGINT)

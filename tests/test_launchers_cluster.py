@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+from budget import TINY, tiny
 from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
@@ -24,8 +25,6 @@ from lwh.config import register_configs
 
 register_configs()
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["train.total_steps=1280", "train.log_every=640", "eval.every=1280", "eval.episodes=2",
-        "eval.trajectories=1", "+env.overrides.max_steps=40"]  # fmt: skip
 
 
 def multirun(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
@@ -154,8 +153,7 @@ def test_submitit_local_runs_each_job_as_a_submitit_job(tmp_path):
 def test_populations_on_submitit_one_job_each_and_a_preempted_job_resumes(tmp_path):
     # The good group trains long enough to be pre-empted once it has a checkpoint: submitit's
     # signal, as SLURM sends it, requeues the job, and both runs resume into their MLflow runs.
-    budget = ["train.total_steps=40000", "train.checkpoint_every=8000", "eval.every=40000", "eval.episodes=2",
-              "eval.trajectories=1", "+env.overrides.max_steps=40"]  # fmt: skip
+    budget = tiny(steps=40000, checkpoint_every=8000, eval_every=40000, log_every=None)
     log = tmp_path / "log.txt"
     with open(log, "w") as out:
         proc = subprocess.Popen(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from budget import budget
 from test_train import make_cfg
 
 from lwh.train import train
@@ -12,6 +13,6 @@ from lwh.train import train
 def test_lwh_with_senavo_learns_to_navigate(tmp_path):
     """Measured in the 1.4e7-step run of seed 0 with SenAvo-Pri (docs/results.md): 0.81 at 2e6
     steps, 1.00 at 3e6."""
-    cfg = make_cfg("train.total_steps=3000000", "eval.every=1000000", "tracking=none")
+    cfg = make_cfg(*budget(steps=3_000_000, eval_every=1_000_000), "tracking=none")
     result = train(cfg, run_dir=tmp_path / "run", launch_dir=tmp_path)
     assert result["eval/success_rate"] >= 0.5

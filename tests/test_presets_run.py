@@ -9,11 +9,10 @@ import sys
 from pathlib import Path
 
 import pytest
+from budget import TINY
 from mlflow.tracking import MlflowClient
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["train.total_steps=1280", "train.log_every=640", "eval.every=1280", "eval.episodes=2",
-        "eval.trajectories=1", "+env.overrides.max_steps=40"]  # fmt: skip
 
 
 @pytest.mark.parametrize(

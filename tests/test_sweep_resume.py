@@ -12,13 +12,14 @@ import time
 from pathlib import Path
 
 import pytest
+from budget import budget
 from mlflow.tracking import MlflowClient
 
 from lwh.checkpoint import read_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["train.total_steps=2000", "eval.every=2000", "eval.episodes=3"]
-SHORT = ["train.log_every=640", "eval.trajectories=1", "+env.overrides.max_steps=40", "train.num_envs=4"]
+TINY = budget(steps=2000, eval_every=2000, episodes=3)
+SHORT = budget(log_every=640, trajectories=1, max_steps=40, num_envs=4)
 
 
 def env() -> dict[str, str]:
@@ -107,8 +108,8 @@ def kill_after_checkpoints(tmp_path: Path, args: list[str], runs: list[str], tim
 
 
 def test_a_sweep_killed_with_sigkill_resumes_into_the_same_runs(tmp_path):
-    args = ["+experiment=fig7", "seed=0", "prior=senavo", "sigma_h=0.2,0.3", "train.total_steps=16000",
-            "train.checkpoint_every=4000", "eval.every=8000", "eval.episodes=3", *SHORT,
+    args = ["+experiment=fig7", "seed=0", "prior=senavo", "sigma_h=0.2,0.3",
+            *budget(steps=16000, checkpoint_every=4000, eval_every=8000, episodes=3), *SHORT,
             "hydra.launcher.processes=1"]  # fmt: skip
     kill_after_checkpoints(tmp_path, args, ["0-lwh-senavo-s0", "1-lwh-senavo-s0"])
     killed = runs(tmp_path, "fig7")
@@ -142,8 +143,7 @@ def test_a_sweep_killed_with_sigkill_resumes_into_the_same_runs(tmp_path):
 
 @pytest.mark.parametrize("launcher", ["basic", "joblib", "submitit_local"])
 def test_each_local_launcher_skips_finished_runs(tmp_path, launcher):
-    args = ["seed=0", "train.total_steps=1280", "eval.every=1280", "eval.episodes=2", *SHORT,
-            f"hydra/launcher={launcher}"]  # fmt: skip
+    args = ["seed=0", *budget(steps=1280, eval_every=1280, episodes=2), *SHORT, f"hydra/launcher={launcher}"]
     first = sweep(tmp_path, *args)
     assert first.returncode == 0, first.stdout[-3000:]
     before = runs(tmp_path, "lwh")
@@ -157,8 +157,7 @@ def test_each_local_launcher_skips_finished_runs(tmp_path, launcher):
 
 
 def test_an_interrupted_run_resumes_under_another_launcher_and_failed_ones_rerun(tmp_path):
-    args = ["seed=0", "train.total_steps=12000", "train.checkpoint_every=4000", "eval.every=8000",
-            "eval.episodes=3", *SHORT]  # fmt: skip
+    args = ["seed=0", *budget(steps=12000, checkpoint_every=4000, eval_every=8000, episodes=3), *SHORT]
     kill_after_checkpoints(tmp_path, args, ["0-lwh-senavo-s0"])
     out = sweep(tmp_path, *args, "hydra/launcher=basic", name="b")
     assert out.returncode == 0, out.stdout[-3000:]

@@ -13,6 +13,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from budget import budget
 from hydra import compose, initialize_config_dir
 from mlflow.exceptions import MlflowException
 from mlflow.server import get_app_client
@@ -24,7 +25,7 @@ from lwh.tracking.mlflow_tracker import MlflowTracker
 from lwh.train import train
 
 ROOT = Path(__file__).resolve().parents[1]
-BUDGET = ["train.total_steps=2000", "eval.every=2000", "eval.episodes=3", "train.num_envs=4"]
+BUDGET = budget(steps=2000, eval_every=2000, episodes=3, num_envs=4)
 SEEDS = (0, 1, 2, 3)
 EPISODE_METRICS = ("train/episode_return", "train/success_rate", "train/episodes")
 USER, PASSWORD = "alice", "pw-" + secrets.token_urlsafe(12)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from budget import tiny
 from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
 
@@ -17,15 +18,8 @@ from lwh.config import ConfigError, register_configs, validate
 from lwh.train import train
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
-TINY = [
-    "train.total_steps=3200",
-    "train.log_every=640",
-    "train.checkpoint_every=1600",
-    "eval.every=1600",
-    "eval.episodes=4",
-    "eval.trajectories=2",
-    "+env.overrides.max_steps=60",
-]
+#: This module's budget (test_checkpoint, test_population and test_gym_task train at it too).
+TINY = tiny(steps=3200, checkpoint_every=1600, eval_every=1600, episodes=4, trajectories=2, max_steps=60)
 
 register_configs()
 
@@ -246,9 +240,8 @@ def test_finished_run_is_not_resumed_twice(tmp_path):
 
 def test_async_runner_trains_and_checkpoints(tmp_path):
     cfg = make_cfg(
-        "algo.runner=async", "train.num_envs=2", "train.total_steps=600", "train.log_every=200",
-        "train.checkpoint_every=400", "eval.every=400", "eval.episodes=2", "eval.trajectories=0",
-        "+env.overrides.max_steps=50", "tracking=none",
+        "algo.runner=async", *tiny(num_envs=2, steps=600, log_every=200, checkpoint_every=400, eval_every=400,
+                                   trajectories=0, max_steps=50), "tracking=none",
     )  # fmt: skip
     result = train(cfg, run_dir=tmp_path / "run", launch_dir=tmp_path)
     assert 0.0 <= result["eval/success_rate"] <= 1.0
