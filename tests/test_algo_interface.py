@@ -57,6 +57,7 @@ def test_lwh_and_a3c_are_registered_runners():
             spec.make(spec.defaults, [ctx, dataclasses.replace(ctx, num_envs=4)])
 
 
+@pytest.mark.e2e  # in process: test_algo_plugin_in_process
 def test_a_registered_toy_algorithm_runs_through_run_py(tmp_path):
     out = run_toy(
         [*tiny(steps=3200, eval_every=1600, episodes=4, max_steps=None), "algo.throttle=0.8"],
@@ -73,6 +74,7 @@ def test_a_registered_toy_algorithm_runs_through_run_py(tmp_path):
     assert steps == [0, 1600, 3200]
 
 
+@pytest.mark.e2e  # in process: test_algo_plugin_in_process
 @pytest.mark.parametrize(
     ("arg", "needle"),
     [
@@ -87,6 +89,7 @@ def test_the_toy_schema_validates(tmp_path, arg, needle):
     assert "Traceback" not in out.stderr
 
 
+@pytest.mark.e2e  # in process: test_train's test_async_runner_trains_and_checkpoints
 def test_async_run_exits_within_10_s_of_its_final_evaluation(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
     proc = subprocess.Popen(
@@ -120,6 +123,7 @@ def _children(pid: int) -> list[int]:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+@pytest.mark.e2e  # in process: test_train's test_async_runner_trains_and_checkpoints
 def test_async_workers_exit_when_the_main_process_is_killed(tmp_path):
     # Wait until both workers train: two progress lines (10 s apart) after the first steps.
     proc, _ = start_training(

@@ -33,12 +33,14 @@ def run_py(args: list[str], cwd: Path, timeout: float = 240, **kw) -> subprocess
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
-        (["algo=foo"], "algo"),
         (["sigma_h=-0.1"], "sigma_h=-0.1 must be > 0"),
-        (["beta=-1"], "beta=-1.0 must be >= 0"),
-        (["train.total_steps=many"], "total_steps"),
-        (["no_such_key=1"], "no_such_key"),
-        (["prior=expert"], "prior"),
+        # One run.py start each (seconds): the rest run in `make test-all`; test_train checks
+        # every such value in process.
+        pytest.param(["algo=foo"], "algo", marks=pytest.mark.e2e),
+        pytest.param(["beta=-1"], "beta=-1.0 must be >= 0", marks=pytest.mark.e2e),
+        pytest.param(["train.total_steps=many"], "total_steps", marks=pytest.mark.e2e),
+        pytest.param(["no_such_key=1"], "no_such_key", marks=pytest.mark.e2e),
+        pytest.param(["prior=expert"], "prior", marks=pytest.mark.e2e),
     ],
 )
 def test_bad_input_fails_fast_without_a_run(tmp_path, args, needle):
@@ -56,6 +58,7 @@ def test_unknown_group_option_lists_the_valid_ones(tmp_path):
     assert "a3c" in out.stderr and "lwh" in out.stderr
 
 
+@pytest.mark.e2e  # in process: test_population
 def test_sweep_gives_one_finished_run_per_value(tmp_path):
     out = run_py(["-m", "sigma_h=0.2,0.3", *budget(steps=3200), *SMALL], tmp_path)
     assert out.returncode == 0, out.stderr[-2000:]
@@ -74,6 +77,7 @@ def _histories(client: MlflowClient, run_id: str) -> dict[str, list[tuple[int, f
     }
 
 
+@pytest.mark.e2e  # in process: test_sweep_reuse_in_process, test_train's resume tests
 def test_kill_9_then_resume_continues_the_same_run(tmp_path):
     args = [*budget(steps=48000, checkpoint_every=8000), *SMALL]
     # Reference: the same run, uninterrupted.

@@ -53,6 +53,7 @@ def _one_run_group(run_dir: Path, seed: int = 0) -> list:
     return [(cfg, str(run_dir), overrides, "run.log")]
 
 
+@pytest.mark.e2e  # three runs in fork-server and spawned workers; fast: the dead-worker test below
 def test_a_worker_gets_the_launchers_environment_and_directory_as_they_are_now(tmp_path, monkeypatch):
     """A fork server's workers fork from the server as it was when it started; each must
     still get the launcher's environment and working directory of the moment it starts."""
@@ -154,6 +155,7 @@ def runs(tmp_path: Path) -> list:
     return client.search_runs([client.get_experiment_by_name("lwh").experiment_id])
 
 
+@pytest.mark.e2e  # run.py -m; in process: the plan_groups and run_in_processes tests
 def test_the_cards_sweep_trains_as_one_population_and_lands_four_runs(tmp_path):
     out = multirun(
         tmp_path, "algo=lwh", "prior=naive", "sigma_h=0.2,0.3,0.4,0.5", "hydra.launcher.processes=1"
@@ -171,6 +173,7 @@ def test_the_cards_sweep_trains_as_one_population_and_lands_four_runs(tmp_path):
     assert out.stderr.count(" FINISHED ") == 4 and "multirun summary: 4 jobs, 1 population(s)" in out.stderr
 
 
+@pytest.mark.e2e  # run.py -m; in process: the plan_groups and run_in_processes tests
 def test_mixed_algorithms_form_separate_groups_on_two_processes(tmp_path):
     out = multirun(tmp_path, "algo=lwh,a3c", "seed=0,1", "hydra.launcher.processes=2")
     assert out.returncode == 0, out.stderr[-3000:]
@@ -180,6 +183,7 @@ def test_mixed_algorithms_form_separate_groups_on_two_processes(tmp_path):
     assert pops == [("a3c", "1/2"), ("a3c", "2/2"), ("lwh", "1/2"), ("lwh", "2/2")]
 
 
+@pytest.mark.e2e  # run.py -m; in process: the plan_groups and run_in_processes tests
 def test_a_failing_job_fails_the_multirun_after_the_others_finished(tmp_path):
     out = multirun(tmp_path, "eval.seed=0,-1", "hydra.launcher.processes=1")
     assert out.returncode != 0
@@ -188,6 +192,7 @@ def test_a_failing_job_fails_the_multirun_after_the_others_finished(tmp_path):
     assert [r.info.status for r in runs(tmp_path)] == ["FINISHED"]
 
 
+@pytest.mark.e2e  # run.py -m; in process: the plan_groups and run_in_processes tests
 def test_the_basic_launcher_still_runs_jobs_one_by_one(tmp_path):
     out = multirun(tmp_path, "hydra/launcher=basic", "seed=0,1")
     assert out.returncode == 0, out.stderr[-3000:]
@@ -195,6 +200,7 @@ def test_the_basic_launcher_still_runs_jobs_one_by_one(tmp_path):
     assert {r.data.tags["population"] for r in runs(tmp_path)} == {"1/1"}
 
 
+@pytest.mark.e2e  # run.py -m; in process: the plan_groups and run_in_processes tests
 def test_ctrl_c_stops_every_group_and_ends_the_runs_killed(tmp_path):
     proc, log = start_training(
         ["-m", "seed=0,1,2", "hydra.launcher.processes=2",

@@ -138,18 +138,21 @@ def test_a_requeued_job_is_the_same_job():
     assert delayed.function is job and delayed.args == ([[0, 1]], [["payload"]], "/launch")
 
 
+@pytest.mark.e2e  # run.py -m on submitit/joblib; fast: plan_jobs, run_on_submitit
 def test_joblib_runs_each_job_in_a_process_and_a_bad_config_fails_alone(tmp_path):
     out = multirun(tmp_path, "hydra/launcher=lwh_joblib", "seed=0", "sigma_h=0.4,-1")
     assert "Joblib.Parallel(n_jobs=-1" in out.stdout
     check_good_and_bad(tmp_path, out)
 
 
+@pytest.mark.e2e  # run.py -m on submitit/joblib; fast: plan_jobs, run_on_submitit
 def test_submitit_local_runs_each_job_as_a_submitit_job(tmp_path):
     out = multirun(tmp_path, "hydra/launcher=lwh_submitit_local", "seed=0", "sigma_h=0.4,-1")
     check_good_and_bad(tmp_path, out)
     assert len([p for p in (tmp_path / "sweep" / ".submitit").iterdir() if p.name.isdigit()]) == 2
 
 
+@pytest.mark.e2e  # run.py -m on submitit/joblib; fast: plan_jobs, run_on_submitit
 def test_populations_on_submitit_one_job_each_and_a_preempted_job_resumes(tmp_path):
     # The good group trains long enough to be pre-empted once it has a checkpoint: submitit's
     # signal, as SLURM sends it, requeues the job, and both runs resume into their MLflow runs.

@@ -14,6 +14,10 @@ from mlflow.tracking import MlflowClient
 
 ROOT = Path(__file__).resolve().parents[1]
 
+#: Long end-to-end checks (every preset's sweep through run.py -m);
+#: in process: test_train's test_every_experiment_preset_composes_and_runs_tiny.
+pytestmark = pytest.mark.e2e
+
 
 @pytest.mark.parametrize(
     ("preset", "narrow", "cells"),

@@ -21,6 +21,10 @@ ROOT = Path(__file__).resolve().parents[1]
 TINY = budget(steps=2000, eval_every=2000, episodes=3)
 SHORT = budget(log_every=640, trajectories=1, max_steps=40, num_envs=4)
 
+#: Long end-to-end checks (sweeps through run.py -m, kill -9, every launcher);
+#: in process: test_sweep_reuse_in_process.
+pytestmark = pytest.mark.e2e
+
 
 def env() -> dict[str, str]:
     return {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}

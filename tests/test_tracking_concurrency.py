@@ -7,6 +7,7 @@ import time
 import traceback
 from pathlib import Path
 
+import pytest
 from mlflow.tracking import MlflowClient
 
 from lwh.tracking.mlflow_tracker import MlflowTracker, prepare_store
@@ -56,6 +57,7 @@ def _worker(worker: int, uri: str, root: str, ready, barrier, results) -> None:
         raise
 
 
+@pytest.mark.e2e  # eight writer processes; in process: test_tracking_outage's sqlite-busy test
 def test_eight_processes_on_one_sqlite_store_lose_nothing(tmp_path):
     uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
     ctx = multiprocessing.get_context("spawn")

@@ -62,6 +62,7 @@ def _messages(caplog, needle: str) -> list[str]:
     return [r.getMessage() for r in caplog.records if needle in r.getMessage()]
 
 
+@pytest.mark.e2e  # a real mlflow server killed and restarted; fast: the sqlite tests below
 def test_a_server_outage_buffers_everything_and_writes_it_once_after(server, tmp_path, caplog):
     caplog.set_level(logging.INFO, logger=LOGGER)
     if not server.running:
@@ -106,6 +107,7 @@ def test_a_server_outage_buffers_everything_and_writes_it_once_after(server, tmp
     assert [a.path for a in client.list_artifacts(tracker.run_id, "notes")] == ["notes/note.txt"]
 
 
+@pytest.mark.e2e  # a real mlflow server killed and restarted; fast: the sqlite tests below
 def test_close_retries_then_names_what_it_could_not_write(server, tmp_path, caplog, monkeypatch):
     monkeypatch.setattr(mt, "CLOSE_RETRY_DELAYS_S", (0.2, 0.4))
     if not server.running:

@@ -33,6 +33,10 @@ ADMIN_PASSWORD = "admin-" + secrets.token_urlsafe(12)
 
 register_configs()
 
+#: Long end-to-end checks (a basic-auth mlflow server and a sweep onto it);
+#: without a server: test_tracking_credentials.
+pytestmark = pytest.mark.e2e
+
 
 def _cfg(*overrides: str):
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
