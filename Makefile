@@ -8,12 +8,12 @@ PY := $(VENV)/bin/python
 # elsewhere pip takes the same release from PyPI (CUDA build on Linux). Override freely:
 #   make setup TORCH_SPEC="torch==2.5.1 --index-url https://download.pytorch.org/whl/cu121"
 TORCH_SPEC ?= torch==2.13.0
-# The suite runs on this many pytest-xdist workers (its tests mostly wait on run.py
-# subprocesses, so two fill a 2-core machine); TEST_WORKERS=0 runs it in one process.
-# loadgroup keeps the tests that share a module-scoped fixture on one worker (conftest.py).
+# The suite runs on this many pytest-xdist workers (two fill a 2-core machine);
+# TEST_WORKERS=0 runs it in one process. loadgroup keeps the tests that share a
+# module-scoped fixture on one worker (conftest.py).
 TEST_WORKERS ?= 2
 
-.PHONY: setup test test-all lint format demo bench clean
+.PHONY: setup test test-all coverage lint format demo bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,11 +23,22 @@ $(VENV)/.installed: pyproject.toml
 
 setup: $(VENV)/.installed
 
+# The fast suite: every module, in process where a subprocess is not the point (pytest's
+# default -m 'not slow and not e2e', pyproject.toml).
 test: setup
 	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadgroup
 
+# Everything: the fast suite, the e2e checks (run.py subprocesses, signals, kill -9 and
+# resume, tracking servers, launcher workers, submitit jobs, preset sweeps) and the slow
+# learning checks. What CI runs.
 test-all: setup
 	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadgroup -m ""
+
+# The fast suite under coverage.py, then which modules it leaves unexercised (needs pytest-cov).
+coverage: setup
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadgroup -q --cov=lwh --cov=analysis --cov=experiments \
+		--cov=hydra_plugins --cov-report=
+	$(PY) tests/module_coverage.py
 
 lint: setup
 	$(VENV)/bin/ruff check .
@@ -37,8 +48,9 @@ format: setup
 	$(VENV)/bin/ruff format .
 	$(VENV)/bin/ruff check --fix .
 
-# LwH + SenAvo-Pri for 3e6 steps (about 3 minutes here); prints the final success, the run
-# directory and the MLflow UI command.
+# LwH + SenAvo-Pri for 3e6 steps (3.0 min on an AMD EPYC family 25 core, 10.8 min on a family
+# 23 one); says its budget and expected duration, shows the ETA as it trains, prints the final
+# success, the run directory and the MLflow UI command.
 demo: setup
 	$(PY) -m lwh.demo
 

@@ -1,8 +1,11 @@
-"""Shared fixtures: small hand-made scenarios."""
+"""Shared fixtures: small hand-made scenarios; new sqlite MLflow stores made in milliseconds."""
 
 from __future__ import annotations
 
 import os
+import sqlite3
+import tempfile
+from contextlib import closing
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +19,41 @@ from lwh.envs import Scenario, make_params
 # to the bit, and a busy second core does not stall OpenMP barriers.
 torch.set_num_threads(1)
 os.environ.setdefault("LWH_EXPERIMENTS", str(Path(__file__).resolve().parents[1] / "experiments"))
+
+
+def _replay_mlflow_schema() -> None:
+    """MLflow makes each new sqlite store by creating its tables and running its alembic
+    migrations: seconds per store, most of a tiny run's time, paid by dozens of tests. In
+    this process the schema they produce (tables, indexes, the alembic revision) is made
+    once, by MLflow itself, and replayed into each new sqlite store (milliseconds). The
+    store is the one MLflow makes (its schema check still runs); run.py subprocesses and
+    mlflow servers still migrate their own (the e2e tests)."""
+    import mlflow.store.db.utils as db_utils
+    import sqlalchemy
+
+    migrate = db_utils._initialize_tables
+    script: list[str] = []
+
+    def initialize_tables(engine: sqlalchemy.engine.Engine) -> None:
+        if engine.dialect.name != "sqlite" or engine.url.database in (None, "", ":memory:"):
+            return migrate(engine)
+        if not script:
+            with tempfile.TemporaryDirectory() as folder:
+                template = sqlalchemy.create_engine(f"sqlite:///{folder}/template.db")
+                migrate(template)
+                template.dispose()
+                with closing(sqlite3.connect(f"{folder}/template.db")) as db:
+                    script.append("\n".join(db.iterdump()))
+        raw = engine.raw_connection()
+        try:
+            raw.driver_connection.executescript(script[0])
+        finally:
+            raw.close()
+
+    db_utils._initialize_tables = initialize_tables
+
+
+_replay_mlflow_schema()
 
 
 def empty_heights(params) -> np.ndarray:
