@@ -10,6 +10,7 @@ from lwh.train import train
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)  # 3e6 steps: 3 min on an AMD EPYC family 25 core, 11 on a family 23
 def test_lwh_with_senavo_learns_to_navigate(tmp_path):
     """Measured in the 1.4e7-step run of seed 0 with SenAvo-Pri (docs/results.md): 0.81 at 2e6
     steps, 1.00 at 3e6."""
