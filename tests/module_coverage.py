@@ -3,7 +3,8 @@ coverage.py, then this script reads the data and lists every module of ``lwh/``,
 ``analysis/``, ``experiments/`` and ``hydra_plugins/`` with the share of its lines that ran.
 
 A module counts as covered when a test imported it *and* ran code inside one of its
-functions (a module without functions: when it was imported). Exits 1, naming them, if any
+functions (a module without functions, or whose functions only have docstrings: when it was
+imported). Exits 1, naming them, if any
 module is not covered.
 
     python tests/module_coverage.py [DATA_FILE]   # default: .coverage
@@ -24,14 +25,21 @@ def modules(root: Path = ROOT) -> list[Path]:
     return sorted(p for pkg in PACKAGES for p in (root / pkg).rglob("*.py"))
 
 
+def _is_inert(stmt: ast.stmt) -> bool:
+    """A docstring, ``pass`` or ``...``: no line that coverage.py can see run."""
+    return isinstance(stmt, ast.Pass) or (isinstance(stmt, ast.Expr) and isinstance(stmt.value, ast.Constant))
+
+
 def function_lines(path: Path) -> set[int]:
     """The line numbers of the statements inside the functions of ``path`` (methods included),
-    i.e. the lines that run only when a function is called, not at import."""
+    i.e. the lines that run only when a function is called, not at import. Bodies that only
+    say what they do (a protocol's or a no-op backend's methods) have none."""
     lines: set[int] = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
             for stmt in node.body:
-                lines.update(range(stmt.lineno, (stmt.end_lineno or stmt.lineno) + 1))
+                if not _is_inert(stmt):
+                    lines.update(range(stmt.lineno, (stmt.end_lineno or stmt.lineno) + 1))
     return lines
 
 
