@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from budget import budget, tiny
 from mlflow.tracking import MlflowClient
 from running import start_training
 
@@ -56,10 +57,10 @@ def test_lwh_and_a3c_are_registered_runners():
             spec.make(spec.defaults, [ctx, dataclasses.replace(ctx, num_envs=4)])
 
 
+@pytest.mark.e2e  # in process: test_algo_plugin_in_process
 def test_a_registered_toy_algorithm_runs_through_run_py(tmp_path):
     out = run_toy(
-        ["train.total_steps=3200", "train.log_every=640", "eval.every=1600", "eval.episodes=4",
-         "eval.trajectories=1", "algo.throttle=0.8"],
+        [*tiny(steps=3200, eval_every=1600, episodes=4, max_steps=None), "algo.throttle=0.8"],
         tmp_path,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr[-3000:]
@@ -73,6 +74,7 @@ def test_a_registered_toy_algorithm_runs_through_run_py(tmp_path):
     assert steps == [0, 1600, 3200]
 
 
+@pytest.mark.e2e  # in process: test_algo_plugin_in_process
 @pytest.mark.parametrize(
     ("arg", "needle"),
     [
@@ -87,12 +89,12 @@ def test_the_toy_schema_validates(tmp_path, arg, needle):
     assert "Traceback" not in out.stderr
 
 
+@pytest.mark.e2e  # in process: test_train's test_async_runner_trains_and_checkpoints
 def test_async_run_exits_within_10_s_of_its_final_evaluation(tmp_path):
     env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
     proc = subprocess.Popen(
-        [sys.executable, str(ROOT / "run.py"), "algo.runner=async", "train.num_envs=4",
-         "train.total_steps=4000", "eval.every=100000", "eval.episodes=4", "eval.trajectories=0",
-         "tracking=none"],
+        [sys.executable, str(ROOT / "run.py"), "algo.runner=async",
+         *budget(num_envs=4, steps=4000, eval_every=100000, episodes=4, trajectories=0), "tracking=none"],
         cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     final_at = None
@@ -121,11 +123,12 @@ def _children(pid: int) -> list[int]:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+@pytest.mark.e2e  # in process: test_train's test_async_runner_trains_and_checkpoints
 def test_async_workers_exit_when_the_main_process_is_killed(tmp_path):
     # Wait until both workers train: two progress lines (10 s apart) after the first steps.
     proc, _ = start_training(
-        ["algo.runner=async", "train.num_envs=2", "train.total_steps=100000000", "eval.episodes=2",
-         "eval.every=100000000", "tracking=none"],
+        ["algo.runner=async", *budget(num_envs=2, steps=10**8, eval_every=10**8, episodes=2),
+         "tracking=none"],
         tmp_path,
     )  # fmt: skip
     workers = [k for k in _children(proc.pid) if "spawn_main" in Path(f"/proc/{k}/cmdline").read_text()]

@@ -10,16 +10,11 @@ import time
 from pathlib import Path
 
 import pytest
+from budget import budget
 from mlflow.tracking import MlflowClient
 
 ROOT = Path(__file__).resolve().parents[1]
-SMALL = [
-    "train.log_every=1600",
-    "eval.every=8000",
-    "eval.episodes=4",
-    "eval.trajectories=1",
-    "+env.overrides.max_steps=100",
-]
+SMALL = budget(log_every=1600, eval_every=8000, episodes=4, trajectories=1, max_steps=100)
 
 
 def run_py(args: list[str], cwd: Path, timeout: float = 240, **kw) -> subprocess.CompletedProcess:
@@ -38,12 +33,14 @@ def run_py(args: list[str], cwd: Path, timeout: float = 240, **kw) -> subprocess
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
-        (["algo=foo"], "algo"),
         (["sigma_h=-0.1"], "sigma_h=-0.1 must be > 0"),
-        (["beta=-1"], "beta=-1.0 must be >= 0"),
-        (["train.total_steps=many"], "total_steps"),
-        (["no_such_key=1"], "no_such_key"),
-        (["prior=expert"], "prior"),
+        # One run.py start each (seconds): the rest run in `make test-all`; test_train checks
+        # every such value in process.
+        pytest.param(["algo=foo"], "algo", marks=pytest.mark.e2e),
+        pytest.param(["beta=-1"], "beta=-1.0 must be >= 0", marks=pytest.mark.e2e),
+        pytest.param(["train.total_steps=many"], "total_steps", marks=pytest.mark.e2e),
+        pytest.param(["no_such_key=1"], "no_such_key", marks=pytest.mark.e2e),
+        pytest.param(["prior=expert"], "prior", marks=pytest.mark.e2e),
     ],
 )
 def test_bad_input_fails_fast_without_a_run(tmp_path, args, needle):
@@ -61,8 +58,9 @@ def test_unknown_group_option_lists_the_valid_ones(tmp_path):
     assert "a3c" in out.stderr and "lwh" in out.stderr
 
 
+@pytest.mark.e2e  # in process: test_population
 def test_sweep_gives_one_finished_run_per_value(tmp_path):
-    out = run_py(["-m", "sigma_h=0.2,0.3", "train.total_steps=3200", *SMALL], tmp_path)
+    out = run_py(["-m", "sigma_h=0.2,0.3", *budget(steps=3200), *SMALL], tmp_path)
     assert out.returncode == 0, out.stderr[-2000:]
     client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
     runs = client.search_runs([client.get_experiment_by_name("lwh").experiment_id])
@@ -79,8 +77,9 @@ def _histories(client: MlflowClient, run_id: str) -> dict[str, list[tuple[int, f
     }
 
 
+@pytest.mark.e2e  # in process: test_sweep_reuse_in_process, test_train's resume tests
 def test_kill_9_then_resume_continues_the_same_run(tmp_path):
-    args = ["train.total_steps=48000", "train.checkpoint_every=8000", *SMALL]
+    args = [*budget(steps=48000, checkpoint_every=8000), *SMALL]
     # Reference: the same run, uninterrupted.
     ref_dir = tmp_path / "ref"
     ref_dir.mkdir()

@@ -15,6 +15,7 @@ from multiprocessing import forkserver
 from pathlib import Path
 
 import pytest
+from budget import TINY, budget
 from hydra import initialize_config_dir
 from hydra._internal.callbacks import Callbacks
 from hydra.core.global_hydra import GlobalHydra
@@ -36,8 +37,6 @@ from lwh.runlock import LOCK_NAME, is_locked
 from lwh.tracking.mlflow_tracker import default_tracking_uri, prepare_store
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["train.total_steps=1280", "train.log_every=640", "eval.every=1280", "eval.episodes=2",
-        "eval.trajectories=1", "+env.overrides.max_steps=40"]  # fmt: skip
 
 
 def test_plan_groups_by_key_size_and_processes():
@@ -76,6 +75,7 @@ def _one_run_group(run_dir: Path, seed: int = 0, *extra: str) -> bytes:
         return ship(Group(run_task(), context, [job], [member], member.resume_point))
 
 
+@pytest.mark.e2e  # three runs in fork-server and spawned workers; fast: the dead-worker test below
 def test_a_worker_gets_the_launchers_environment_and_directory_as_they_are_now(tmp_path, monkeypatch):
     """A fork server's workers fork from the server as it was when it started; each must
     still get the launcher's environment and working directory of the moment it starts."""
@@ -179,6 +179,7 @@ def runs(tmp_path: Path) -> list:
     return client.search_runs([client.get_experiment_by_name("lwh").experiment_id])
 
 
+@pytest.mark.e2e  # run.py -m; in process: the plan_groups and run_in_processes tests
 def test_the_cards_sweep_trains_as_one_population_and_lands_four_runs(tmp_path):
     out = multirun(
         tmp_path, "algo=lwh", "prior=naive", "sigma_h=0.2,0.3,0.4,0.5", "hydra.launcher.processes=1"
@@ -196,6 +197,7 @@ def test_the_cards_sweep_trains_as_one_population_and_lands_four_runs(tmp_path):
     assert out.stderr.count(" FINISHED ") == 4 and "multirun summary: 4 jobs, 1 population(s)" in out.stderr
 
 
+@pytest.mark.e2e  # run.py -m; in process: the plan_groups and run_in_processes tests
 def test_mixed_algorithms_form_separate_groups_on_two_processes(tmp_path):
     out = multirun(tmp_path, "algo=lwh,a3c", "seed=0,1", "hydra.launcher.processes=2")
     assert out.returncode == 0, out.stderr[-3000:]
@@ -205,6 +207,7 @@ def test_mixed_algorithms_form_separate_groups_on_two_processes(tmp_path):
     assert pops == [("a3c", "1/2"), ("a3c", "2/2"), ("lwh", "1/2"), ("lwh", "2/2")]
 
 
+@pytest.mark.e2e  # run.py -m; in process: the plan_groups and run_in_processes tests
 def test_a_failing_job_fails_the_multirun_after_the_others_finished(tmp_path):
     out = multirun(tmp_path, "eval.seed=0,-1", "hydra.launcher.processes=1")
     assert out.returncode != 0
@@ -218,6 +221,7 @@ def test_a_failing_job_fails_the_multirun_after_the_others_finished(tmp_path):
     assert [r.info.status for r in runs(tmp_path)] == ["FINISHED"]
 
 
+@pytest.mark.e2e  # run.py -m; in process: the plan_groups and run_in_processes tests
 def test_the_basic_launcher_still_runs_jobs_one_by_one(tmp_path):
     out = multirun(tmp_path, "hydra/launcher=basic", "seed=0,1")
     assert out.returncode == 0, out.stderr[-3000:]
@@ -225,10 +229,11 @@ def test_the_basic_launcher_still_runs_jobs_one_by_one(tmp_path):
     assert {r.data.tags["population"] for r in runs(tmp_path)} == {"1/1"}
 
 
+@pytest.mark.e2e  # run.py -m; in process: the plan_groups and run_in_processes tests
 def test_ctrl_c_stops_every_group_and_ends_the_runs_killed(tmp_path):
     proc, log = start_training(
-        ["-m", "seed=0,1,2", "hydra.launcher.processes=2", "train.total_steps=100000000", "eval.episodes=2",
-         "eval.every=100000000"],
+        ["-m", "seed=0,1,2", "hydra.launcher.processes=2",
+         *budget(steps=10**8, eval_every=10**8, episodes=2)],
         tmp_path,
     )  # fmt: skip
     proc.send_signal(signal.SIGINT)

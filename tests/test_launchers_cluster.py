@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+from budget import TINY, tiny
 from hydra import compose, initialize_config_dir
 from hydra._internal.callbacks import Callbacks
 from hydra.core.global_hydra import GlobalHydra
@@ -29,8 +30,6 @@ from lwh.config import register_configs
 
 register_configs()
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["train.total_steps=1280", "train.log_every=640", "eval.every=1280", "eval.episodes=2",
-        "eval.trajectories=1", "+env.overrides.max_steps=40"]  # fmt: skip
 
 
 def multirun(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
@@ -157,23 +156,25 @@ def test_a_requeued_job_is_the_same_job_planned_again():
     assert (delayed.function.requeued, delayed.function.start_method, job.requeued) == (True, "spawn", False)
 
 
+@pytest.mark.e2e  # run.py -m on submitit/joblib; fast: plan_jobs, run_on_submitit
 def test_joblib_runs_each_job_in_a_process_and_a_bad_config_fails_alone(tmp_path):
     out = multirun(tmp_path, "hydra/launcher=lwh_joblib", "seed=0", "sigma_h=0.4,-1")
     assert "Joblib.Parallel(n_jobs=-1" in out.stdout
     check_good_and_bad(tmp_path, out)
 
 
+@pytest.mark.e2e  # run.py -m on submitit/joblib; fast: plan_jobs, run_on_submitit
 def test_submitit_local_runs_each_job_as_a_submitit_job(tmp_path):
     out = multirun(tmp_path, "hydra/launcher=lwh_submitit_local", "seed=0", "sigma_h=0.4,-1")
     check_good_and_bad(tmp_path, out)
     assert len([p for p in (tmp_path / "sweep" / ".submitit").iterdir() if p.name.isdigit()]) == 2
 
 
+@pytest.mark.e2e  # run.py -m on submitit/joblib; fast: plan_jobs, run_on_submitit
 def test_populations_on_submitit_one_job_each_and_a_preempted_job_resumes(tmp_path):
     # The good group trains long enough to be pre-empted once it has a checkpoint: submitit's
     # signal, as SLURM sends it, requeues the job, and both runs resume into their MLflow runs.
-    budget = ["train.total_steps=40000", "train.checkpoint_every=8000", "eval.every=40000", "eval.episodes=2",
-              "eval.trajectories=1", "+env.overrides.max_steps=40"]  # fmt: skip
+    budget = tiny(steps=40000, checkpoint_every=8000, eval_every=40000, log_every=None)
     log = tmp_path / "log.txt"
     with open(log, "w") as out:
         proc = subprocess.Popen(

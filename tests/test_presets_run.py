@@ -9,11 +9,14 @@ import sys
 from pathlib import Path
 
 import pytest
+from budget import TINY
 from mlflow.tracking import MlflowClient
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["train.total_steps=1280", "train.log_every=640", "eval.every=1280", "eval.episodes=2",
-        "eval.trajectories=1", "+env.overrides.max_steps=40"]  # fmt: skip
+
+#: Long end-to-end checks (every preset's sweep through run.py -m);
+#: in process: test_train's test_every_experiment_preset_composes_and_runs_tiny.
+pytestmark = pytest.mark.e2e
 
 
 @pytest.mark.parametrize(
