@@ -24,7 +24,7 @@ from lwh.config import register_configs  # noqa: E402
 
 #: The demo's setting: seed 0 of LwH + SenAvo-Pri reaches most tasks by 3e6 steps.
 DEMO_OVERRIDES = ["algo=lwh", "prior=senavo", "seed=0", "tracking.experiment=demo"]
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = Path(__file__).resolve().parents[2] / "conf"
 #: The default budget, and its measured wall time in minutes (one core each) on the fastest and
 #: the slowest machine kind seen: ``expected_minutes`` scales these to another budget.
 DEMO_STEPS = 3_000_000
@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error(f"--steps={args.steps} must be >= 1")
-    from lwh.tracking.mlflow_tracker import default_tracking_uri
+    from lwh.tracking.uri import resolve_tracking_uri
     from lwh.train import train
 
     register_configs()
@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     minutes = (time.perf_counter() - t0) / 60
     success = result["eval/success_rate"]
     plots = sorted(p.name for p in run_dir.glob("trajectory_*.png"))
-    uri = cfg.tracking.tracking_uri or default_tracking_uri(launch)
+    uri = resolve_tracking_uri(cfg.tracking.tracking_uri, launch)
     print()
     print(f"final success: {success:.2f} on {cfg.eval.episodes} evaluation tasks ({minutes:.1f} min)")
     print(f"run directory: {run_dir.resolve()}  (trajectory plots: {', '.join(plots)})")
@@ -87,7 +87,3 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 1
     return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

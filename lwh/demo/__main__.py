@@ -1,0 +1,5 @@
+"""``python -m lwh.demo`` (``make demo``)."""
+
+from lwh.demo import main
+
+raise SystemExit(main())
