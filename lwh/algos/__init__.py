@@ -5,7 +5,7 @@ population of runs, or ``solo(make_one)`` around a single-run factory), its
 ``conf/algo/<name>.yaml`` (defaults: ``<name>_schema``), and register it below.
 """
 
-from lwh.algos import ddpgfd, lwh, lwh_factory, pofd
+from lwh.algos import ddpgfd, lwh, lwh_config, lwh_factory, pofd
 from lwh.algos.registry import (
     ALGOS,
     AlgoSpec,
@@ -18,10 +18,14 @@ from lwh.algos.registry import (
 )
 from lwh.runs.context import RunContext  # what a plugin's factory takes, one per member
 
-register_algo("lwh", lwh.LwHConfig(), lwh_factory.make_runner, lwh.check, lwh.shareable)
+register_algo("lwh", lwh.LwHConfig(), lwh_factory.make_runner, lwh_config.check, lwh.shareable)
 # A3C: the same learner with no prior (pi_b = pi_theta).
 register_algo(
-    "a3c", lwh.LwHConfig(name="a3c", use_prior=False), lwh_factory.make_runner, lwh.check, lwh.shareable
+    "a3c",
+    lwh.LwHConfig(name="a3c", use_prior=False),
+    lwh_factory.make_runner,
+    lwh_config.check,
+    lwh.shareable,
 )
 register_algo("pofd", pofd.POfDConfig(), pofd.make_runner, pofd.check, lwh.shareable)
 register_algo("ddpgfd", ddpgfd.DDPGfDConfig(), ddpgfd.make_runner, ddpgfd.check)

@@ -24,7 +24,7 @@ import torch
 from lwh.algos.batched_mlp import BatchedMLP, adam_load_member, adam_member_state
 from lwh.algos.demo_source import check_digest, load_run_demos
 from lwh.algos.lwh import LwHConfig, LwHRunner
-from lwh.algos.lwh import check as lwh_check
+from lwh.algos.lwh_config import check as lwh_check
 from lwh.algos.onpolicy import Rollout
 from lwh.algos.registry import Runner, seed_stream
 from lwh.runs.context import RunContext
