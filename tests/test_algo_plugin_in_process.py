@@ -10,10 +10,12 @@ from pathlib import Path
 
 import pytest
 from budget import tiny
+from hydra.core.config_store import ConfigStore
 from mlflow.tracking import MlflowClient
 from test_train import make_cfg
 
-from lwh.config import ConfigError, validate
+from lwh.algos import ALGOS
+from lwh.config import ConfigError, register_configs, validate
 from lwh.train import train
 
 PLUGINS = Path(__file__).resolve().parent / "plugins"
@@ -22,12 +24,21 @@ SEARCH = f"hydra.searchpath=[file://{PLUGINS / 'conf'}]"
 
 @pytest.fixture(scope="module", autouse=True)
 def toy_registered():
-    """``import toy_algo``, as a user's own package registers its algorithm."""
+    """``import toy_algo``, as a user's own package registers its algorithm, then
+    ``register_configs()``, as run.py calls it after the imports (it stores every registered
+    algorithm's schema)."""
     sys.path.insert(0, str(PLUGINS))
     try:
         import toy_algo  # noqa: F401 - registers algo=toy
     finally:
         sys.path.remove(str(PLUGINS))
+    register_configs()
+    yield
+    # Unregistered again: later tests in this process ship configs (and Hydra's config store)
+    # to worker processes, where toy_algo is not importable.
+    ALGOS.pop("toy", None)
+    ConfigStore.instance().repo.get("algo", {}).pop("toy_schema.yaml", None)
+    sys.modules.pop("toy_algo", None)
 
 
 def test_the_toy_algorithm_trains_through_train_into_mlflow(tmp_path, monkeypatch):

@@ -219,6 +219,19 @@ def test_env_set_applies_while_the_populations_train_and_splits_them_by_process(
 # Hydra's own launcher suites, as Hydra's launcher plugins run them. Their apps are not lwh's:
 # the launcher runs their jobs one by one through run_job, in worker processes where there are
 # several (hydra.launcher.processes=2) and here where there is one.
+@pytest.fixture
+def hydra_defaults(hydra_restore_singletons):
+    """Hydra's process-wide state as a fresh process has it, for Hydra's own suites: no
+    version base given yet (an earlier test's ``version_base="1.3"``, in this module or
+    another on the same worker, would turn off the working-directory change they expect);
+    restored afterwards."""
+    from hydra.core.singleton import Singleton
+    from hydra.version import VersionBase
+
+    Singleton._instances.pop(VersionBase, None)  # a new one is made on first use, unset
+    yield
+
+
 LAUNCHERS = [
     ("population", ["hydra.launcher.processes=1"]),
     ("population", ["hydra.launcher.processes=2", "hydra.launcher.start_method=forkserver"]),
@@ -226,6 +239,7 @@ LAUNCHERS = [
 
 
 @pytest.mark.parametrize("launcher_name, overrides", LAUNCHERS)
+@pytest.mark.usefixtures("hydra_defaults")
 class TestPopulationLauncher(LauncherTestSuite):
     """Hydra's LauncherTestSuite (every case applies)."""
 
@@ -234,6 +248,7 @@ class TestPopulationLauncher(LauncherTestSuite):
     "launcher_name, overrides",
     [("population", ["hydra/sweeper=basic", "hydra.sweeper.max_batch_size=2", *o]) for _, o in LAUNCHERS],
 )
+@pytest.mark.usefixtures("hydra_defaults")
 class TestPopulationLauncherBatched(BatchedSweeperTestSuite):
     """Hydra's BatchedSweeperTestSuite: three batches of two jobs, each batch its own launch."""
 
@@ -249,6 +264,7 @@ class TestPopulationLauncherBatched(BatchedSweeperTestSuite):
         ),
     ],
 )  # fmt: skip
+@pytest.mark.usefixtures("hydra_defaults")
 class TestPopulationLauncherIntegration(IntegrationTestSuite):
     """Hydra's IntegrationTestSuite: its apps (task name, output and working directories,
     the original working directory) run as Hydra's launchers run them."""
