@@ -173,6 +173,7 @@ def test_an_in_process_population_validates_each_job_once_and_fires_its_callback
     assert all((tmp_path / "again" / d.name / ".hydra" / "hydra.yaml").is_file() for d in dirs)
 
 
+@pytest.mark.e2e  # two worker processes train
 def test_env_set_applies_while_the_populations_train_and_splits_them_by_process(tmp_path):
     """``hydra.job.env_set`` names each job's MLflow store (by its sigma_h): the runs land in
     their own job's store (the variable is set while the population trains in its worker), and
@@ -232,23 +233,37 @@ def hydra_defaults(hydra_restore_singletons):
     yield
 
 
-LAUNCHERS = [
-    ("population", ["hydra.launcher.processes=1"]),
-    ("population", ["hydra.launcher.processes=2", "hydra.launcher.start_method=forkserver"]),
+#: In process (make test), and in two worker processes (e2e: each case starts a fork server).
+PROCESSES = [
+    pytest.param(["hydra.launcher.processes=1"], id="in-process"),
+    pytest.param(
+        ["hydra.launcher.processes=2", "hydra.launcher.start_method=forkserver"],
+        id="2-processes",
+        marks=pytest.mark.e2e,
+    ),
 ]
+BATCHED = ["hydra/sweeper=basic", "hydra.sweeper.max_batch_size=2"]
 
 
-@pytest.mark.parametrize("launcher_name, overrides", LAUNCHERS)
+@pytest.fixture
+def launcher_name() -> str:
+    return "population"
+
+
+@pytest.fixture(params=PROCESSES)
+def overrides(request) -> list[str]:
+    return request.param
+
+
 @pytest.mark.usefixtures("hydra_defaults")
 class TestPopulationLauncher(LauncherTestSuite):
     """Hydra's LauncherTestSuite (every case applies)."""
 
 
-@pytest.mark.parametrize(
-    "launcher_name, overrides",
-    [("population", ["hydra/sweeper=basic", "hydra.sweeper.max_batch_size=2", *o]) for _, o in LAUNCHERS],
-)
 @pytest.mark.usefixtures("hydra_defaults")
+@pytest.mark.parametrize(
+    "overrides", [pytest.param([*BATCHED, *p.values[0]], id=p.id, marks=p.marks) for p in PROCESSES]
+)
 class TestPopulationLauncherBatched(BatchedSweeperTestSuite):
     """Hydra's BatchedSweeperTestSuite: three batches of two jobs, each batch its own launch."""
 
@@ -264,6 +279,7 @@ class TestPopulationLauncherBatched(BatchedSweeperTestSuite):
         ),
     ],
 )  # fmt: skip
+@pytest.mark.e2e  # each case runs one of Hydra's apps as a subprocess
 @pytest.mark.usefixtures("hydra_defaults")
 class TestPopulationLauncherIntegration(IntegrationTestSuite):
     """Hydra's IntegrationTestSuite: its apps (task name, output and working directories,
