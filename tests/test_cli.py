@@ -53,6 +53,7 @@ def test_bad_input_fails_fast_without_a_run(tmp_path, args, needle):
     assert not (tmp_path / "mlflow.db").exists()  # no MLflow run was created
 
 
+@pytest.mark.e2e  # run.py as a subprocess; fast: the bad-input case above starts one
 def test_unknown_group_option_lists_the_valid_ones(tmp_path):
     out = run_py(["algo=foo"], tmp_path, timeout=60)
     assert "a3c" in out.stderr and "lwh" in out.stderr

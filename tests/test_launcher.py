@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
+import json
 import os
 import re
 import signal
@@ -75,7 +76,22 @@ def _one_run_group(run_dir: Path, seed: int = 0, *extra: str) -> bytes:
         return ship(Group(run_task(), context, [job], [member], member.resume_point))
 
 
-@pytest.mark.e2e  # three runs in fork-server and spawned workers; fast: the dead-worker test below
+def test_a_group_trains_in_a_worker_process_through_run_job(tmp_path, monkeypatch):
+    """One shipped group in one fork-server worker: it trains there, through Hydra's run_job
+    (its .hydra/ files), and its result comes back (the fast check of run_in_processes; the
+    killed worker and fork server are e2e)."""
+    for key in [k for k in os.environ if k.startswith("MLFLOW_")]:
+        monkeypatch.delenv(key)
+    monkeypatch.chdir(tmp_path)
+    payload = _one_run_group(tmp_path / "run")
+    ((group, results),) = run_in_processes([payload], str(tmp_path), 1, [[0]], "forkserver")
+    assert group == [0] and results[0].status == "FINISHED", results
+    assert results[0].rate is not None and 0.0 <= results[0].rate <= 1.0
+    assert (tmp_path / "run" / ".hydra" / "overrides.yaml").is_file()
+    assert json.loads((tmp_path / "run" / "result.json").read_text())["steps"] == 1280  # TINY
+
+
+@pytest.mark.e2e  # three runs in fork-server and spawned workers; fast: the one-group test above
 def test_a_worker_gets_the_launchers_environment_and_directory_as_they_are_now(tmp_path, monkeypatch):
     """A fork server's workers fork from the server as it was when it started; each must
     still get the launcher's environment and working directory of the moment it starts."""
@@ -119,6 +135,7 @@ def _pid_in_lock(run_dir: Path, timeout: float = 120) -> int:
     raise TimeoutError(f"no run lock in {run_dir}")
 
 
+@pytest.mark.e2e  # worker processes and a fork server killed with -9
 def test_a_dead_worker_fails_its_own_group_and_a_dead_fork_server_fails_none(tmp_path, monkeypatch):
     """A worker killed with -9 fails its own group only. The fork server killed while two
     workers train fails neither group: its sentinels fire at once, but the workers go on,

@@ -188,6 +188,7 @@ def test_combining_two_gridded_presets_fails_clearly(monkeypatch):
         sweep_cells(cfg, ["+experiment=[fig6,fig7]"])
 
 
+@pytest.mark.e2e  # run.py -m as a subprocess; fast: the sweep_cells refusals above
 def test_run_py_refuses_a_bad_sweep_before_any_job(tmp_path):
     import subprocess
     import sys
