@@ -10,7 +10,6 @@ take ~10 s) and copies it from a cache afterwards.
 from __future__ import annotations
 
 import shutil
-import sqlite3
 import tempfile
 import uuid
 from collections.abc import Sequence
@@ -21,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from lwh.schema import EvalSchema
+from lwh.tracking.bulk import BulkRun, insert_runs
 
 EVAL_KEYS = ("eval/success_rate", "eval/return", "eval/crash_rate", "eval/episode_length")
 
@@ -204,63 +204,31 @@ def write_client(uri: str, runs: Sequence[SynthRun], artifact_root: Path) -> lis
     return ids
 
 
-_RUN_SQL = """
-INSERT INTO runs (run_uuid, name, source_type, source_name, entry_point_name, user_id, status, start_time,
-                  end_time, source_version, lifecycle_stage, artifact_uri, experiment_id, deleted_time)
-VALUES (?, ?, 'UNKNOWN', '', '', 'unknown', ?, ?, ?, '', 'active', ?, ?, NULL)
-"""
-_TAG_SQL = "INSERT INTO tags (key, value, run_uuid) VALUES (?, ?, ?)"
-_METRIC_SQL = "INSERT INTO metrics (key, value, timestamp, run_uuid, step, is_nan) VALUES (?, ?, ?, ?, ?, ?)"
-_LATEST_SQL = (
-    "INSERT INTO latest_metrics (key, value, timestamp, step, is_nan, run_uuid) VALUES (?, ?, ?, ?, ?, ?)"
-)
-
-
 def write_sql(path: Path, runs: Sequence[SynthRun], artifact_root: Path) -> list[str]:
-    """Write ``runs`` straight into an existing store's tables, as MLflow's sqlite store
-    stores them (experiments through the client). Fast: a 100-run store in about a second."""
+    """Write ``runs`` straight into an existing store's tables (``lwh.tracking.bulk``;
+    experiments through the client). Fast: a 100-run store in about a second."""
     from mlflow.tracking import MlflowClient
 
     exp_ids = _experiments(
         MlflowClient(f"sqlite:///{path.resolve()}"), [r.experiment for r in runs], artifact_root
     )
-    con = sqlite3.connect(path)
-    ids = []
-    try:
-        for r in runs:
-            rid = uuid.uuid4().hex
-            art = (artifact_root / r.experiment / rid / "artifacts").resolve()
-            end = None if r.status == "RUNNING" else r.start_time + 3_600_000
-            con.execute(
-                _RUN_SQL,
-                (rid, r.name, r.status, r.start_time, end, art.as_uri(), int(exp_ids[r.experiment])),
-            )
-            con.executemany(
-                "INSERT INTO params (key, value, run_uuid) VALUES (?, ?, ?)",
-                [(k, _text(v), rid) for k, v in r.params.items()],
-            )
-            tags = {"mlflow.runName": r.name, **r.tags} if r.name else r.tags
-            con.executemany(
-                "INSERT INTO tags (key, value, run_uuid) VALUES (?, ?, ?)",
-                [(k, v, rid) for k, v in tags.items()],
-            )
-            # As MLflow stores it: NaN as value 0 with is_nan set.
-            rows = [
-                (k, _value(v), r.start_time + int(s), rid, int(s), int(np.isnan(v)))
-                for k, pts in r.metrics.items()
-                for s, v in pts
-            ]
-            con.executemany(_METRIC_SQL, rows)
-            latest = {}
-            for k, pts in r.metrics.items():
-                s, v = max(pts)
-                latest[k] = (k, _value(v), r.start_time + int(s), int(s), int(np.isnan(v)), rid)
-            con.executemany(_LATEST_SQL, list(latest.values()))
-            if r.trajectories is not None:
-                (art / "evaluation").mkdir(parents=True, exist_ok=True)
-                np.savez_compressed(art / "evaluation" / "final_trajectories.npz", **r.trajectories)
-            ids.append(rid)
-        con.commit()
-    finally:
-        con.close()
-    return ids
+    records = []
+    for r in runs:
+        record = BulkRun(
+            experiment_id=str(exp_ids[r.experiment]),
+            name=r.name,
+            status=r.status,
+            start_time=r.start_time,
+            end_time=None if r.status == "RUNNING" else r.start_time + 3_600_000,
+            artifact_uri="",
+            params={k: _text(v) for k, v in r.params.items()},
+            tags={"mlflow.runName": r.name, **r.tags} if r.name else dict(r.tags),
+            metrics={k: [(int(st), float(v)) for st, v in pts] for k, pts in r.metrics.items()},
+        )
+        art = (artifact_root / r.experiment / record.run_id / "artifacts").resolve()
+        record.artifact_uri = art.as_uri()
+        if r.trajectories is not None:
+            (art / "evaluation").mkdir(parents=True, exist_ok=True)
+            np.savez_compressed(art / "evaluation" / "final_trajectories.npz", **r.trajectories)
+        records.append(record)
+    return insert_runs(path, records)
