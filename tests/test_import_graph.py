@@ -13,7 +13,8 @@ Packages: a module belongs to its parent package (``lwh.train`` to ``lwh``), a p
 script on top of everything that no project module imports (a module that did would show
 as a module cycle), so it forms a package node of its own: ``python -m lwh.priors`` may use
 ``lwh.progress`` and ``lwh.runs.rollout`` while ``lwh.priors`` stays below them. The
-package graph is then a DAG, bottom to top: ``lwh.envs``, ``lwh.priors``, ``lwh.tracking``;
+package graph is then a DAG, bottom to top: ``lwh.engine`` (the array libraries), ``lwh.envs``,
+``lwh.priors``, ``lwh.tracking``;
 ``lwh.runs`` (run context, rollouts, demonstrations); ``lwh.algos``; the top-level ``lwh``
 modules; ``hydra_plugins``, ``experiments``, ``analysis``.
 """

@@ -14,6 +14,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 import lwh.envs.core as core  # the module, not through the package (whose __init__ imports this one)
+from lwh.engine import NUMPY, Engine, to_numpy
 from lwh.envs.params import NavParams
 from lwh.envs.rewards import StepOutcome, get_reward_fn
 from lwh.envs.scenario import Scenario, sample_endpoints, validate_scenario
@@ -21,13 +22,13 @@ from lwh.envs.terrain import Terrain, draw_key
 
 
 class StepResult(NamedTuple):
-    """One step of N envs."""
+    """One step of N envs (arrays of the batch's engine)."""
 
-    obs: np.ndarray  # (N, obs_dim) float32
-    reward: np.ndarray  # (N,) float64
-    terminated: np.ndarray  # (N,) bool: success, crash or lost
-    truncated: np.ndarray  # (N,) bool: the step limit, and no termination
-    info: dict[str, np.ndarray]
+    obs: Any  # (N, obs_dim) float32
+    reward: Any  # (N,) float64
+    terminated: Any  # (N,) bool: success, crash or lost
+    truncated: Any  # (N,) bool: the step limit, and no termination
+    info: dict[str, Any]
 
 
 class NavBatch:
@@ -38,32 +39,45 @@ class NavBatch:
         reward: reward scheme name (see :mod:`lwh.envs.rewards`).
         num_envs: N.
         track_trails: keep each env's positions since its reset (for rendering).
+        engine: the array library and device the state lives on (numpy by default); the
+            per-env generators that draw the tasks stay on the host, so every engine runs the
+            same tasks for the same seeds.
     """
 
-    def __init__(self, params: NavParams, reward: str, num_envs: int, track_trails: bool = False):
+    def __init__(
+        self,
+        params: NavParams,
+        reward: str,
+        num_envs: int,
+        track_trails: bool = False,
+        engine: Engine = NUMPY,
+    ):
         if not (isinstance(num_envs, (int, np.integer)) and num_envs >= 1):
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.params = params
+        self.engine = engine
         self.reward_name = reward
         self.reward_fn = get_reward_fn(reward, params.scope_m)
         self.num_envs = int(num_envs)
         n = self.num_envs
+        e = engine
         self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(n)]
-        self.terrain = Terrain(n, params)
-        self.start = np.zeros((n, 2))
-        self.goal = np.zeros((n, 2))
-        self.position = np.zeros((n, 2))
-        self.heading = np.zeros(n)
-        self.speed = np.zeros(n)
-        self.start_heading = np.zeros(n)
-        self.start_speed = np.zeros(n)
-        self.goal_distance = np.zeros(n)
-        self.steps = np.zeros(n, dtype=np.int64)
-        self.readings_m = np.full((n, params.ray_angles.size), params.scope_m)
+        self.terrain = Terrain(n, params, engine)
+        self.start = e.zeros((n, 2))
+        self.goal = e.zeros((n, 2))
+        self.position = e.zeros((n, 2))
+        self.heading = e.zeros(n)
+        self.speed = e.zeros(n)
+        self.start_heading = e.zeros(n)
+        self.start_speed = e.zeros(n)
+        self.goal_distance = e.zeros(n)
+        self.steps = e.zeros(n, dtype=e.xp.int64)
+        self.readings_m = e.full((n, params.ray_angles.size), params.scope_m)
+        self.rays = core.ray_table(params, self.position)
         # The block of cells around each env's position, shared by the readings there and
         # the next move from there.
         self.block = core.nearby_block(self.position, self.terrain, params)
-        self.ready = np.zeros(n, dtype=bool)
+        self.ready = e.zeros(n, dtype=e.xp.bool)
         self.track_trails = track_trails
         self.trails: list[list[tuple[float, float, float]]] = [[] for _ in range(n)]
 
@@ -83,47 +97,55 @@ class NavBatch:
                 if not isinstance(sc, Scenario):
                     raise ValueError(f"scenarios must be lwh.envs.Scenario, got {type(sc).__name__}")
                 validate_scenario(sc, self.params)
+        keys = np.zeros(indices.size, dtype=np.uint64)
+        rows = []  # start x, y, goal x, y, heading, speed of each reset env
         for k, i in enumerate(indices):
             if scenarios is not None:
                 sc = scenarios[k]
                 self.terrain.set_explicit(int(i), np.asarray(sc.heights))
-                self._load(int(i), sc.start, sc.goal, sc.heading, sc.speed)
+                rows.append((*sc.start, *sc.goal, sc.heading, sc.speed))
             else:
                 # The same draws, in the same order, as sample_task.
                 rng = self.rngs[i]
-                self.terrain.set_procedural(int(i), draw_key(rng))
+                keys[k] = draw_key(rng)
                 start, goal, (heading,) = sample_endpoints(rng, self.params)
-                self._load(int(i), start, goal, heading, 0.0)
+                rows.append((*start, *goal, heading, 0.0))
+        if scenarios is None:
+            self.terrain.set_procedural(indices, keys)
+        self._load(indices, np.array(rows, dtype=np.float64).reshape(-1, 6))
         self._refresh_readings(indices)
 
-    def _load(
-        self,
-        i: int,
-        start: tuple[float, float],
-        goal: tuple[float, float],
-        heading: float,
-        speed: float,
-    ) -> None:
-        heading = math.fmod(heading, core.TWO_PI) % core.TWO_PI
-        self.start[i] = start
-        self.goal[i] = goal
-        self.position[i] = start
-        self.heading[i] = heading
-        self.speed[i] = speed
-        self.start_heading[i] = heading
-        self.start_speed[i] = speed
-        self.goal_distance[i] = math.hypot(goal[0] - start[0], goal[1] - start[1])
-        self.steps[i] = 0
-        self.ready[i] = True
+    def _load(self, indices: np.ndarray, rows: np.ndarray) -> None:
+        """Place envs ``indices`` at their tasks: rows of (start x, y, goal x, y, heading, speed)."""
+        heading = np.array([math.fmod(h, core.TWO_PI) % core.TWO_PI for h in rows[:, 4]])
+        start, goal, speed = rows[:, 0:2], rows[:, 2:4], rows[:, 5]
+        distance = np.array([math.hypot(g[0] - s[0], g[1] - s[1]) for s, g in zip(start, goal, strict=True)])
+        e = self.engine
+        idx = e.asarray(indices)
+        for name, value in (
+            ("start", start),
+            ("goal", goal),
+            ("position", start),
+            ("heading", heading),
+            ("speed", speed),
+            ("start_heading", heading),
+            ("start_speed", speed),
+            ("goal_distance", distance),
+        ):
+            getattr(self, name)[idx] = e.asarray(value, dtype=e.xp.float64)
+        self.steps[idx] = 0
+        self.ready[idx] = True
         if self.track_trails:
-            self.trails[i] = [(float(start[0]), float(start[1]), float(speed))]
+            for i, s, v in zip(indices, start, speed, strict=True):
+                self.trails[int(i)] = [(float(s[0]), float(s[1]), float(v))]
 
     def _refresh_readings(self, indices: np.ndarray) -> None:
-        pos, head = self.position[indices], self.heading[indices]
-        block = core.nearby_block(pos, self.terrain, self.params, env=indices)
-        self.block.center[indices] = block.center
-        self.block.obstacle[indices] = block.obstacle
-        self.readings_m[indices] = core.range_readings(pos, head, block, self.params)
+        idx = self.engine.asarray(indices)
+        pos, head = self.position[idx], self.heading[idx]
+        block = core.nearby_block(pos, self.terrain, self.params, env=idx)
+        self.block.center[idx] = block.center
+        self.block.obstacle[idx] = block.obstacle
+        self.readings_m[idx] = core.range_readings(pos, head, block, self.params, self.rays)
 
     def scenario(self, i: int) -> Scenario:
         """The task env ``i`` is running, as it was at its reset."""
@@ -157,7 +179,7 @@ class NavBatch:
         """
         if self.terrain.explicit.any():
             raise ValueError("cannot checkpoint envs that run placed scenarios")
-        state = {k: getattr(self, k).copy() for k in self._ARRAYS}
+        state = {k: to_numpy(getattr(self, k)).copy() for k in self._ARRAYS}
         state["terrain_key"] = self.terrain.key.copy()
         state["rngs"] = [rng.bit_generator.state for rng in self.rngs]
         return state
@@ -167,16 +189,17 @@ class NavBatch:
         if len(state["rngs"]) != self.num_envs:
             raise ValueError(f"checkpoint holds {len(state['rngs'])} envs, this batch has {self.num_envs}")
         for k in self._ARRAYS:
-            setattr(self, k, np.array(state[k]))
-        self.terrain.key[:] = state["terrain_key"]
-        self.terrain.explicit[:] = False
+            setattr(self, k, self.engine.asarray(np.array(state[k])))
+        self.terrain.load_keys(state["terrain_key"])
         for rng, rs in zip(self.rngs, state["rngs"], strict=True):
             rng.bit_generator.state = rs
         self.block = core.nearby_block(self.position, self.terrain, self.params)
 
     # ------------------------------------------------------------------------ step
-    def observation(self, indices: np.ndarray | slice = slice(None)) -> np.ndarray:
-        """Current observations of ``indices``, (n, obs_dim) float32."""
+    def observation(self, indices: Any = slice(None)) -> Any:
+        """Current observations of ``indices``, (n, obs_dim) float32 arrays of the engine."""
+        if not isinstance(indices, slice):
+            indices = self.engine.asarray(indices)
         return core.observe(
             self.readings_m[indices],
             self.position[indices],
@@ -189,10 +212,11 @@ class NavBatch:
     def step(self, actions: np.ndarray) -> StepResult:
         """Advance every env by one step (the caller checks ``actions``)."""
         p = self.params
-        act = np.minimum(np.maximum(actions, -1.0), 1.0)  # np.clip costs ~20 us a call
+        xp = self.engine.xp
+        act = xp.minimum(xp.maximum(actions, -1.0), 1.0)  # np.clip costs ~20 us a call
         mv = core.move(self.position, self.heading, self.speed, act, self.block, p)
         self.block = core.nearby_block(mv.position, self.terrain, p)
-        readings_m = core.range_readings(mv.position, mv.heading, self.block, p)
+        readings_m = core.range_readings(mv.position, mv.heading, self.block, p, self.rays)
         _, dist = core.goal_offset(mv.position, self.goal)
 
         # Success wins over a crash on the same step (released code).
@@ -200,7 +224,7 @@ class NavBatch:
         crash = mv.crashed & ~success
         lost = (dist >= p.lost_distance_m) & ~success & ~crash
         terminated = success | crash | lost
-        self.steps += 1
+        self.steps = self.steps + 1
         truncated = (self.steps >= p.max_steps) & ~terminated
 
         outcome = StepOutcome(success, crash, self.goal_distance - dist, readings_m / p.scope_m, act)
@@ -209,14 +233,13 @@ class NavBatch:
         self.position, self.heading, self.speed = mv.position, mv.heading, mv.speed
         self.goal_distance, self.readings_m = dist, readings_m
         if self.track_trails:
+            position, speed = to_numpy(mv.position), to_numpy(mv.speed)
             for i in range(self.num_envs):
-                self.trails[i].append(
-                    (float(mv.position[i, 0]), float(mv.position[i, 1]), float(mv.speed[i]))
-                )
+                self.trails[i].append((float(position[i, 0]), float(position[i, 1]), float(speed[i])))
         info: dict[str, Any] = {
-            "position": mv.position.copy(),
-            "heading": mv.heading.copy(),
-            "speed": mv.speed.copy(),
+            "position": xp.asarray(mv.position, copy=True),
+            "heading": xp.asarray(mv.heading, copy=True),
+            "speed": xp.asarray(mv.speed, copy=True),
             "success": success,
             "crash": crash,
             "lost": lost,

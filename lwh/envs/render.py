@@ -6,6 +6,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from lwh.engine import to_numpy
+
 if TYPE_CHECKING:
     from lwh.envs.batch import NavBatch
 
@@ -62,11 +64,11 @@ def render_frame(batch: NavBatch, i: int, size_px: int = FRAME_PX) -> np.ndarray
 
     for px, py, _ in batch.trails[i]:
         _disk(frame, *to_px(np.array([px, py])), 1.5, _TRAIL)
-    _disk(frame, *to_px(batch.start[i]), 5, _START)
+    _disk(frame, *to_px(to_numpy(batch.start[i])), 5, _START)
     goal_px = p.goal_radius_m * scale
-    _disk(frame, *to_px(batch.goal[i]), max(goal_px, 5), _GOAL)
-    col, row = to_px(batch.position[i])
-    head = batch.heading[i]
+    _disk(frame, *to_px(to_numpy(batch.goal[i])), max(goal_px, 5), _GOAL)
+    col, row = to_px(to_numpy(batch.position[i]))
+    head = float(batch.heading[i])
     for k in range(1, 12):
         _disk(frame, col + k * np.sin(head), row - k * np.cos(head), 1, _UAV)
     _disk(frame, col, row, 4, _UAV)

@@ -8,24 +8,25 @@ gym-uav code's "sparse" coefficients.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
-import numpy as np
+from lwh.engine import namespace
 
 
 class StepOutcome(NamedTuple):
     """What a reward may depend on, for one step of N envs."""
 
-    success: np.ndarray  # (N,) bool
-    crash: np.ndarray  # (N,) bool
-    progress_m: np.ndarray  # (N,) metres moved toward the goal this step
-    readings: np.ndarray  # (N, R) normalised range readings after the move, in [0, 1]
-    action: np.ndarray  # (N, 2) clipped action
+    success: Any  # (N,) bool
+    crash: Any  # (N,) bool
+    progress_m: Any  # (N,) metres moved toward the goal this step
+    readings: Any  # (N, R) normalised range readings after the move, in [0, 1]
+    action: Any  # (N, 2) clipped action
 
 
-def sparse_reward(out: StepOutcome) -> np.ndarray:
+def sparse_reward(out: StepOutcome) -> Any:
     """Eq. 8: 1 on the success step, 0 otherwise; a crash only ends the episode."""
-    return out.success.astype(np.float64)
+    xp = namespace(out.success)
+    return xp.astype(out.success, xp.float64)
 
 
 #: Appendix E weights (beta_d, beta_o, beta_s, beta_c).
@@ -34,7 +35,7 @@ DENSE_WEIGHTS = (1.0, 10.0, 5.0, 1.0)
 DENSE_SAFE_DISTANCE_M = 10.0
 
 
-def dense_reward(out: StepOutcome, scope_m: float = 100.0, as_printed: bool = False) -> np.ndarray:
+def dense_reward(out: StepOutcome, scope_m: float = 100.0, as_printed: bool = False) -> Any:
     """Appendix E: ``b_d*r_d + b_o*r_o + b_s*r_sp + b_c*r_c``.
 
     ``r_d`` is the progress toward the goal in metres (eq. 36); ``r_o = min(min_i d_i - d_s, 0)``
@@ -44,18 +45,21 @@ def dense_reward(out: StepOutcome, scope_m: float = 100.0, as_printed: bool = Fa
     """
     b_d, b_o, b_s, b_c = DENSE_WEIGHTS
     d_s = DENSE_SAFE_DISTANCE_M / scope_m
-    gap = out.readings.min(axis=1) - d_s
-    r_o = np.maximum(gap, 0.0) if as_printed else np.minimum(gap, 0.0)
+    xp = namespace(out.readings)
+    gap = xp.min(out.readings, axis=1) - d_s
+    r_o = xp.clip(gap, min=0.0) if as_printed else xp.clip(gap, max=0.0)
     return b_d * out.progress_m + b_o * r_o + b_s * sparse_reward(out) - b_c
 
 
-def gymuav_sparse_reward(out: StepOutcome) -> np.ndarray:
+def gymuav_sparse_reward(out: StepOutcome) -> Any:
     """Released gym-uav "sparse": +50 success, -50 crash, -0.03 a step, -0.001*|a|."""
-    norm = np.hypot(out.action[:, 0], out.action[:, 1])
-    return 50.0 * out.success - 50.0 * out.crash - 0.03 - 0.001 * norm
+    xp = namespace(out.action)
+    norm = xp.hypot(out.action[:, 0], out.action[:, 1])
+    success, crash = xp.astype(out.success, xp.float64), xp.astype(out.crash, xp.float64)
+    return 50.0 * success - 50.0 * crash - 0.03 - 0.001 * norm
 
 
-REWARD_SCHEMES: dict[str, Callable[..., np.ndarray]] = {
+REWARD_SCHEMES: dict[str, Callable[..., Any]] = {
     "sparse": sparse_reward,
     "dense": dense_reward,
     "dense_printed": dense_reward,
@@ -63,7 +67,7 @@ REWARD_SCHEMES: dict[str, Callable[..., np.ndarray]] = {
 }
 
 
-def get_reward_fn(name: str, scope_m: float) -> Callable[[StepOutcome], np.ndarray]:
+def get_reward_fn(name: str, scope_m: float) -> Callable[[StepOutcome], Any]:
     """The reward function called ``name``.
 
     Raises:

@@ -7,6 +7,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from lwh.engine import Engine, resolve_engine
 from lwh.envs.batch import NavBatch
 from lwh.envs.params import NavParams, make_params
 from lwh.envs.render import render_frame
@@ -29,13 +30,18 @@ class UavNavEnv(gym.Env):
         preset: str | NavParams = "paper",
         reward: str = "sparse",
         render_mode: str | None = None,
+        engine: str | Engine = "numpy",
+        device: str = "cpu",
         **overrides: Any,
     ):
         self.params = make_params(preset, **overrides)
+        self.engine = engine if isinstance(engine, Engine) else resolve_engine(engine, device)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: None, 'rgb_array'")
         self.render_mode = render_mode
-        self.batch = NavBatch(self.params, reward, 1, track_trails=render_mode is not None)
+        self.batch = NavBatch(
+            self.params, reward, 1, track_trails=render_mode is not None, engine=self.engine
+        )
         self.observation_space = observation_space(self.params)
         self.action_space = action_space()
         self._needs_reset = True
@@ -54,14 +60,15 @@ class UavNavEnv(gym.Env):
         self.batch.reset_envs(np.zeros(1, dtype=np.int64), None if scenario is None else [scenario])
         self._needs_reset = False
         b = self.batch
-        info = {"position": b.position[0].copy(), "heading": float(b.heading[0]), "speed": float(b.speed[0])}
+        position = self.engine.xp.asarray(b.position[0], copy=True)
+        info = {"position": position, "heading": float(b.heading[0]), "speed": float(b.speed[0])}
         return b.observation()[0], info
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Advance one step; after the episode ends, call reset()."""
         if self._needs_reset:
             raise gym.error.ResetNeeded("call reset() before step() (and after an episode ends)")
-        act = check_actions(action, (2,))
+        act = check_actions(action, (2,), self.engine)
         obs, reward, terminated, truncated, info = self.batch.step(act[None, :])
         self._needs_reset = bool(terminated[0] or truncated[0])
         single = {

@@ -6,28 +6,56 @@ number of levels. Each cell is thus an independent uniform draw (bias below 1e-1
 grid is fully determined by the key (``procedural_heights`` rebuilds it), a reset costs one
 draw instead of G * G, and memory does not grow with G. Scenarios placed by the user keep
 their grid explicitly.
+
+The hash is written in signed 64-bit arithmetic, which every array library has (torch has
+no unsigned shifts): products and sums wrap modulo 2**64 alike, a logical right shift is the
+arithmetic one masked, and the unsigned residue is recovered from the signed one. The bits
+are those of the unsigned definition on every engine.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
+from lwh.engine import NUMPY, Engine, namespace
 from lwh.envs.params import NavParams
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
-_MIX2 = np.uint64(0x94D049BB133111EB)
+
+def _signed(value: int) -> int:
+    """The int64 with the same 64 bits as the unsigned ``value``."""
+    return value - (1 << 64) if value >= 1 << 63 else value
 
 
-def splitmix64(key: np.ndarray, index: np.ndarray) -> np.ndarray:
+_GOLDEN = _signed(0x9E3779B97F4A7C15)
+_MIX1 = _signed(0xBF58476D1CE4E5B9)
+_MIX2 = _signed(0x94D049BB133111EB)
+
+
+def _shift_right(xp: Any, z: Any, bits: int) -> Any:
+    """Logical right shift of int64 ``z`` (the unsigned shift's bits)."""
+    return xp.bitwise_and(xp.bitwise_right_shift(z, bits), (1 << (64 - bits)) - 1)
+
+
+def splitmix64(key: Any, index: Any) -> Any:
     """The ``index``-th output (0-based) of the splitmix64 generator seeded with ``key``.
 
-    Both arguments are uint64 arrays (broadcast); arithmetic wraps modulo 2**64.
+    Both arguments are int64 arrays holding the unsigned values' bits (broadcast); so is the
+    result. Arithmetic wraps modulo 2**64.
     """
-    z = key + (index + np.uint64(1)) * _GOLDEN
-    z = (z ^ (z >> np.uint64(30))) * _MIX1
-    z = (z ^ (z >> np.uint64(27))) * _MIX2
-    return z ^ (z >> np.uint64(31))
+    xp = namespace(key, index)
+    z = key + (index + 1) * _GOLDEN
+    z = xp.bitwise_xor(z, _shift_right(xp, z, 30)) * _MIX1
+    z = xp.bitwise_xor(z, _shift_right(xp, z, 27)) * _MIX2
+    return xp.bitwise_xor(z, _shift_right(xp, z, 31))
+
+
+def unsigned_mod(z: Any, span: int) -> Any:
+    """``u mod span`` of the unsigned 64-bit values ``u`` whose bits the int64 ``z`` holds."""
+    xp = namespace(z)
+    wrap = (1 << 64) % span  # u = z + 2**64 where z < 0
+    return xp.remainder(xp.remainder(z, span) + xp.where(z < 0, wrap, 0), span)
 
 
 def draw_key(rng: np.random.Generator) -> np.uint64:
@@ -35,60 +63,84 @@ def draw_key(rng: np.random.Generator) -> np.uint64:
     return rng.integers(0, np.iinfo(np.uint64).max, dtype=np.uint64, endpoint=True)
 
 
-def _levels(key: np.ndarray, cell: np.ndarray, params: NavParams) -> np.ndarray:
-    span = np.uint64(params.height_level_max - params.height_level_min + 1)
-    return (splitmix64(key, cell) % span).astype(np.int64) + params.height_level_min
+def as_signed_keys(keys: Any) -> np.ndarray:
+    """uint64 task keys as the int64 arrays the hash takes (same bits)."""
+    return np.asarray(keys, dtype=np.uint64).view(np.int64)
+
+
+def _levels(key: Any, cell: Any, params: NavParams) -> Any:
+    span = params.height_level_max - params.height_level_min + 1
+    return unsigned_mod(splitmix64(key, cell), span) + params.height_level_min
 
 
 def procedural_heights(key: int | np.uint64, params: NavParams) -> np.ndarray:
     """The full (G, G) height grid, metres, of the task with ``key``."""
     size = params.grid_size
-    cell = np.arange(size * size, dtype=np.uint64).reshape(size, size)
-    levels = _levels(np.asarray(key, dtype=np.uint64), cell, params)
+    cell = np.arange(size * size, dtype=np.int64).reshape(size, size)
+    levels = _levels(as_signed_keys(key), cell, params)
     return params.height_base_m + params.height_step_m * levels.astype(np.float64)
 
 
 class Terrain:
-    """Which cells hold obstacles, for N envs (see the module docstring)."""
+    """Which cells hold obstacles, for N envs (see the module docstring).
 
-    def __init__(self, num_envs: int, params: NavParams):
-        self.params = params
+    ``key`` is a numpy uint64 array (what checkpoints hold); the engine's arrays used by
+    :meth:`obstacle` follow it through :meth:`set_procedural` and :meth:`load_keys`.
+    """
+
+    def __init__(self, num_envs: int, params: NavParams, engine: Engine = NUMPY):
+        self.params, self.engine = params, engine
         self.key = np.zeros(num_envs, dtype=np.uint64)
         self.explicit = np.zeros(num_envs, dtype=bool)
-        self._grid: np.ndarray | None = None  # (N, G, G) bool, allocated on first use
+        self._key = engine.asarray(self.key.view(np.int64))  # the hash's int64 keys, on the device
+        self._any_explicit = False
+        self._grid: Any = None  # (N, G, G) bool on the device, allocated on first use
         self._heights: np.ndarray | None = None  # (N, G, G) float32, for rendering
         levels = np.arange(params.height_level_min, params.height_level_max + 1)
-        self._obstacle_by_level = params.height_base_m + params.height_step_m * levels > params.altitude_m
+        by_level = params.height_base_m + params.height_step_m * levels > params.altitude_m
+        self._obstacle_by_level = engine.asarray(by_level)
 
-    def set_procedural(self, i: int, key: np.uint64) -> None:
-        """Env ``i`` runs the random task with ``key``."""
-        self.key[i] = key
-        self.explicit[i] = False
+    def set_procedural(self, indices: np.ndarray, keys: np.ndarray) -> None:
+        """Envs ``indices`` run the random tasks with ``keys`` (uint64)."""
+        self.key[indices] = keys
+        self.explicit[indices] = False
+        self._any_explicit = bool(self.explicit.any())
+        self._key[self.engine.asarray(indices)] = self.engine.asarray(as_signed_keys(keys))
+
+    def load_keys(self, keys: np.ndarray) -> None:
+        """Every env runs the random task of ``keys`` (a checkpoint's)."""
+        self.set_procedural(np.arange(self.key.size), np.asarray(keys, dtype=np.uint64))
 
     def set_explicit(self, i: int, heights: np.ndarray) -> None:
         """Env ``i`` runs a scenario with this (G, G) height grid."""
         if self._grid is None:
             n, size = self.key.size, self.params.grid_size
-            self._grid = np.zeros((n, size, size), dtype=bool)
+            self._grid = self.engine.xp.zeros(
+                (n, size, size), dtype=self.engine.xp.bool, device=self.engine.device
+            )
             self._heights = np.zeros((n, size, size), dtype=np.float32)
-        np.greater(heights, self.params.altitude_m, out=self._grid[i])
+        self._grid[i] = self.engine.asarray(np.asarray(heights) > self.params.altitude_m)
         self._heights[i] = heights
         self.explicit[i] = True
+        self._any_explicit = True
 
-    def obstacle(self, env: np.ndarray, gi: np.ndarray, gj: np.ndarray) -> np.ndarray:
+    def obstacle(self, env: Any, gi: Any, gj: Any) -> Any:
         """Whether cell (gi, gj) of env ``env`` holds an obstacle (indices inside the grid).
 
         Args:
-            env: (n, 1, 1) env indices; gi, gj: grid indices broadcasting against it.
+            env: (n, 1, 1) env indices; gi, gj: grid indices broadcasting against it (int64
+                arrays of the engine).
         """
-        cell = (gi * self.params.grid_size + gj).astype(np.uint64)
-        span = np.uint64(self._obstacle_by_level.size)
-        z = splitmix64(self.key[env], cell) % span
-        result = self._obstacle_by_level[z.astype(np.intp)]
-        if self._grid is not None and self.explicit.any():
-            rows = np.flatnonzero(self.explicit[env.reshape(-1)])
-            env_b, gi_b, gj_b = np.broadcast_arrays(env, gi, gj)
-            result[rows] = self._grid[env_b[rows], gi_b[rows], gj_b[rows]]
+        xp = namespace(gi)
+        cell = gi * self.params.grid_size + gj
+        z = unsigned_mod(splitmix64(self._key[env], cell), self._obstacle_by_level.shape[0])
+        result = self._obstacle_by_level[z]
+        if self._any_explicit:
+            explicit = self.engine.asarray(self.explicit)[env]
+            shape = result.shape
+            env_b = xp.broadcast_to(env, shape)
+            grid = self._grid[env_b, xp.broadcast_to(gi, shape), xp.broadcast_to(gj, shape)]
+            result = xp.where(explicit, grid, result)
         return result
 
     def heights(self, i: int) -> np.ndarray:

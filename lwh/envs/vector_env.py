@@ -1,4 +1,4 @@
-"""``UavNavVectorEnv``: N navigation envs stepped as one numpy batch."""
+"""``UavNavVectorEnv``: N navigation envs stepped as one batch of numpy arrays or torch tensors."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from lwh.engine import NUMPY, Engine, resolve_engine, to_numpy
 from lwh.envs.batch import NavBatch
 from lwh.envs.params import NavParams, make_params
 from lwh.envs.render import render_frame
@@ -34,12 +35,14 @@ def action_space() -> gym.spaces.Box:
     return gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
 
 
-def check_actions(actions: Any, shape: tuple[int, ...]) -> np.ndarray:
-    """Actions as float64 of ``shape``; ValueError on a wrong shape or non-finite values."""
-    act = np.asarray(actions, dtype=np.float64)
-    if act.shape != shape:
-        raise ValueError(f"actions must have shape {shape}, got {act.shape}")
-    if not np.all(np.isfinite(act)):
+def check_actions(actions: Any, shape: tuple[int, ...], engine: Engine = NUMPY) -> Any:
+    """Actions as float64 arrays of ``engine`` of ``shape``; ValueError on a wrong shape or
+    non-finite values."""
+    xp = engine.xp
+    act = engine.asarray(actions, dtype=xp.float64)
+    if tuple(act.shape) != shape:
+        raise ValueError(f"actions must have shape {shape}, got {tuple(act.shape)}")
+    if not bool(xp.all(xp.isfinite(act))):
         raise ValueError("actions contain NaN or infinite values")
     return act
 
@@ -50,7 +53,9 @@ class UavNavVectorEnv(VectorEnv):
     ## Description
     A UAV at fixed altitude flies from a start to a goal over a city of cylindrical
     buildings; buildings taller than the altitude are obstacles. Each reset draws new
-    heights, a start and a goal. All N envs are stepped as one numpy batch.
+    heights, a start and a goal. All N envs are stepped as one batch: numpy arrays
+    (``engine="numpy"``, the default) or torch tensors on ``device`` (``engine="torch"``);
+    observations, rewards, flags and ``info`` arrays come back as the engine's arrays.
 
     ## Action Space
     ``Box(-1, 1, (N, 2))``: steer (at most 45 degrees a step) and throttle; clipped.
@@ -85,7 +90,8 @@ class UavNavVectorEnv(VectorEnv):
 
     ## Arguments
     ``num_envs``, ``preset`` (``paper``, ``paper_text``, ``gymuav_v1``), ``reward``,
-    ``autoreset_mode``, ``render_mode`` (``rgb_array``), and any :class:`NavParams` field.
+    ``autoreset_mode``, ``render_mode`` (``rgb_array``), ``engine`` (``numpy``, ``torch``,
+    ``auto``), ``device`` (``cpu``, ``cuda``, ``cuda:N``), and any :class:`NavParams` field.
     Seeding: ``reset(seed=s)`` seeds env i with ``s + i`` (a list gives each env its own).
     """
 
@@ -98,9 +104,12 @@ class UavNavVectorEnv(VectorEnv):
         reward: str = "sparse",
         autoreset_mode: AutoresetMode | str = AutoresetMode.SAME_STEP,
         render_mode: str | None = None,
+        engine: str | Engine = "numpy",
+        device: str = "cpu",
         **overrides: Any,
     ):
         self.params = make_params(preset, **overrides)
+        self.engine = engine if isinstance(engine, Engine) else resolve_engine(engine, device)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: None, 'rgb_array'")
         try:
@@ -112,7 +121,9 @@ class UavNavVectorEnv(VectorEnv):
         self.metadata = {**self.metadata, "autoreset_mode": mode}
         self.autoreset_mode = mode
         self.render_mode = render_mode
-        self.batch = NavBatch(self.params, reward, num_envs, track_trails=render_mode is not None)
+        self.batch = NavBatch(
+            self.params, reward, num_envs, track_trails=render_mode is not None, engine=self.engine
+        )
         self.num_envs = self.batch.num_envs
         self.single_observation_space = observation_space(self.params)
         self.single_action_space = action_space()
@@ -146,7 +157,7 @@ class UavNavVectorEnv(VectorEnv):
         if mask is None:
             mask = np.ones(self.num_envs, dtype=bool)
         else:
-            mask = np.asarray(mask)
+            mask = to_numpy(mask)
             if mask.shape != (self.num_envs,) or mask.dtype != bool:
                 raise ValueError(f"reset_mask must be a bool array of shape ({self.num_envs},)")
             if not self._started and not mask.all():
@@ -162,7 +173,7 @@ class UavNavVectorEnv(VectorEnv):
         """Step every env; finished ones are reset as ``autoreset_mode`` says."""
         if not self._started:
             raise gym.error.ResetNeeded("call reset() before step()")
-        act = check_actions(actions, (self.num_envs, 2))
+        act = check_actions(actions, (self.num_envs, 2), self.engine)
         if self.autoreset_mode is AutoresetMode.DISABLED and self._needs_reset.any():
             raise gym.error.ResetNeeded(
                 f"envs {np.flatnonzero(self._needs_reset).tolist()} finished; reset them with "
@@ -170,35 +181,37 @@ class UavNavVectorEnv(VectorEnv):
             )
         res = self.batch.step(act)
         obs, reward, terminated, truncated, info = res
-        done = terminated | truncated
+        xp, e = self.engine.xp, self.engine
+        done = to_numpy(terminated | truncated)
         if self.autoreset_mode is AutoresetMode.SAME_STEP:
             if done.any():
-                info["final_obs"] = obs.copy()
-                info["_final_obs"] = done.copy()
+                info["final_obs"] = xp.asarray(obs, copy=True)
+                info["_final_obs"] = e.asarray(done)
                 idx = np.flatnonzero(done)
                 self.batch.reset_envs(idx)
-                obs[idx] = self.batch.observation(idx)
+                obs[e.asarray(idx)] = self.batch.observation(idx)
         elif self.autoreset_mode is AutoresetMode.NEXT_STEP:
             prev = self._needs_reset
             if prev.any():
                 idx = np.flatnonzero(prev)
                 self.batch.reset_envs(idx)
-                obs[idx] = self.batch.observation(idx)
-                reward[idx] = 0.0
-                terminated[idx] = False
-                truncated[idx] = False
+                rows = e.asarray(idx)
+                obs[rows] = self.batch.observation(idx)
+                reward[rows] = 0.0
+                terminated[rows] = False
+                truncated[rows] = False
                 for key in ("success", "crash", "lost", "time_limit"):
-                    info[key][idx] = False
+                    info[key][rows] = False
                 for key, value in self._state_info().items():
-                    info[key][idx] = value[idx]
-            self._needs_reset = terminated | truncated
+                    info[key][rows] = value[rows]
+            self._needs_reset = to_numpy(terminated | truncated)
         else:
             self._needs_reset = done
         return obs, reward, terminated, truncated, info
 
-    def _state_info(self) -> dict[str, np.ndarray]:
-        b = self.batch
-        return {"position": b.position.copy(), "heading": b.heading.copy(), "speed": b.speed.copy()}
+    def _state_info(self) -> dict[str, Any]:
+        b, xp = self.batch, self.engine.xp
+        return {key: xp.asarray(getattr(b, key), copy=True) for key in ("position", "heading", "speed")}
 
     def scenario(self, i: int) -> Scenario:
         """The task env ``i`` is running (as at its reset)."""

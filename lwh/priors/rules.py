@@ -2,7 +2,10 @@
 
 Each prior reads only the observation (plus the simulator's fixed scales) and returns a
 diagonal Gaussian per action dimension (steer, throttle): its mean and its standard
-deviation. Call a prior exactly once per env step, passing which envs just started an
+deviation, as arrays of the observation's engine (numpy or torch, any device: the rules
+are written against the array API standard, as the simulator is).
+
+Call a prior exactly once per env step, passing which envs just started an
 episode: Naive-Pri keeps a per-env leg state that advances on every call.
 """
 
@@ -10,9 +13,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from lwh.engine import device_of, namespace, to_numpy
 from lwh.envs.params import NavParams
 
 #: Steering command of the avoidance turn: 45 degrees / 180 degrees (released code).
@@ -35,19 +40,24 @@ def prior_std(sigma_h: float, sigma_is_variance: bool = False) -> float:
     return math.sqrt(sigma_h) if sigma_is_variance else float(sigma_h)
 
 
-def steer_to_target(heading: np.ndarray, target: np.ndarray) -> np.ndarray:
+_DEGREES = 180.0 / np.pi
+
+
+def steer_to_target(heading: Any, target: Any) -> Any:
     """Proportional steer toward ``target`` (radians, clockwise from north), in [-1, 1].
 
     With e = (heading - target) mod 360 degrees: -e/180 if e < 180, else (360 - e)/180.
     """
-    err = np.mod(np.degrees(heading) - np.degrees(target), 360.0)
-    return np.where(err < 180.0, -err / 180.0, (360.0 - err) / 180.0)
+    xp = namespace(heading)
+    err = xp.remainder(heading * _DEGREES - target * _DEGREES, 360.0)
+    return xp.where(err < 180.0, -err / 180.0, (360.0 - err) / 180.0)
 
 
-def _angles(obs: np.ndarray, n_basic: int) -> tuple[np.ndarray, np.ndarray]:
+def _angles(obs: Any, n_basic: int) -> tuple[Any, Any]:
     """Heading and goal bearing (radians, clockwise from north) from the observation."""
-    bearing = np.arctan2(obs[:, n_basic + 1], obs[:, n_basic + 2])
-    heading = np.arctan2(obs[:, n_basic + 3], obs[:, n_basic + 4])
+    xp = namespace(obs)
+    bearing = xp.atan2(obs[:, n_basic + 1], obs[:, n_basic + 2])
+    heading = xp.atan2(obs[:, n_basic + 3], obs[:, n_basic + 4])
     return heading, bearing
 
 
@@ -68,7 +78,7 @@ class RulePrior:
         self.params = params
         self.std = prior_std(sigma_h, sigma_is_variance)
 
-    def target_bearing(self, obs: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+    def target_bearing(self, obs: Any, episode_start: Any) -> Any:
         """Bearing to steer toward, (N,) radians."""
         raise NotImplementedError
 
@@ -79,29 +89,35 @@ class RulePrior:
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
         """Restore a :meth:`state_dict`."""
 
-    def __call__(self, obs: np.ndarray, episode_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Mean and standard deviation of the prior, each (N, 2).
+    def __call__(self, obs: Any, episode_start: Any) -> tuple[Any, Any]:
+        """Mean and standard deviation of the prior, each (N, 2), float64 arrays of the
+        observation's engine.
 
         Args:
-            obs: (N, obs_dim) observations.
+            obs: (N, obs_dim) observations (numpy array, or a tensor of any device).
             episode_start: (N,) bool, True where ``obs`` is the first of an episode.
         """
-        obs = np.asarray(obs, dtype=np.float64)
+        if not hasattr(obs, "device"):
+            obs = np.asarray(obs)
+        xp = namespace(obs)
+        obs = xp.astype(obs, xp.float64)
         if obs.ndim != 2 or obs.shape[1] != self.params.obs_dim:
-            raise ValueError(f"obs must have shape (N, {self.params.obs_dim}), got {obs.shape}")
-        episode_start = np.broadcast_to(np.asarray(episode_start, dtype=bool), obs.shape[:1])
+            raise ValueError(f"obs must have shape (N, {self.params.obs_dim}), got {tuple(obs.shape)}")
+        device = device_of(obs)
+        start = episode_start if hasattr(episode_start, "device") else np.asarray(episode_start, dtype=bool)
+        episode_start = xp.broadcast_to(xp.asarray(start, dtype=xp.bool, device=device), obs.shape[:1])
         n_basic = self.params.num_basic_rays
         heading, _ = _angles(obs, n_basic)
         steer = steer_to_target(heading, self.target_bearing(obs, episode_start))
         basic = obs[:, :n_basic]
-        near = basic.min(axis=1) < AVOID_READING
+        near = xp.min(basic, axis=1) < AVOID_READING
         # The nearest obstacle on the left half (or dead ahead) -> turn right, else left.
-        turn_right = np.argmin(basic, axis=1) <= (n_basic - 1) // 2
-        steer = np.where(near, np.where(turn_right, AVOID_STEER, -AVOID_STEER), steer)
+        turn_right = xp.argmin(basic, axis=1) <= (n_basic - 1) // 2
+        steer = xp.where(near, xp.where(turn_right, AVOID_STEER, -AVOID_STEER), steer)
         speed = (obs[:, n_basic + 5] / 2.0 + 0.5) * self.params.max_speed_mps
-        throttle = np.minimum(np.maximum(PRIOR_SPEED_MPS - speed, -THROTTLE_LIMIT), THROTTLE_LIMIT)
-        mean = np.stack((steer, throttle), axis=1)
-        return mean, np.full_like(mean, self.std)
+        throttle = xp.clip(PRIOR_SPEED_MPS - speed, -THROTTLE_LIMIT, THROTTLE_LIMIT)
+        mean = xp.stack((steer, throttle), axis=1)
+        return mean, xp.full(mean.shape, self.std, dtype=xp.float64, device=device)
 
 
 class SenAvoPrior(RulePrior):
@@ -109,7 +125,7 @@ class SenAvoPrior(RulePrior):
 
     name = "senavo"
 
-    def target_bearing(self, obs: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+    def target_bearing(self, obs: Any, episode_start: Any) -> Any:
         """The goal bearing."""
         return _angles(obs, self.params.num_basic_rays)[1]
 
@@ -183,34 +199,40 @@ class NaivePrior(RulePrior):
         self.tol_ew_m = np.zeros(0)
 
     def state_dict(self) -> dict[str, np.ndarray]:
-        """Each env's current leg and tolerances."""
+        """Each env's current leg and tolerances (numpy copies, whatever the engine)."""
         return {
-            "east_leg": self.east_leg.copy(),
-            "tol_ns_m": self.tol_ns_m.copy(),
-            "tol_ew_m": self.tol_ew_m.copy(),
+            "east_leg": to_numpy(self.east_leg).copy(),
+            "tol_ns_m": to_numpy(self.tol_ns_m).copy(),
+            "tol_ew_m": to_numpy(self.tol_ew_m).copy(),
         }
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
-        """Restore a :meth:`state_dict`."""
+        """Restore a :meth:`state_dict` (onto the engine of the next observations)."""
         self.east_leg = np.array(state["east_leg"], dtype=bool)
         self.tol_ns_m = np.array(state["tol_ns_m"], dtype=np.float64)
         self.tol_ew_m = np.array(state["tol_ew_m"], dtype=np.float64)
 
-    def target_bearing(self, obs: np.ndarray, episode_start: np.ndarray) -> np.ndarray:
+    def target_bearing(self, obs: Any, episode_start: Any) -> Any:
         """Due north/south or due east/west, by the leg rule above."""
+        xp = namespace(obs)
+        device = device_of(obs)
         n = obs.shape[0]
         legs = self.legs
-        if self.east_leg.shape != (n,):
-            self.east_leg = np.zeros(n, dtype=bool)
-            self.tol_ns_m = np.zeros(n)
-            self.tol_ew_m = np.zeros(n)
-            episode_start = np.ones(n, dtype=bool)
+        if tuple(self.east_leg.shape) != (n,):
+            self.east_leg = xp.zeros(n, dtype=xp.bool, device=device)
+            self.tol_ns_m = xp.zeros(n, dtype=xp.float64, device=device)
+            self.tol_ew_m = xp.zeros(n, dtype=xp.float64, device=device)
+            episode_start = xp.ones(n, dtype=xp.bool, device=device)
         elif not legs.reset_each_episode:
-            episode_start = np.zeros(n, dtype=bool)
+            episode_start = xp.zeros(n, dtype=xp.bool, device=device)
+        if namespace(self.east_leg) is not xp:  # restored from a checkpoint: onto this engine
+            self.east_leg, self.tol_ns_m, self.tol_ew_m = (
+                xp.asarray(v, device=device) for v in (self.east_leg, self.tol_ns_m, self.tol_ew_m)
+            )
         first_is_ns = legs.first_leg == "north_south"
-        self.east_leg[episode_start] = not first_is_ns
-        self.tol_ns_m[episode_start] = legs.tolerance_m
-        self.tol_ew_m[episode_start] = legs.tolerance_m
+        self.east_leg = xp.where(episode_start, not first_is_ns, self.east_leg)
+        self.tol_ns_m = xp.where(episode_start, legs.tolerance_m, self.tol_ns_m)
+        self.tol_ew_m = xp.where(episode_start, legs.tolerance_m, self.tol_ew_m)
 
         n_basic = self.params.num_basic_rays
         scale = self.params.distance_scale_m
@@ -225,17 +247,21 @@ class NaivePrior(RulePrior):
         else:
             first_off, second_off = east, north
             tol_first, tol_second, on_second = self.tol_ew_m, self.tol_ns_m, ~self.east_leg
-        far_first = np.abs(first_off) > tol_first
-        far_second = np.abs(second_off) > tol_second
+        far_first = xp.abs(first_off) > tol_first
+        far_second = xp.abs(second_off) > tol_second
         to_second = ~far_first & far_second
         in_box = ~far_first & ~far_second
-        tol_second -= np.where(to_second & ~on_second, legs.shrink_m, 0.0)
-        tol_first -= np.where(in_box & on_second, legs.shrink_m, 0.0)
+        tol_second = tol_second - xp.where(to_second & ~on_second, legs.shrink_m, 0.0)
+        tol_first = tol_first - xp.where(in_box & on_second, legs.shrink_m, 0.0)
+        if first_is_ns:
+            self.tol_ns_m, self.tol_ew_m = tol_first, tol_second
+        else:
+            self.tol_ew_m, self.tol_ns_m = tol_first, tol_second
         self.east_leg = to_second if first_is_ns else ~to_second
 
-        north_south = np.where(north >= 0.0, 0.0, np.pi)
-        east_west = np.where(east >= 0.0, 0.5 * np.pi, 1.5 * np.pi)
-        return np.where(self.east_leg, east_west, north_south)
+        north_south = xp.where(north >= 0.0, 0.0, np.pi)
+        east_west = xp.where(east >= 0.0, 0.5 * np.pi, 1.5 * np.pi)
+        return xp.where(self.east_leg, east_west, north_south)
 
 
 PRIORS: dict[str, type[RulePrior]] = {"senavo": SenAvoPrior, "naive": NaivePrior}
