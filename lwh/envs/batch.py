@@ -143,7 +143,8 @@ class NavBatch:
         idx = self.engine.asarray(indices)
         pos, head = self.position[idx], self.heading[idx]
         block = core.nearby_block(pos, self.terrain, self.params, env=idx)
-        self.block.center[idx] = block.center
+        self.block.x[idx] = block.x
+        self.block.y[idx] = block.y
         self.block.obstacle[idx] = block.obstacle
         self.readings_m[idx] = core.range_readings(pos, head, block, self.params, self.rays)
 

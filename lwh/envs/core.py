@@ -28,11 +28,12 @@ class Block(NamedTuple):
     """The cells whose buildings can matter around each env's position.
 
     Attributes:
-        center: cell centres in metres, shape (N, K, 2).
+        x, y: cell centres in metres (east, north), shape (N, K) each.
         obstacle: whether that cell holds an obstacle, shape (N, K) bool.
     """
 
-    center: Any
+    x: Any
+    y: Any
     obstacle: Any
 
 
@@ -79,20 +80,19 @@ def nearby_block(position: Any, terrain: Terrain, params: NavParams, env: Any = 
     cells = base[:, :, None] + xp.arange(1 - half, half + 1, dtype=xp.int64, device=device)  # (N, 2, 2m)
     grid = cells + params.pad_cells
     inside_axis = (grid >= 0) & (grid < size)
-    grid = xp.clip(grid, 0, size - 1)
+    grid = xp.minimum(xp.maximum(grid, 0), size - 1)
     gi, gj = grid[:, 0, :, None], grid[:, 1, None, :]  # (N, 2m, 1), (N, 1, 2m)
     if env is None:
         env = xp.arange(n_envs, dtype=xp.int64, device=device)
     obstacle = terrain.obstacle(env[:, None, None], gi, gj)
     obstacle = obstacle & inside_axis[:, 0, :, None] & inside_axis[:, 1, None, :]
     axis = (xp.astype(cells, xp.float64) + 0.5) * period  # (N, 2, 2m)
-    shape = (n_envs, width, width)
-    center = xp.stack(
-        (xp.broadcast_to(axis[:, 0, :, None], shape), xp.broadcast_to(axis[:, 1, None, :], shape)), axis=-1
-    )
+    ones = xp.ones((1, 1, width), dtype=xp.float64, device=device)  # exact: broadcasts the axes
+    k = width * width
     return Block(
-        center=xp.reshape(center, (n_envs, width * width, 2)),
-        obstacle=xp.reshape(obstacle, (n_envs, width * width)),
+        x=xp.reshape(axis[:, 0, :, None] * ones, (n_envs, k)),
+        y=xp.reshape(axis[:, 1, None, :] * xp.reshape(ones, (1, width, 1)), (n_envs, k)),
+        obstacle=xp.reshape(obstacle, (n_envs, k)),
     )
 
 
@@ -158,8 +158,8 @@ def range_readings(position: Any, heading: Any, block: Block, params: NavParams,
     """
     xp = namespace(position)
     scope = params.scope_m
-    wx = block.center[:, :, 0] - position[:, 0:1]  # (N, K)
-    wy = block.center[:, :, 1] - position[:, 1:2]
+    wx = block.x - position[:, 0:1]  # (N, K)
+    wy = block.y - position[:, 1:2]
     dist2 = wx * wx + wy * wy
     reach = scope + params.radius_m
     near = block.obstacle & (dist2 < reach * reach)
@@ -212,8 +212,8 @@ def move(position: Any, heading: Any, speed: Any, action: Any, block: Block, par
     xp = namespace(position)
     new_heading, new_speed = apply_action(heading, speed, action, params)
     ux, uy = xp.sin(new_heading), xp.cos(new_heading)
-    wx = block.center[:, :, 0] - position[:, 0:1]
-    wy = block.center[:, :, 1] - position[:, 1:2]
+    wx = block.x - position[:, 0:1]
+    wy = block.y - position[:, 1:2]
     keep_out = params.radius_m + params.clearance_m
     c2 = xp.where(block.obstacle, wx * wx + wy * wy - keep_out**2, xp.inf)
     bx = ux[:, None] * wx + uy[:, None] * wy
