@@ -67,17 +67,16 @@ def available_devices(engine: str) -> list[str]:
 def resolve_engine(name: str = "numpy", device: str = "cpu") -> Engine:
     """The engine ``name`` on ``device``, checked against this machine.
 
-    ``name="auto"`` picks ``torch`` on ``cuda:0`` where a GPU is present, ``numpy`` on the
-    CPU otherwise (``device`` must then be ``auto`` or ``cpu``). ``device="cuda"`` means
-    ``cuda:0``.
+    ``name="auto"`` picks ``torch`` on ``cuda:0`` where a GPU is present and numpy otherwise
+    (with ``device="auto"``); ``auto`` on ``cpu`` is numpy, on ``cuda``/``cuda:N`` torch
+    there. ``device="cuda"`` means ``cuda:0``.
 
     Raises:
         ValueError: an unknown engine, or a device that this engine cannot use here (no GPU,
             a GPU index past the ones present, numpy on a GPU), naming what is available.
     """
     if name == "auto":
-        gpus = cuda_devices()
-        if device in ("auto", "cpu") and not gpus:
+        if device == "cpu" or (device == "auto" and not cuda_devices()):
             return Engine("numpy", "cpu")
         return resolve_engine("torch", "cuda:0" if device == "auto" else device)
     if name not in ENGINES:
@@ -148,11 +147,6 @@ class Engine:
         xp = self.xp
         return xp.full(shape, value, dtype=xp.float64 if dtype is None else dtype, device=self.device)
 
-    def arange(self, n: int) -> Any:
-        """0, 1, ..., n - 1 as int64."""
-        xp = self.xp
-        return xp.arange(n, dtype=xp.int64, device=self.device)
-
 
 NUMPY = Engine()
 
@@ -162,10 +156,3 @@ def _torch_namespace() -> Any:
     import array_api_compat.torch
 
     return array_api_compat.torch
-
-
-def engine_of(x: Any) -> Engine:
-    """The engine whose arrays ``x`` is."""
-    if is_numpy(x):
-        return NUMPY
-    return Engine("torch", str(x.device))

@@ -107,6 +107,7 @@ class Terrain:
         self.explicit = np.zeros(num_envs, dtype=bool)
         self._key = engine.asarray(self.key.view(np.int64))  # the hash's int64 keys, on the device
         self._any_explicit = False
+        self._explicit = engine.asarray(self.explicit)  # the mask on the device, for obstacle()
         self._grid: Any = None  # (N, G, G) bool on the device, allocated on first use
         self._heights: np.ndarray | None = None  # (N, G, G) float32, for rendering
         levels = np.arange(params.height_level_min, params.height_level_max + 1)
@@ -118,7 +119,9 @@ class Terrain:
         self.key[indices] = keys
         self.explicit[indices] = False
         self._any_explicit = bool(self.explicit.any())
-        self._key[self.engine.asarray(indices)] = self.engine.asarray(as_signed_keys(keys))
+        rows = self.engine.asarray(indices)
+        self._key[rows] = self.engine.asarray(as_signed_keys(keys))
+        self._explicit[rows] = False
 
     def load_keys(self, keys: np.ndarray) -> None:
         """Every env runs the random task of ``keys`` (a checkpoint's)."""
@@ -135,6 +138,7 @@ class Terrain:
         self._grid[i] = self.engine.asarray(np.asarray(heights) > self.params.altitude_m)
         self._heights[i] = heights
         self.explicit[i] = True
+        self._explicit[i] = True
         self._any_explicit = True
 
     def obstacle(self, env: Any, gi: Any, gj: Any) -> Any:
@@ -149,7 +153,7 @@ class Terrain:
         z = unsigned_mod(splitmix64(self._key[env], cell), self._obstacle_by_level.shape[0])
         result = self._obstacle_by_level[z]
         if self._any_explicit:
-            explicit = self.engine.asarray(self.explicit)[env]
+            explicit = self._explicit[env]
             shape = result.shape
             env_b = xp.broadcast_to(env, shape)
             grid = self._grid[env_b, xp.broadcast_to(gi, shape), xp.broadcast_to(gj, shape)]
