@@ -6,6 +6,7 @@ defaults:
   - algo: lwh
   - reward: sparse
   - env: paper
+  - engine: numpy   # torch: engine.device=cpu|cuda|cuda:N; auto: torch on a GPU where present
   - tracking: mlflow
   # -m: runs alike but for seed / sigma_h / beta train as populations (hydra/launcher=basic: one by one)
   - override hydra/launcher: population

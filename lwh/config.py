@@ -22,6 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from lwh.algos import ALGOS, RunContext
+from lwh.engine import Engine, resolve_engine
 from lwh.envs.gym_task import GymTask
 from lwh.envs.params import PRESETS, NavParams, make_params
 from lwh.envs.rewards import REWARD_SCHEMES
@@ -85,6 +86,8 @@ class Settings:
     env_preset = _Key[str]("env.preset")
     env_overrides = _Key[dict[str, Any]]("env.overrides")
     env_id = _Key[str | None]("env.id")
+    engine_name = _Key[str]("engine.name")
+    engine_device = _Key[str]("engine.device")
     seed = _Key[int]("seed")
     total_steps = _Key[int]("train.total_steps")
     num_envs = _Key[int]("train.num_envs")
@@ -116,6 +119,11 @@ class Settings:
         )
 
     @property
+    def engine(self) -> Engine:
+        """The engine and device (``engine.*``, ``auto`` resolved on this machine)."""
+        return resolve_engine(self.engine_name, self.engine_device)
+
+    @property
     def params(self) -> NavParams | None:
         """The simulator parameters (None on a gymnasium task)."""
         return None if self.env_preset == GYM else make_params(self.env_preset, **self.env_overrides)
@@ -143,6 +151,7 @@ class Settings:
             if self.env_preset == GYM
             else tuple(sorted(self.env_overrides.items())),
             task=self.task,
+            engine=self.engine,
         )
 
 
@@ -217,7 +226,15 @@ def validate(cfg: DictConfig) -> Settings:
     except CredentialsInUriError as err:
         raise ConfigError(str(err)) from None
     check_bounds(run)
+    try:
+        engine = resolve_engine(run.engine.name, run.engine.device)
+    except ValueError as err:
+        raise ConfigError(f"engine={run.engine.name} engine.device={run.engine.device}: {err}") from None
     spec = ALGOS[a.name]
+    if engine.name not in spec.engines:
+        raise ConfigError(f"algo={a.name} runs on engine={'/'.join(spec.engines)}, not engine={engine.name}")
+    if gym_task and not engine.is_numpy:
+        raise ConfigError(f"env=gym runs on engine=numpy (gymnasium's envs), not engine={engine.name}")
     try:
         fields = OmegaConf.to_container(a, resolve=True)
         assert isinstance(fields, dict)

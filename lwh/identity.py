@@ -60,7 +60,7 @@ __all__ = [
 #: Config keys that do not change what a run computes, left out of its key: where it is
 #: tracked, which sweep launched it, where it resumes from.
 KEY_EXCLUDED_PREFIXES = ("tracking.", "sweep.")
-KEY_EXCLUDED = ("train.resume_from",)
+KEY_EXCLUDED = ("train.resume_from", "engine.device")
 
 
 def is_excluded(key: str) -> bool:

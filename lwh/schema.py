@@ -19,6 +19,8 @@ from typing import Any
 
 from omegaconf import MISSING
 
+from lwh.runs.fields import neutral
+
 
 @dataclass
 class PriorSchema:
@@ -53,6 +55,17 @@ class EnvSchema:
     overrides: dict[str, Any] = field(default_factory=dict)
     #: ``env=gym``: the gymnasium env id.
     id: str | None = None
+
+
+@dataclass
+class EngineSchema:
+    """``engine.*``: the array library the run computes with (``lwh.engine``): ``numpy`` (the
+    CPU default) or ``torch`` (``device``: ``cpu``, ``cuda``, ``cuda:N``); ``auto`` picks
+    torch on the first GPU where one is present, numpy otherwise. The run key holds the
+    resolved name; the device is placement (a run may resume on another one)."""
+
+    name: str = neutral("numpy")
+    device: str = "cpu"
 
 
 @dataclass
@@ -119,6 +132,7 @@ class ConfigSchema:
     prior: PriorSchema = field(default_factory=PriorSchema)
     reward: RewardSchema = field(default_factory=RewardSchema)
     env: EnvSchema = field(default_factory=EnvSchema)
+    engine: EngineSchema = field(default_factory=EngineSchema)
     tracking: TrackingSchema = field(default_factory=TrackingSchema)
     train: TrainSchema = field(default_factory=TrainSchema)
     eval: EvalSchema = field(default_factory=EvalSchema)

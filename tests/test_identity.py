@@ -45,6 +45,7 @@ TODAY = {
     "algo.ppo_clip": 0.2,
     "algo.ppo_normalize_advantages": True,
     "algo.reward_scale": 1.0,
+    "engine.name": "numpy",
 }
 SMALL = {"algo": "lwh", "algo.lr": 0.0001, "seed": 0, "sigma_h": 0.4, "beta": 5e-05}
 
@@ -78,17 +79,21 @@ def test_run_keys_are_the_hashes_of_before(flat, key):
     assert run_key(flat) == key
 
 
-def test_the_key_leaves_out_tracking_sweep_and_resume_only():
+def test_the_key_leaves_out_tracking_sweep_resume_and_device_only():
     assert identity.KEY_EXCLUDED_PREFIXES == ("tracking.", "sweep.")
-    assert identity.KEY_EXCLUDED == ("train.resume_from",)
-    assert [identity.is_excluded(k) for k in ("tracking.uri", "sweep.cell", "train.resume_from")] == [
-        True
-    ] * 3
+    assert identity.KEY_EXCLUDED == ("train.resume_from", "engine.device")
+    excluded = ("tracking.uri", "sweep.cell", "train.resume_from", "engine.device")
+    assert [identity.is_excluded(k) for k in excluded] == [True] * 4
     assert [identity.is_excluded(k) for k in ("train.total_steps", "seed", "trackingx", "hydra.x")] == [
         False
     ] * 4
     assert run_key(dict(SMALL, **{"algo.reward_scale": 0.01})) != run_key(SMALL)
     assert run_key(dict(SMALL, **{"train.resume_fromx": 1})) != run_key(SMALL)
+    # The engine: numpy is neutral (earlier runs keep their keys), torch is another run.
+    assert run_key(dict(SMALL, **{"engine.name": "numpy", "engine.device": "cpu"})) == run_key(SMALL)
+    assert run_key(dict(SMALL, **{"engine.name": "torch", "engine.device": "cpu"})) != run_key(SMALL)
+    torch_cpu = dict(SMALL, **{"engine.name": "torch", "engine.device": "cpu"})
+    assert run_key(dict(torch_cpu, **{"engine.device": "cuda:0"})) == run_key(torch_cpu)
 
 
 def test_identity_imports_no_tracking_hydra_or_torch():
@@ -106,16 +111,16 @@ def test_identity_imports_no_tracking_hydra_or_torch():
 def test_the_neutral_values_are_todays_table():
     assert neutral_values() == TODAY
     # Each with its type (the analysis compares their text with MLflow's: "1.0", not "1").
-    assert [type(v) for v in neutral_values().values()] == [str, int, float, bool, float]
+    assert [type(v) for v in neutral_values().values()] == [str, int, float, bool, float, str]
 
 
 def test_each_algorithm_declares_its_own():
-    later = {k.removeprefix("algo."): v for k, v in TODAY.items()}
+    later = {k.removeprefix("algo."): v for k, v in TODAY.items() if k.startswith("algo.")}
     assert neutral_fields(LwHConfig) == later
     assert neutral_fields(POfDConfig()) == later  # inherited with LwHConfig's fields
     assert neutral_fields(DDPGfDConfig) == {}
-    assert neutral_fields(ALGOS["a3c"].defaults, "algo.") == TODAY
-    assert neutral_fields(ConfigSchema) == {}
+    assert neutral_fields(ALGOS["a3c"].defaults, "algo.") == {f"algo.{k}": v for k, v in later.items()}
+    assert neutral_fields(ConfigSchema) == {"engine.name": "numpy"}
 
 
 def test_a_neutral_field_is_an_ordinary_default():
@@ -397,7 +402,7 @@ def test_status_reports_what_is_alive_says(tmp_path):
 def test_cells_ignore_the_seed_and_what_the_key_ignores():
     from analysis import cells
 
-    assert sorted(cells.IGNORED_PARAMS) == ["seed", "train.resume_from"]
+    assert sorted(cells.IGNORED_PARAMS) == ["engine.device", "seed", "train.resume_from"]
     assert set(cells.IGNORED_PREFIXES) == {"tracking.", "sweep.", "hydra."}
     assert cells.neutral_text() == {
         "algo.policy_loss": "a2c",
@@ -405,6 +410,7 @@ def test_cells_ignore_the_seed_and_what_the_key_ignores():
         "algo.ppo_clip": "0.2",
         "algo.ppo_normalize_advantages": "True",
         "algo.reward_scale": "1.0",
+        "engine.name": "numpy",
     }
     params = {"seed": "3", "algo.lr": "0.0001", "algo.reward_scale": "1.0", "algo.ppo_clip": "0.3"}
     params |= {"hydra.job": "x", "tracking.experiment": "e", "env.id": "None", "algo": "lwh"}

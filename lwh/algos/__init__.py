@@ -18,7 +18,11 @@ from lwh.algos.registry import (
 )
 from lwh.runs.context import RunContext  # what a plugin's factory takes, one per member
 
-register_algo("lwh", lwh.LwHConfig(), lwh_factory.make_runner, lwh_config.check, lwh.shareable)
+# LwH and A3C compute on numpy or torch (the sync runner, lwh_config.check says what else).
+ON_ANY = ("numpy", "torch")
+register_algo(
+    "lwh", lwh.LwHConfig(), lwh_factory.make_runner, lwh_config.check, lwh.shareable, ON_ANY, lwh.member_bytes
+)
 # A3C: the same learner with no prior (pi_b = pi_theta).
 register_algo(
     "a3c",
@@ -26,6 +30,8 @@ register_algo(
     lwh_factory.make_runner,
     lwh_config.check,
     lwh.shareable,
+    ON_ANY,
+    lwh.member_bytes,
 )
 register_algo("pofd", pofd.POfDConfig(), pofd.make_runner, pofd.check, lwh.shareable)
 register_algo("ddpgfd", ddpgfd.DDPGfDConfig(), ddpgfd.make_runner, ddpgfd.check)

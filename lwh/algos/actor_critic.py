@@ -1,6 +1,8 @@
-"""The actor-critic network of Fig. 2 in numpy, for K members (a population of runs) at
-once: one (K, P) parameter array, a hand-written backward pass, and per-segment gradients
-as batched matrix products.
+"""The actor-critic network of Fig. 2, for K members (a population of runs) at once: one
+(K, P) parameter array, a hand-written backward pass, and per-segment gradients as batched
+matrix products. One implementation for every engine: the parameters are a numpy array or a
+torch tensor (on any device), and each operation takes its library from them
+(``lwh.engine``; the buffer writes are ``lwh.engine.ops``).
 
 Why not autograd: the learner takes one optimizer step per 20-sample worker segment (A3C's
 count), and at 20 samples a torch forward, backward and step is dominated by per-call
@@ -16,9 +18,12 @@ updates the network.
 from __future__ import annotations
 
 import itertools
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
+
+from lwh.engine import NUMPY, Engine, namespace, to_numpy
+from lwh.engine.ops import copy_where, matmul_into, reshape_view, shares_memory, sum_into
 
 #: Fig. 2 (released code): the trunk's widths.
 HIDDEN = (256, 256, 128, 128)
@@ -67,7 +72,8 @@ def split_heads(out: np.ndarray, act_dim: int | None = None) -> Heads:
     ``act_dim`` defaults to what ``out`` holds, ``(width - 1) / 2``."""
     if act_dim is None:
         act_dim = (out.shape[-1] - 1) // 2
-    squashed = out[..., 1:] / (1.0 + np.abs(out[..., 1:]))
+    xp = namespace(out)
+    squashed = out[..., 1:] / (1.0 + xp.abs(out[..., 1:]))
     return Heads(out[..., 0], squashed[..., :act_dim], 0.5 * (squashed[..., act_dim:] + 1.0) + VAR_FLOOR)
 
 
@@ -76,10 +82,11 @@ def heads_backward(out: np.ndarray, d_value: np.ndarray, d_mu: np.ndarray, d_var
 
     softsign'(x) = 1 / (1 + |x|)^2; the variance head adds a factor 0.5.
     """
+    xp = namespace(out)
     act_dim = d_mu.shape[-1]
-    d_out = np.empty_like(out)
+    d_out = xp.empty_like(out)
     d_out[..., 0] = d_value
-    dsoft = 1.0 / np.square(1.0 + np.abs(out[..., 1:]))
+    dsoft = 1.0 / xp.square(1.0 + xp.abs(out[..., 1:]))
     d_out[..., 1 : 1 + act_dim] = d_mu * dsoft[..., :act_dim]
     d_out[..., 1 + act_dim :] = 0.5 * d_var * dsoft[..., act_dim:]
     return d_out
@@ -105,8 +112,10 @@ class ActorCritic:
         rng: generator of a single member's initial weights (K = 1).
         rngs: one generator per member (K = len(rngs)).
         flat: an existing parameter array to use in place (shared memory, say), (K, R) or
-            (R,) for one member with R >= P; its values are kept and the generators are
-            ignored.
+            (R,) for one member with R >= P, a numpy array or a torch tensor; its values
+            are kept and the generators are ignored.
+        engine: where new parameters live (drawn on the host from the generators, then
+            copied there); with ``flat``, the engine is ``flat``'s.
     """
 
     def __init__(
@@ -117,44 +126,31 @@ class ActorCritic:
         rng: np.random.Generator | None = None,
         flat: np.ndarray | None = None,
         rngs: list[np.random.Generator] | None = None,
+        engine: Engine = NUMPY,
     ):
         self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, hidden
         self.sizes = layer_sizes(obs_dim, act_dim, hidden)
         self.num_params = num_params(self.sizes)
         if flat is None:
             rngs = rngs if rngs is not None else [rng if rng is not None else np.random.default_rng()]
-            self.flat = np.zeros((len(rngs), padded_size(self.num_params)), dtype=np.float32)
+            host = np.zeros((len(rngs), padded_size(self.num_params)), dtype=np.float32)
+            _initialise(host, self.sizes, rngs)
+            self.flat = host if engine.is_numpy else engine.asarray(host)
         else:
-            if flat.dtype != np.float32 or flat.ndim not in (1, 2) or flat.shape[-1] < self.num_params:
+            xp = namespace(flat)
+            if flat.dtype != xp.float32 or flat.ndim not in (1, 2) or flat.shape[-1] < self.num_params:
                 raise ValueError(
                     f"flat must be float32 of shape (K, R) or (R,) with R >= {self.num_params}, "
-                    f"got {flat.dtype} {flat.shape}"
+                    f"got {flat.dtype} {tuple(flat.shape)}"
                 )
             self.flat = flat.reshape(-1, flat.shape[-1])
-            if not np.shares_memory(self.flat, flat):
+            if not shares_memory(self.flat, flat):
                 raise ValueError("flat must be contiguous (it is used in place)")
+        self.xp = namespace(self.flat)
         self.members = self.flat.shape[0]
         self.params = self.flat[:, : self.num_params]
-        # Offsets of each layer's (W, b) in a member's row.
-        self.slices: list[tuple[slice, slice]] = []
-        offset = 0
-        for n_in, n_out in itertools.pairwise(self.sizes):
-            w = slice(offset, offset + n_in * n_out)
-            b = slice(w.stop, w.stop + n_out)
-            self.slices.append((w, b))
-            offset = b.stop
-        K = self.members
-        self.layers = [
-            (self.flat[:, w].reshape(K, n_in, n_out), self.flat[:, b])
-            for (w, b), (n_in, n_out) in zip(self.slices, itertools.pairwise(self.sizes), strict=True)
-        ]
-        if flat is None:
-            assert rngs is not None
-            for k, member_rng in enumerate(rngs):
-                for W, bias in self.layers:
-                    bound = 1.0 / np.sqrt(W.shape[1])
-                    W[k] = member_rng.uniform(-bound, bound, W.shape[1:])
-                    bias[k] = member_rng.uniform(-bound, bound, bias.shape[1:])
+        self.slices = layer_slices(self.sizes)
+        self.layers = _layer_views(self.flat, self.slices, self.sizes)
         self._grad_buffers: dict[int, tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]] = {}
 
     def member(self, k: int) -> ActorCritic:
@@ -164,28 +160,35 @@ class ActorCritic:
     # ---------------------------------------------------------------------- forward
     def forward(self, obs: np.ndarray) -> Heads:
         """Heads of a batch of observations (K, B, obs_dim), for acting and evaluation."""
+        xp, slope = self.xp, self._slope
         z = obs
         for W, b in self.layers[:-1]:
-            z = np.matmul(z, W)
+            z = xp.matmul(z, W)
             z += b[:, None, :]
-            z = np.maximum(z, SLOPE * z)  # LeakyReLU(0.1)
+            z = xp.maximum(z, slope * z)  # LeakyReLU(0.1)
         W, b = self.layers[-1]
-        out = np.matmul(z, W)
+        out = xp.matmul(z, W)
         out += b[:, None, :]
         return split_heads(out, self.act_dim)
 
+    @property
+    def _slope(self) -> float | np.float32:
+        """LeakyReLU's slope as this engine multiplies by it (both round it to float32)."""
+        return SLOPE if self.xp is np else float(SLOPE)
+
     def forward_train(self, obs: np.ndarray) -> ForwardCache:
         """Forward pass of (K, B, obs_dim) that keeps what :meth:`backward` needs."""
+        xp, slope = self.xp, self._slope
         inputs, positive = [obs], []
         z = obs
         for W, b in self.layers[:-1]:
-            z = np.matmul(z, W)
+            z = xp.matmul(z, W)
             z += b[:, None, :]
             positive.append(z > 0.0)
-            z = np.maximum(z, SLOPE * z)  # LeakyReLU(0.1)
+            z = xp.maximum(z, slope * z)  # LeakyReLU(0.1)
             inputs.append(z)
         W, b = self.layers[-1]
-        out = np.matmul(z, W)
+        out = xp.matmul(z, W)
         out += b[:, None, :]
         return ForwardCache(inputs, positive, out)
 
@@ -193,14 +196,12 @@ class ActorCritic:
     def _buffers(self, groups: int) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
         """A (G, K, P) gradient buffer and, per layer, views of its (W, b) blocks."""
         if groups not in self._grad_buffers:
-            G, K = groups, self.members
-            grads = np.zeros((G, K, self.flat.shape[1]), dtype=np.float32)  # padding stays 0
-            views = []
+            G, K, xp = groups, self.members, self.xp
+            grads = xp.zeros((G, K, self.flat.shape[1]), dtype=xp.float32, device=_device(self.flat))
+            views = []  # the padding columns stay 0
             for (w, b), (n_in, n_out) in zip(self.slices, itertools.pairwise(self.sizes), strict=True):
-                gw = grads[:, :, w].reshape(G, K, n_in, n_out)
-                if not np.shares_memory(gw, grads):  # a copy would silently drop the gradients
-                    raise AssertionError("gradient view is a copy")
-                views.append((gw, grads[:, :, b]))
+                # A copy would silently drop the gradients: reshape_view refuses one.
+                views.append((reshape_view(grads[:, :, w], (G, K, n_in, n_out)), grads[:, :, b]))
             self._grad_buffers[groups] = (grads, views)
         return self._grad_buffers[groups]
 
@@ -226,34 +227,73 @@ class ActorCritic:
             raise ValueError(f"{groups} groups do not divide a batch of {B}")
         if self.members != K:
             raise ValueError(f"d_out has {K} members, the network {self.members}")
-        G, rows = groups, B // groups
+        G, rows, xp, slope = groups, B // groups, self.xp, self._slope
         grads, views = self._buffers(groups)
-        d = d_out.astype(np.float32, copy=False)
+        d = xp.astype(d_out, xp.float32, copy=False)
         for i in range(len(self.layers) - 1, -1, -1):
             W = self.layers[i][0]
             n_in, n_out = W.shape[1:]
             gw, gb = views[i]
             z = cache.inputs[i]
-            dg = d.reshape(K, G, rows, n_out).transpose(1, 0, 2, 3)  # (G, K, R, out)
-            np.matmul(z.reshape(K, G, rows, n_in).transpose(1, 0, 3, 2), dg, out=gw)
-            np.sum(dg, axis=2, out=gb)
+            dg = xp.permute_dims(xp.reshape(d, (K, G, rows, n_out)), (1, 0, 2, 3))  # (G, K, R, out)
+            matmul_into(xp.permute_dims(xp.reshape(z, (K, G, rows, n_in)), (1, 0, 3, 2)), dg, gw)
+            sum_into(dg, 2, gb)
             if i > 0:
                 # d @ W.T computed as (W @ d.T).T: the faster BLAS layout at small batches.
-                dz = np.matmul(W, d.transpose(0, 2, 1)).transpose(0, 2, 1)
+                dz = xp.permute_dims(xp.matmul(W, xp.permute_dims(d, (0, 2, 1))), (0, 2, 1))
                 # LeakyReLU': 1 where the pre-activation was positive, 0.1 elsewhere
                 # (a masked copy is several times cheaper than np.where on these sizes).
-                d = dz * SLOPE
-                np.copyto(d, dz, where=cache.positive[i - 1])
+                d = dz * slope
+                copy_where(d, dz, cache.positive[i - 1])
         return grads
 
     # ------------------------------------------------------------------ state
     def state_dict(self, k: int = 0) -> dict[str, np.ndarray]:
-        """Member k's parameter vector (a copy, P values): a single run's checkpoint entry."""
-        return {"flat": self.params[k].copy()}
+        """Member k's parameter vector (a numpy copy, P values, on every engine): a single
+        run's checkpoint entry."""
+        return {"flat": np.array(to_numpy(self.params[k]))}
 
     def load_state_dict(self, state: dict[str, np.ndarray], k: int = 0) -> None:
         """Load a :meth:`state_dict` into member k in place (views stay valid)."""
-        flat = np.asarray(state["flat"], dtype=np.float32)
+        flat = np.asarray(to_numpy(state["flat"]), dtype=np.float32)
         if flat.shape != (self.num_params,):
             raise ValueError(f"checkpoint has {flat.size} parameters, the network {self.num_params}")
-        self.params[k] = flat
+        self.params[k] = flat if self.xp is np else self.xp.asarray(flat, device=_device(self.flat))
+
+    def finite(self) -> np.ndarray:
+        """(K,) whether each member's parameters are all finite (host booleans)."""
+        return np.asarray(to_numpy(self.xp.all(self.xp.isfinite(self.params), axis=1)))
+
+
+def _initialise(flat: np.ndarray, sizes: list[int], rngs: list[np.random.Generator]) -> None:
+    """torch ``nn.Linear``'s initialisation of each member's row, from its own generator."""
+    slices = layer_slices(sizes)
+    for k, member_rng in enumerate(rngs):
+        for W, bias in _layer_views(flat, slices, sizes):
+            bound = 1.0 / np.sqrt(W.shape[1])
+            W[k] = member_rng.uniform(-bound, bound, W.shape[1:])
+            bias[k] = member_rng.uniform(-bound, bound, bias.shape[1:])
+
+
+def layer_slices(sizes: list[int]) -> list[tuple[slice, slice]]:
+    """Offsets of each layer's (W, b) in a member's row."""
+    slices, offset = [], 0
+    for n_in, n_out in itertools.pairwise(sizes):
+        w = slice(offset, offset + n_in * n_out)
+        b = slice(w.stop, w.stop + n_out)
+        slices.append((w, b))
+        offset = b.stop
+    return slices
+
+
+def _layer_views(flat: Any, slices: list[tuple[slice, slice]], sizes: list[int]) -> list[tuple[Any, Any]]:
+    """Each layer's ``(W (K, in, out), b (K, out))`` as views of ``flat``'s rows."""
+    K = flat.shape[0]
+    return [
+        (reshape_view(flat[:, w], (K, n_in, n_out)), flat[:, b])
+        for (w, b), (n_in, n_out) in zip(slices, itertools.pairwise(sizes), strict=True)
+    ]
+
+
+def _device(x: Any) -> Any:
+    return "cpu" if isinstance(x, np.ndarray) else x.device

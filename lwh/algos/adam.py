@@ -1,6 +1,7 @@
 """Adam (amsgrad, as the released code) on the (K, P) parameter array of K members.
 
-The array is shared with a torch tensor (no copy), and each step is torch's fused Adam
+The array is shared with a torch tensor (no copy), or is a tensor (the torch engine, any
+device), and each step is torch's fused Adam
 kernel through its functional form: one call over all members' parameters (Adam is
 elementwise, so one fused step over K rows is K members' steps), about half the
 time of the same update written as numpy array operations, and without the per-step
@@ -53,7 +54,7 @@ class FlatAdam:
         self.lr, self.amsgrad, self.max_grad_norm = lr, amsgrad, max_grad_norm
         if state is None:
             state = {
-                "step": torch.zeros((), dtype=torch.float32),
+                "step": torch.zeros((), dtype=torch.float32, device=self.param.device),
                 "exp_avg": torch.zeros_like(self.param),
                 "exp_avg_sq": torch.zeros_like(self.param),
                 "max_exp_avg_sq": torch.zeros_like(self.param) if amsgrad else torch.zeros(0),
@@ -63,20 +64,28 @@ class FlatAdam:
                     tensor.share_memory_()
         self.state = state
 
-    def step(self, grad: np.ndarray) -> None:
-        """One Adam step of every member with ``grad`` ((K, P) or (P,), C-contiguous; may be
-        scaled in place)."""
-        grad = grad.reshape(self.param.shape)
-        if self.max_grad_norm > 0:
-            for row in grad:  # row by row: the same sum as a member's vector alone
-                norm = float(np.sqrt(np.dot(row, row)))
-                if norm > self.max_grad_norm:
-                    row *= self.max_grad_norm / (norm + 1e-6)
+    def step(self, grad: np.ndarray | torch.Tensor) -> None:
+        """One Adam step of every member with ``grad`` ((K, P) or (P,), C-contiguous, a
+        numpy array or a tensor on the parameters' device; may be scaled in place)."""
+        if isinstance(grad, torch.Tensor):
+            grad = grad.reshape(self.param.shape)
+            if self.max_grad_norm > 0:  # one reduction per row: each member's own norm
+                norm = torch.linalg.vector_norm(grad, dim=1, keepdim=True)
+                scale = torch.where(norm > self.max_grad_norm, self.max_grad_norm / (norm + 1e-6), 1.0)
+                grad.mul_(scale)
+        else:
+            grad = grad.reshape(self.param.shape)
+            if self.max_grad_norm > 0:
+                for row in grad:  # row by row: the same sum as a member's vector alone
+                    norm = float(np.sqrt(np.dot(row, row)))
+                    if norm > self.max_grad_norm:
+                        row *= self.max_grad_norm / (norm + 1e-6)
+            grad = torch.from_numpy(grad)
         s = self.state
         with torch.no_grad():
             adam_step(
                 [self.param],
-                [torch.from_numpy(grad)],
+                [grad],
                 [s["exp_avg"]],
                 [s["exp_avg_sq"]],
                 [s["max_exp_avg_sq"]] if self.amsgrad else [],
@@ -97,10 +106,10 @@ class FlatAdam:
         return int(self.state["step"])
 
     def state_dict(self, k: int = 0) -> dict[str, Any]:
-        """Member k's moments and the step count (tensors, copies): what a single run's
-        optimizer holds."""
+        """Member k's moments and the step count (CPU tensors, copies, on every device): what
+        a single run's optimizer holds."""
         return {
-            key: v.clone() if key == "step" or v.numel() == 0 else v[k, : self.size].clone()
+            key: (v if key == "step" or v.numel() == 0 else v[k, : self.size]).to("cpu", copy=True)
             for key, v in self.state.items()
         }
 

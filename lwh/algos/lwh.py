@@ -18,11 +18,22 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from lwh.algos.actor_critic import ActorCritic, ForwardCache, heads_backward, split_heads
+from lwh.algos.actor_critic import (
+    ActorCritic,
+    ForwardCache,
+    heads_backward,
+    layer_sizes,
+    num_params,
+    padded_size,
+    split_heads,
+)
 from lwh.algos.adam import FlatAdam
 from lwh.algos.lwh_config import LwHConfig, num_groups
 from lwh.algos.onpolicy import Collector, Rollout, env_base_seed, gaussian_product
 from lwh.algos.registry import PopulationBase, check_population, seed_stream
+from lwh.engine import namespace, to_numpy
+from lwh.engine.memory import member_bytes as estimate_member_bytes
+from lwh.engine.ops import contiguous, mean64, sum64
 from lwh.priors import prior_std
 from lwh.runs.context import RunContext
 from lwh.runs.rollout import BatchPolicy
@@ -70,15 +81,17 @@ def segment_major(rollout: Rollout, cfg: LwHConfig) -> Batch:
     """The rollout as a :class:`Batch` whose env columns (worker segments) are contiguous
     within each member, with targets from the collecting values, as the A3C worker computes
     them (rewards times ``cfg.reward_scale``)."""
+    xp = namespace(rollout.rewards)
     if cfg.reward_scale != 1.0:
-        rollout = rollout._replace(rewards=rollout.rewards * np.float32(cfg.reward_scale))
+        scale = np.float32(cfg.reward_scale) if xp is np else float(np.float32(cfg.reward_scale))
+        rollout = rollout._replace(rewards=rollout.rewards * scale)
     adv, returns = rollout.targets(cfg.gamma, cfg.gae_lambda)
 
     def flat(x: np.ndarray | None) -> np.ndarray | None:
         if x is None:
             return None
-        x = np.moveaxis(x, 0, 2)  # (K, J, T, ...)
-        return np.ascontiguousarray(x.reshape(x.shape[0], x.shape[1] * x.shape[2], *x.shape[3:]))
+        x = xp.moveaxis(x, 0, 2)  # (K, J, T, ...)
+        return contiguous(xp.reshape(x, (x.shape[0], x.shape[1] * x.shape[2], *x.shape[3:])))
 
     return Batch(
         flat(rollout.obs), flat(rollout.actions), flat(rollout.prior_mu), flat(rollout.prior_var), flat(adv),
@@ -99,7 +112,7 @@ def _log_prob(
     use_b = cfg.logprob == "behaviour" and batch.prior_mu is not None
     m, v = (mu_b, var_b) if use_b else (mu, var)
     diff = batch.actions - m
-    return use_b, v, diff, -0.5 * (diff * diff / v + np.log(v) + LOG_2PI)
+    return use_b, v, diff, -0.5 * (diff * diff / v + namespace(v).log(v) + LOG_2PI)
 
 
 def log_prob(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> np.ndarray:
@@ -107,7 +120,7 @@ def log_prob(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> np.ndarray:
     density the policy gradient uses (PPO's pi_old when ``out`` is the collecting
     parameters')."""
     _, mu, var = split_heads(out)
-    return _log_prob(mu, var, batch, cfg)[3].sum(-1, dtype=np.float64)
+    return sum64(_log_prob(mu, var, batch, cfg)[3], -1)
 
 
 def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -125,15 +138,16 @@ def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.nda
     Returns:
         d total / d out, (K, B, 1 + 2A); and the ``loss/...`` metrics, (K,) each.
     """
+    xp = namespace(out)
     value, mu, var = split_heads(out)
     adv = batch.advantages[..., None]
     use_b, v, diff, logp = _log_prob(mu, var, batch, cfg)
     mu_h, var_h = batch.prior_mu, batch.prior_var
-    entropy = 0.5 * (np.log(var) + LOG_2PI + 1.0)  # (K, B, A) of pi_theta
+    entropy = 0.5 * (xp.log(var) + LOG_2PI + 1.0)  # (K, B, A) of pi_theta
     err = value - batch.returns
     info: dict[str, np.ndarray] = {}
     if batch.old_logp is None:
-        policy_loss = -(logp.sum(-1) * batch.advantages).sum(-1, dtype=np.float64)
+        policy_loss = -sum64(xp.sum(logp, axis=-1) * batch.advantages, -1)
     else:
         # float64: a far-off ratio overflows float32's exp (and inf * 0 would be NaN).
         ratio = np.exp(logp.sum(-1, dtype=np.float64) - batch.old_logp)  # (K, B)
@@ -145,8 +159,8 @@ def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.nda
         adv = np.where(unclipped, a64 * ratio, 0.0).astype(logp.dtype)[..., None]
         # As SB3 reports it: the share of samples whose ratio lies outside 1 +- eps.
         info["train/ppo_clip_fraction"] = (np.abs(ratio - 1.0) > eps).mean(-1)
-    policy_loss -= cfg.entropy_coef * entropy.sum((-2, -1), dtype=np.float64)
-    value_loss = 0.5 * (err * err).sum(-1, dtype=np.float64)
+    policy_loss -= cfg.entropy_coef * sum64(entropy, (-2, -1))
+    value_loss = 0.5 * sum64(err * err, -1)
 
     # Gradients: d logp / d m = diff / v; d logp / d v = 0.5 (diff^2 / v^2 - 1 / v).
     d_m = -adv * diff / v
@@ -164,7 +178,7 @@ def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.nda
     info |= {
         "loss/policy": policy_loss,
         "loss/value": value_loss,
-        "loss/entropy": entropy.sum(-1).mean(-1, dtype=np.float64),
+        "loss/entropy": mean64(xp.sum(entropy, axis=-1), -1),
     }
     return d_out, info
 
@@ -192,18 +206,26 @@ def update(
         for grad in net.backward(cache, d_out, groups):
             opt.step(grad)
         # Per-step sums, as the sequential update reports them.
-        return {k: v if k == "loss/entropy" else v / groups for k, v in info.items()}
+        return {k: to_numpy(v if k == "loss/entropy" else v / groups) for k, v in info.items()}
     segments = n // cfg.t_max
     infos: list[dict[str, np.ndarray]] = []
     for lo, hi in itertools.pairwise(np.linspace(0, segments, groups + 1).astype(int) * cfg.t_max):
         # Contiguous copies: each member's block then takes the BLAS path it takes alone,
         # so a member's arithmetic does not depend on the population around it.
-        part = Batch(*(None if x is None else np.ascontiguousarray(x[:, lo:hi]) for x in batch))
+        part = Batch(*(None if x is None else contiguous(x[:, lo:hi]) for x in batch))
         cache = net.forward_train(part.obs)
         d_out, info = lwh_loss_grad(cache.out, part, cfg)
         opt.step(net.backward(cache, d_out, 1)[0])
         infos.append(info)
-    return {k: np.mean([i[k] for i in infos], axis=0) for k in infos[0]}
+    return _mean_over_steps(infos)
+
+
+def _mean_over_steps(infos: list[dict[str, Any]]) -> dict[str, np.ndarray]:
+    """Each metric's mean over the optimizer steps, (K,) host arrays."""
+    if namespace(infos[0]["loss/value"]) is np:
+        return {k: np.mean([i[k] for i in infos], axis=0) for k in infos[0]}
+    xp = namespace(infos[0]["loss/value"])
+    return {k: to_numpy(xp.mean(xp.stack([i[k] for i in infos]), axis=0)) for k in infos[0]}
 
 
 def ppo_update(
@@ -269,7 +291,10 @@ class LwHRunner(PopulationBase):
         ctx = ctxs[0]
         self.num_envs = ctx.num_envs
         self.groups = num_groups(cfg, ctx.num_envs)
-        self.net = ActorCritic(ctx.obs_dim, ctx.act_dim, rngs=[seed_stream(c.seed, 0x1417) for c in ctxs])
+        self.engine = ctx.engine
+        self.net = ActorCritic(
+            ctx.obs_dim, ctx.act_dim, rngs=[seed_stream(c.seed, 0x1417) for c in ctxs], engine=self.engine
+        )
         self.opt = FlatAdam(self.net.flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm, size=self.net.num_params)
         self.steps = 0
         self.betas = np.array([c.beta for c in ctxs])
@@ -289,7 +314,7 @@ class LwHRunner(PopulationBase):
         """Collect one segment from every env, then update. A member whose update left
         non-finite weights reports non-finite losses (the loop then ends it FAILED)."""
         rollout = self.collector.collect(self.net, self.cfg.t_max)
-        self.steps += rollout.rewards[:, 0].size
+        self.steps += rollout.rewards.shape[0] * rollout.rewards.shape[2]
         rollout, extra = self.prepare(rollout)
         batch = segment_major(rollout, self.cfg)
         if self.cfg.policy_loss == "ppo":
@@ -298,7 +323,7 @@ class LwHRunner(PopulationBase):
         else:
             info = update(self.net, self.opt, batch, self.cfg, self.groups)
         info.update(extra)
-        broken = ~np.isfinite(self.net.params).all(axis=1) | self.collector.broken
+        broken = ~self.net.finite() | self.collector.broken
         out = [{k: float(v[m]) for k, v in info.items()} for m in range(self.members)]
         for m in np.flatnonzero(broken):
             out[m] = {k: math.nan for k in out[m]}
@@ -313,9 +338,8 @@ class LwHRunner(PopulationBase):
         """Go on without ``members`` (indices into the current members)."""
         keep = [m for m in range(self.members) if m not in set(members)]
         states = [self.opt.state_dict(m) for m in keep]
-        self.net = ActorCritic(
-            self.net.obs_dim, self.net.act_dim, flat=np.ascontiguousarray(self.net.flat[keep])
-        )
+        rows = keep if self.engine.is_numpy else self.engine.asarray(np.asarray(keep, dtype=np.int64))
+        self.net = ActorCritic(self.net.obs_dim, self.net.act_dim, flat=contiguous(self.net.flat[rows]))
         self.opt = FlatAdam(
             self.net.flat, self.cfg.lr, self.cfg.amsgrad, self.cfg.max_grad_norm, size=self.net.num_params
         )
@@ -338,7 +362,10 @@ class LwHRunner(PopulationBase):
     def eval_policy(self, k: int = 0) -> BatchPolicy:
         """Member k's learned policy: its mean action."""
         net = self.net.member(k)
-        return lambda obs, start: net.forward(obs[None]).mu[0]
+        if self.engine.is_numpy:
+            return lambda obs, start: net.forward(obs[None]).mu[0]
+        engine = self.engine
+        return lambda obs, start: to_numpy(net.forward(engine.asarray(obs, engine.xp.float32)[None]).mu[0])
 
     def state_dict(self, k: int = 0) -> dict[str, Any]:
         """Member k's network, optimizer, collector (envs, noise, prior, episodes) and step
@@ -366,6 +393,18 @@ class LwHRunner(PopulationBase):
     def close(self) -> None:
         """Close the envs (idempotent; the state stays readable)."""
         self.collector.env.close()
+
+
+def member_bytes(cfg: LwHConfig, ctx: RunContext) -> int:
+    """Estimated device memory of one member of the sync runner (``lwh.engine.memory``)."""
+    sizes = layer_sizes(ctx.obs_dim, ctx.act_dim)
+    groups = num_groups(cfg, ctx.num_envs) if cfg.update == "a3c" else 1
+    params = ctx.params
+    cells = 1 if params is None else (2 * params.block_half) ** 2
+    rays = 0 if params is None else params.ray_angles.size
+    return estimate_member_bytes(
+        sizes, padded_size(num_params(sizes)), ctx.num_envs, cfg.t_max, groups, cells, rays
+    )
 
 
 def shareable(cfg: LwHConfig) -> bool:

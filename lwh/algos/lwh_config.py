@@ -124,6 +124,12 @@ def check(cfg: LwHConfig, ctx: RunContext) -> None:
             f"algo.minibatches={cfg.minibatches} must be <= train.num_envs ({ctx.num_envs}): "
             "one step per worker segment at most"
         )
+    if not ctx.engine.is_numpy and cfg.runner == "async":
+        raise ValueError(
+            f"engine={ctx.engine.name} runs the sync runner; algo.runner=async (worker processes) is numpy's"
+        )
+    if not ctx.engine.is_numpy and cfg.policy_loss == "ppo":
+        raise ValueError(f"algo.policy_loss=ppo runs on engine=numpy, not engine={ctx.engine.name}")
     if cfg.policy_loss == "ppo" and cfg.runner == "async":
         raise ValueError("algo.policy_loss=ppo runs on the sync runner; drop algo.runner=async")
     if cfg.policy_loss == "ppo" and cfg.update == "a3c":

@@ -14,6 +14,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from lwh.algos.actor_critic import ActorCritic
+from lwh.algos.noise import make_noise
+from lwh.engine import namespace, to_numpy
 from lwh.priors import RulePrior
 from lwh.runs.context import RunContext
 
@@ -56,10 +58,11 @@ def gae(
     Returns:
         (T, ...) advantages, float32; value targets are ``advantages + values``.
     """
-    deltas = (rewards + gamma * next_values - values).astype(np.float32)
-    carry = (gamma * lam * ~episode_end).astype(np.float32)
-    adv = np.empty_like(deltas)
-    running = np.zeros_like(deltas[0])
+    xp = namespace(rewards, values)
+    deltas = xp.astype(rewards + gamma * next_values - values, xp.float32)
+    carry = xp.astype(gamma * lam * ~episode_end, xp.float32)
+    adv = xp.empty_like(deltas)
+    running = xp.zeros_like(deltas[0])
     for t in range(deltas.shape[0] - 1, -1, -1):
         running = deltas[t] + carry[t] * running
         adv[t] = running
@@ -154,7 +157,7 @@ def load_env_rows(env: Any, states: list[dict[str, Any] | None], obs: list[np.nd
         np.random.SeedSequence(np.concatenate(obs).view(np.uint32).ravel().tolist()[:64]).generate_state(1)[0]
     )
     fresh, _ = env.reset(seed=seed)
-    return np.asarray(fresh, dtype=np.float32)
+    return np.asarray(to_numpy(fresh), dtype=np.float32)
 
 
 def _concat_env_states(states: list[dict[str, Any]]) -> dict[str, Any]:
@@ -171,9 +174,11 @@ class Collector:
     """Steps K members' J envs each with their behaviour policies pi_b ∝ pi_theta * pi_h and
     records rollouts.
 
-    Member k acts with row k of the network, its own action-noise generator, its own prior
-    spread and decay, and its own envs (env i seeded ``first_env_seeds[k] + i``): exactly
-    what a run of that member alone does.
+    Member k acts with row k of the network, its own action noise, its own prior spread and
+    decay, and its own envs (env i seeded ``first_env_seeds[k] + i``): exactly what a run of
+    that member alone does. The envs, the network and the rollout are the run's engine's
+    (``ctx.engine``); its noise is that engine's (``lwh.algos.noise``); the episode windows
+    are host-side.
 
     Args:
         ctx: the run's task (its ``make_env``, observation and action sizes).
@@ -184,7 +189,8 @@ class Collector:
         prior_scale: ``prior_scale(k)``, (K,) the factor on each member's prior variance
             (its decay, eq. 25) after the run's steps so far plus ``k`` taken in the current
             rollout (k counts the member's own env steps).
-        noises: each member's generator of action noise.
+        noises: each member's generator of action noise (the numpy engine draws from it;
+            others draw one key from it).
         first_env_seeds: each member's first env seed.
     """
 
@@ -203,12 +209,14 @@ class Collector:
         self.members, self.num_envs = len(noises), num_envs
         if len(first_env_seeds) != self.members or np.shape(prior_var) != (self.members,):
             raise ValueError("need one env seed and one prior variance per member")
+        self.engine = ctx.engine
         self.env = self._make_env(self.members)
-        self.prior, self.prior_scale, self.noises = prior, prior_scale, list(noises)
+        self.prior, self.prior_scale = prior, prior_scale
+        self.noise = make_noise(list(noises), self.engine)
         self.prior_var = np.asarray(prior_var, dtype=np.float64)
         seeds = [base + i for base in first_env_seeds for i in range(num_envs)]
         self.obs, _ = self.env.reset(seed=seeds)
-        self.episode_start = np.ones(self.members * num_envs, dtype=bool)
+        self.episode_start = self.engine.asarray(np.ones(self.members * num_envs, dtype=bool))
         self.windows = [EpisodeWindow(num_envs) for _ in range(self.members)]
         #: Members whose actions were not finite (set by ``collect``, cleared by the runner).
         self.broken = np.zeros(self.members, dtype=bool)
@@ -220,55 +228,59 @@ class Collector:
         """Run ``steps`` steps of every env (fewer if ``stop_at_episode_end`` and an episode
         of env 0 ends first: an A3C worker's segment). Acting uses ``net`` as it is now."""
         K, J, obs_dim, A = self.members, self.num_envs, self.obs.shape[1], self.act_dim
-        obs_buf = np.empty((steps, K, J, obs_dim), dtype=np.float32)
-        act_buf = np.empty((steps, K, J, A), dtype=np.float32)
+        xp, engine = namespace(self.obs), self.engine
+
+        def empty(shape: tuple[int, ...], dtype: Any = xp.float32) -> Any:
+            return xp.empty(shape, dtype=dtype, device=engine.device)
+
+        obs_buf = empty((steps, K, J, obs_dim))
+        act_buf = empty((steps, K, J, A))
         with_prior = self.prior is not None
-        pmu_buf = np.empty((steps, K, J, A), dtype=np.float32) if with_prior else None
-        pvar_buf = np.empty((steps, K, J, A), dtype=np.float32) if with_prior else None
-        rew_buf = np.empty((steps, K, J), dtype=np.float32)
-        val_buf = np.empty((steps + 1, K, J), dtype=np.float32)
-        boot = np.zeros((steps, K, J), dtype=np.float32)
-        end_buf = np.empty((steps, K, J), dtype=bool)
-        noise = np.empty((K, J, A), dtype=np.float32)
+        pmu_buf = empty((steps, K, J, A)) if with_prior else None
+        pvar_buf = empty((steps, K, J, A)) if with_prior else None
+        rew_buf = empty((steps, K, J))
+        val_buf = empty((steps + 1, K, J))
+        boot = xp.zeros((steps, K, J), dtype=xp.float32, device=engine.device)
+        end_buf = empty((steps, K, J), xp.bool)
         t = 0
         while t < steps:
-            obs = self.obs.reshape(K, J, obs_dim)
+            obs = xp.reshape(self.obs, (K, J, obs_dim))
             obs_buf[t] = obs
             value, mu, var = net.forward(obs)
             if self.prior is not None:
                 mu_h, _ = self.prior(self.obs, self.episode_start)
-                pmu_buf[t] = mu_h.reshape(K, J, A)
-                pvar_buf[t] = (self.prior_var * self.prior_scale(t * J))[:, None, None]
+                pmu_buf[t] = xp.reshape(mu_h, (K, J, A))
+                spread = (self.prior_var * self.prior_scale(t * J))[:, None, None]
+                pvar_buf[t] = spread if engine.is_numpy else engine.asarray(spread, xp.float32)
                 mu, var = gaussian_product(mu, var, pmu_buf[t], pvar_buf[t])
             # Sample pi_b; log-probs use this unclipped sample, the env clips it.
-            for k, rng in enumerate(self.noises):
-                noise[k] = rng.standard_normal((J, A), dtype=np.float32)
-            action = mu + np.sqrt(var) * noise
-            finite = np.isfinite(action).all(axis=(1, 2))
-            if not finite.all():
+            action = mu + xp.sqrt(var) * self.noise.draw(J, A)
+            finite = xp.all(xp.isfinite(action), axis=(1, 2))
+            if not bool(xp.all(finite)):
                 # A member whose network overflowed: flag it (its runner fails it) and keep
                 # its envs stepping with zero actions, so the other members are unaffected.
-                self.broken |= ~finite
+                self.broken |= ~to_numpy(finite)
                 action[~finite] = 0.0
             act_buf[t], val_buf[t] = action, value
-            self.obs, reward, terminated, truncated, info = self.env.step(action.reshape(K * J, A))
+            self.obs, reward, terminated, truncated, info = self.env.step(xp.reshape(action, (K * J, A)))
             done = terminated | truncated
-            rew_buf[t], end_buf[t] = reward.reshape(K, J), done.reshape(K, J)
-            if truncated.any():
+            rew_buf[t], end_buf[t] = xp.reshape(reward, (K, J)), xp.reshape(done, (K, J))
+            if bool(xp.any(truncated)):
                 # Bootstrap on truncation (time limit), from the episode's final observation.
-                final = net.forward(info["final_obs"].reshape(K, J, obs_dim)).value
-                trunc = truncated.reshape(K, J)
+                final = net.forward(xp.reshape(info["final_obs"], (K, J, obs_dim))).value
+                trunc = xp.reshape(truncated, (K, J))
                 boot[t][trunc] = final[trunc]
             self.episode_start = done
+            reward_h, done_h, success_h = to_numpy(reward), to_numpy(done), to_numpy(info["success"])
             for k, window in enumerate(self.windows):
                 rows = slice(k * J, (k + 1) * J)
-                window.add(reward[rows], done[rows], info["success"][rows])
+                window.add(reward_h[rows], done_h[rows], success_h[rows])
             t += 1
-            if stop_at_episode_end and done[0]:
+            if stop_at_episode_end and done_h[0]:
                 break
-        val_buf[t] = net.forward(self.obs.reshape(K, J, obs_dim)).value
+        val_buf[t] = net.forward(xp.reshape(self.obs, (K, J, obs_dim))).value
         # V(s_{t+1}) inside episodes; V(final obs) at truncations (boot); 0 at terminals.
-        next_val = np.where(end_buf[:t], boot[:t], val_buf[1 : t + 1])
+        next_val = xp.where(end_buf[:t], boot[:t], val_buf[1 : t + 1])
 
         def cut(x: np.ndarray | None) -> np.ndarray | None:
             return None if x is None else x[:t]
@@ -293,9 +305,9 @@ class Collector:
             prior = {key: v[rows].copy() for key, v in self.prior.state_dict().items() if v.size}
         return {
             "env": env_rows(self.env, rows),
-            "obs": self.obs[rows].copy(),
-            "episode_start": self.episode_start[rows].copy(),
-            "noise": self.noises[k].bit_generator.state,
+            "obs": np.array(to_numpy(self.obs[rows])),
+            "episode_start": np.array(to_numpy(self.episode_start[rows])),
+            "noise": self.noise.state(k),
             "window": self.windows[k].state_dict(),
             "prior": prior,
         }
@@ -304,16 +316,17 @@ class Collector:
         """Continue every member from its :meth:`state_dict` (one per member, in order)."""
         if len(states) != self.members:
             raise ValueError(f"got {len(states)} member states for {self.members} members")
-        self.obs = load_env_rows(self.env, [s["env"] for s in states], [s["obs"] for s in states])
-        self.episode_start = np.concatenate([np.asarray(s["episode_start"], dtype=bool) for s in states])
-        for rng, s in zip(self.noises, states, strict=True):
-            rng.bit_generator.state = s["noise"]
+        obs = load_env_rows(self.env, [s["env"] for s in states], [s["obs"] for s in states])
+        self.obs = self.engine.asarray(obs)
+        start = np.concatenate([np.asarray(s["episode_start"], dtype=bool) for s in states])
+        self.noise.load([s["noise"] for s in states])
         for window, s in zip(self.windows, states, strict=True):
             window.load_state_dict(s["window"])
         if self.env.batch is None:  # gym envs restart their episodes (see lwh.envs.gym_task)
-            self.episode_start[:] = True
+            start[:] = True
             for window in self.windows:
                 window.running[:] = 0.0
+        self.episode_start = self.engine.asarray(start)
         if self.prior is not None:
             saved = [s["prior"] for s in states]
             if all(saved):
@@ -326,12 +339,12 @@ class Collector:
     def keep(self, members: list[int]) -> None:
         """Go on with only ``members`` (indices, in order): the others' envs are dropped."""
         states = [self.state_dict(k) for k in members]
-        var, noises = self.prior_var[members], [self.noises[k] for k in members]
+        self.prior_var = self.prior_var[members]
+        self.noise.keep(members)
         self.members = len(members)
         self.env.close()
         self.env = self._make_env(self.members)
         self.env.reset(seed=0)  # every env is overwritten by the states below
-        self.noises, self.prior_var = noises, var
         self.windows = [EpisodeWindow(self.num_envs) for _ in members]
         self.broken = self.broken[members]
         self.load_state_dict(states)

@@ -238,6 +238,10 @@ class AlgoSpec:
             together (run before anything is written); optional.
         shareable: ``shareable(config)``: whether runs of this config gain from training as
             one population (the launcher then groups them); default: yes.
+        engines: the engines (``lwh.engine``) its runner computes with; default numpy only.
+        member_bytes: ``member_bytes(config, ctx)``, the device memory one member needs on
+            a non-numpy engine (a population that would not fit is refused before it
+            trains); optional.
     """
 
     name: str
@@ -245,6 +249,8 @@ class AlgoSpec:
     make: Callable[[Any, list[RunContext]], Runner]
     check: Callable[[Any, RunContext], None] | None = None
     shareable: Callable[[Any], bool] | None = None
+    engines: tuple[str, ...] = ("numpy",)
+    member_bytes: Callable[[Any, RunContext], int] | None = None
 
     @property
     def config_class(self) -> type:
@@ -266,8 +272,11 @@ def register_algo(
     make: Callable[[Any, list[RunContext]], Runner],
     check: Callable[[Any, RunContext], None] | None = None,
     shareable: Callable[[Any], bool] | None = None,
+    engines: tuple[str, ...] = ("numpy",),
+    member_bytes: Callable[[Any, RunContext], int] | None = None,
 ) -> AlgoSpec:
-    """Register an algorithm; its config dataclass becomes its schema.
+    """Register an algorithm; its config dataclass becomes its schema. ``engines``: the
+    engines its runner computes with (``engine=`` others is refused before anything runs).
 
     ``lwh.config.register_configs()`` stores ``defaults`` in Hydra's ConfigStore as
     ``algo/<name>_schema`` (register before it runs), which ``conf/algo/<name>.yaml`` lists
@@ -279,7 +288,7 @@ def register_algo(
         raise TypeError(f"defaults of {name!r} must be a dataclass instance, got {defaults!r}")
     if getattr(defaults, "name", name) != name:
         raise ValueError(f"defaults of {name!r} carry name={defaults.name!r}")
-    spec = AlgoSpec(name, defaults, make, check, shareable)
+    spec = AlgoSpec(name, defaults, make, check, shareable, tuple(engines), member_bytes)
     ALGOS[name] = spec
     return spec
 

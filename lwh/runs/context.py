@@ -13,6 +13,7 @@ from typing import Any
 
 from gymnasium.vector import AutoresetMode
 
+from lwh.engine import NUMPY, Engine
 from lwh.envs.gym_task import GymTask, GymVectorEnv
 from lwh.envs.params import NavParams
 from lwh.envs.vector_env import UavNavVectorEnv
@@ -32,6 +33,7 @@ class RunContext:
         env_preset, env_overrides: what ``params`` was made from (demonstration sets are
             keyed by them); ``"gym"`` and ``(("id", <env id>),)`` on a gymnasium task.
         task: the gymnasium task (``env=gym``), None on the UAV simulator.
+        engine: the array library and device the run computes with (``engine=``).
     """
 
     params: NavParams | None
@@ -46,6 +48,7 @@ class RunContext:
     env_preset: str = "paper"
     env_overrides: tuple[tuple[str, Any], ...] = ()
     task: GymTask | None = None
+    engine: Engine = NUMPY
 
     @property
     def obs_dim(self) -> int:
@@ -62,7 +65,11 @@ class RunContext:
         if self.task is not None:
             return self.task.make_vector(num_envs)
         return UavNavVectorEnv(
-            num_envs, preset=self.params, reward=self.reward, autoreset_mode=AutoresetMode.SAME_STEP
+            num_envs,
+            preset=self.params,
+            reward=self.reward,
+            autoreset_mode=AutoresetMode.SAME_STEP,
+            engine=self.engine,
         )
 
     def make_prior(self) -> Any:

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from lwh.checkpoint import CHECKPOINT_NAME, save_checkpoint
+from lwh.engine.memory import peak_bytes
 from lwh.evaluation import eval_metrics, evaluate_run_policies
 from lwh.train.jobs import Member
 from lwh.train.loop import Hook, LoopState
@@ -190,6 +191,9 @@ class Finish(Hook):
             "tracking_s": round(m.tracker.seconds, 2),
             "steps": st.steps,
         }
+        peak = peak_bytes(st.s.engine)
+        if peak is not None:  # the whole population's, on its device
+            timing["device_peak_mib"] = round(peak / 2**20, 1)
         (m.run_dir / "result.json").write_text(json.dumps({**final, **timing}, indent=2))
         log.info(
             "%s: final %s; wall %.0f s, evaluation %.1f s (%.1f%%), tracking %.1f s (%.1f%%)",

@@ -15,6 +15,8 @@ from omegaconf import OmegaConf
 from threadpoolctl import threadpool_limits
 
 from lwh.algos import ALGOS, Runner
+from lwh.engine.memory import check_fits
+from lwh.errors import ConfigError
 from lwh.machine import MACHINE_TAG, RESUMED_ON_TAG, machine_tags, resumed_on, resumed_on_tag
 from lwh.progress import ProgressLine
 from lwh.runlock import RunLock
@@ -40,6 +42,12 @@ def run_population(members: list[Member], launch_dir: Path, label: str | None = 
     """Train one population to its end; each member's status, result and error are set.
     KeyboardInterrupt (Ctrl-C, SIGTERM) ends the members KILLED and is raised again."""
     s = members[0].s
+    try:
+        _check_device_memory(members)
+    except ConfigError as err:  # refused before anything was written
+        for m in members:
+            m.status, m.error = "FAILED", err
+        return
     torch.set_num_threads(s.torch_threads)
     # numpy's BLAS (acting, evaluation) on tiny matrices: threads only contend.
     threadpool_limits(1, user_api="blas")
@@ -74,6 +82,19 @@ def run_population(members: list[Member], launch_dir: Path, label: str | None = 
         _close(members)
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def _check_device_memory(members: list[Member]) -> None:
+    """Refuse (ConfigError, nothing written) a population too large for its device's memory."""
+    s = members[0].s
+    spec = ALGOS[s.algo_name]
+    engine = s.engine
+    if engine.is_numpy or spec.member_bytes is None:
+        return
+    try:
+        check_fits(engine, len(members), spec.member_bytes(s.algo, s.context))
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
 
 
 def _lock(members: list[Member]) -> list[Member]:

@@ -1,0 +1,3 @@
+# torch on the first GPU where one is present, numpy on the CPU otherwise.
+name: auto
+device: auto
