@@ -10,7 +10,7 @@ import numpy as np
 
 from lwh.envs.gym_task import GymTask
 from lwh.envs.params import NavParams
-from lwh.runs.rollout import BatchPolicy, EpisodeStats, run_episodes, run_episodes_grouped
+from lwh.runs.rollout import BatchPolicy, EpisodeStats, joint_policy, run_episodes, run_episodes_grouped
 from lwh.schema import EvalSchema
 
 if TYPE_CHECKING:
@@ -43,14 +43,8 @@ def evaluate_policies(
 ) -> list[EpisodeStats]:
     """:func:`evaluate_policy` of several policies (a population's members) in one vector
     env: each meets the same tasks and gets the outcomes it would get alone."""
-    n = episodes
-
-    def joint(obs: np.ndarray, start: np.ndarray) -> np.ndarray:
-        return np.concatenate(
-            [p(obs[k * n : (k + 1) * n], start[k * n : (k + 1) * n]) for k, p in enumerate(policies)]
-        )
-
-    return run_episodes_grouped(joint, params, episodes, seed, len(policies), reward, n, record)
+    joint = joint_policy(policies, episodes)
+    return run_episodes_grouped(joint, params, episodes, seed, len(policies), reward, episodes, record)
 
 
 def evaluate_gym_policies(

@@ -225,3 +225,31 @@ def test_a_population_too_large_for_the_device_is_refused_before_anything_is_wri
     assert not [p for p in tmp_path.iterdir()], "nothing is written"
     # Two fit.
     assert all(o.error is None for o in train_population(jobs[:2], tmp_path))
+
+
+@pytest.mark.parametrize("engine", [NUMPY, TORCH], ids=["numpy", "torch"])
+def test_a_population_is_evaluated_in_one_call_a_step_with_each_members_own_outcomes(engine):
+    from lwh.evaluation import evaluate_policies
+    from lwh.runs.rollout import MemberPolicy
+
+    runner = _train([_ctx(engine, seed=s) for s in range(3)], 2)
+    policies = [runner.eval_policy(k) for k in range(3)]
+    assert all(isinstance(p, MemberPolicy) for p in policies)
+    shapes: list[tuple[int, ...]] = []
+
+    def counted(obs: np.ndarray) -> np.ndarray:
+        shapes.append(obs.shape)
+        return runner._mean_actions(obs)
+
+    together = evaluate_policies(
+        [MemberPolicy(counted, k, 3) for k in range(3)], runner.ctxs[0].params, 10, 7
+    )
+    steps = max(int(st.lengths.max()) for st in together)
+    assert shapes == [(3, 10, runner.net.obs_dim)] * steps  # every member, one call a step
+    # Each member's outcomes are those it gets evaluated alone.
+    alone = [
+        evaluate_policies([lambda o, s, p=p: p(o, s)], runner.ctxs[0].params, 10, 7)[0] for p in policies
+    ]
+    for a, b in zip(together, alone, strict=True):
+        assert np.array_equal(a.returns, b.returns) and np.array_equal(a.lengths, b.lengths)
+        assert np.array_equal(a.success, b.success)

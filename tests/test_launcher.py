@@ -259,3 +259,25 @@ def test_ctrl_c_stops_every_group_and_ends_the_runs_killed(tmp_path):
     found = runs(tmp_path)
     # Both groups were training (seeds 0, 1 | 2); none of their runs is left RUNNING.
     assert len(found) == 3 and {r.info.status for r in found} == {"KILLED"}, log.read_text()[-3000:]
+
+
+def test_jobs_on_cuda_are_spread_over_the_gpus_one_process_each():
+    from hydra_plugins.lwh_population_launcher.population_launcher import (
+        CPU_MAX_MEMBERS,
+        GPU_MAX_MEMBERS,
+        PopulationLauncherConf,
+        gpu_placement,
+    )
+    from hydra_plugins.lwh_population_launcher.processes import worker_env
+
+    assert PopulationLauncherConf().max_members is None  # 16 on the CPU, 128 on CUDA
+    assert (CPU_MAX_MEMBERS, GPU_MAX_MEMBERS) == (16, 128)
+    assert gpu_placement(["cpu", "cpu"], 2) == (False, None)
+    assert gpu_placement(["cuda:0", "cuda:0"], 1) == (True, None)  # one GPU: one process
+    assert gpu_placement(["cuda:0"] * 3, 4) == (True, ["0", "1", "2", "3"])
+    assert gpu_placement(["cuda:1", "cuda:0"], 2) == (True, None)  # pinned: left as named
+    assert gpu_placement(["cuda:0", "cpu"], 2) == (False, None)
+    assert gpu_placement([], 2) == (False, None)
+    assert worker_env("forkserver", "3")["CUDA_VISIBLE_DEVICES"] == "3"
+    assert worker_env("spawn", "1")["CUDA_VISIBLE_DEVICES"] == "1"
+    assert worker_env("spawn") is None and worker_env("forkserver") == dict(os.environ)

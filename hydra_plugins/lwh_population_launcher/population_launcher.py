@@ -9,8 +9,11 @@ Where the groups run is the ``backend``:
 
 - ``local`` (default): in ``processes`` worker processes here (default: one per core, one
   thread each). With fewer groups than processes, the largest groups are halved until every
-  process has one. The workers fork from a server that imported the training code once
-  (``start_method``, :data:`START_METHODS`).
+  process has one. Jobs that train on CUDA (``engine=torch engine.device=cuda``, or
+  ``engine=auto`` on a GPU machine) form groups of up to 128 by default and run one process
+  per GPU, each worker seeing its own GPU (``CUDA_VISIBLE_DEVICES``); a job pinned to
+  ``cuda:N`` runs there, one process at a time. The workers fork from a server that
+  imported the training code once (``start_method``, :data:`START_METHODS`).
 - ``submitit``: as submitit jobs (``hydra.launcher.submitit``: a SLURM cluster, or local
   processes to try it out; ``submitit_backend``). A job of ``cpus_per_task`` cores trains
   that many groups, one process each; groups are halved only to fill a job's cores, never to
@@ -75,9 +78,10 @@ class PopulationLauncherConf:
     """``hydra.launcher.*``: the population launcher's settings."""
 
     _target_: str = "hydra_plugins.lwh_population_launcher.population_launcher.PopulationLauncher"
-    #: Most runs in one population.
-    max_members: int = 16
-    #: Worker processes (backend=local); null: the machine's cores.
+    #: Most runs in one population; null: 16, or 128 where the jobs train on CUDA.
+    max_members: int | None = None
+    #: Worker processes (backend=local); null: the machine's cores, or one per GPU where the
+    #: jobs train on CUDA.
     processes: int | None = None
     #: ``local``: worker processes on this machine; ``submitit``: one submitit job per
     #: ``submitit.cpus_per_task`` groups.
@@ -92,6 +96,24 @@ class PopulationLauncherConf:
 ConfigStore.instance().store(
     group="hydra/launcher", name="population", node=PopulationLauncherConf, provider="lwh"
 )
+
+
+#: ``max_members`` by default on the CPU and on a GPU (where a population of K members costs
+#: about what one member does until the device fills).
+CPU_MAX_MEMBERS, GPU_MAX_MEMBERS = 16, 128
+
+
+def gpu_placement(devices: Sequence[str], gpus: int) -> tuple[bool, list[str] | None]:
+    """Whether jobs on these engine devices (their resolved ``engine.device``, one per job;
+    ``cpu`` or ``cuda:N``) train on CUDA, and the GPUs the worker processes take in turn
+    (``CUDA_VISIBLE_DEVICES`` values; None: leave the devices as the jobs name them).
+
+    Jobs on ``cuda:0`` (``engine.device=cuda`` or ``auto``) are spread over the ``gpus``
+    GPUs, one worker process each; jobs pinned to another index keep it."""
+    on_gpu = bool(devices) and all(d.startswith("cuda") for d in devices)
+    if not on_gpu or gpus <= 1 or any(d != "cuda:0" for d in devices):
+        return on_gpu, None
+    return on_gpu, [str(i) for i in range(gpus)]
 
 
 def available_cores() -> int:
@@ -132,7 +154,7 @@ class PopulationLauncher(Launcher):
 
     def __init__(
         self,
-        max_members: int = 16,
+        max_members: int | None = None,
         processes: int | None = None,
         backend: str = "local",
         submitit: Any = None,
@@ -147,6 +169,8 @@ class PopulationLauncher(Launcher):
         self.processes = processes
         self.backend = backend
         self.submitit = SubmititConf(**submitit) if isinstance(submitit, dict) else submitit or SubmititConf()
+        self._gpus: list[str] | None = None
+        self._on_gpu = False
         self.config: DictConfig | None = None
         self.task_function: TaskFunction | None = None
         self.hydra_context: HydraContext | None = None
@@ -191,20 +215,40 @@ class PopulationLauncher(Launcher):
         """The groups to run, as jobs of groups (one group each, backend=local), and where."""
         todo = sorted([*planned.members, *planned.foreign])
         keys = [planned.keys.get(i) for i in todo]
+        on_gpu, self._gpus = self._placement(planned)
+        self._on_gpu = on_gpu
+        max_members = self.max_members or (GPU_MAX_MEMBERS if on_gpu else CPU_MAX_MEMBERS)
         if self.backend == "submitit":
             if self.processes is not None:
                 log.warning("hydra.launcher.processes is not used with backend=submitit: "
                             "a job trains submitit.cpus_per_task populations at once")  # fmt: skip
-            packed = plan_jobs(keys, self.max_members, self.submitit.cpus_per_task)
+            packed = plan_jobs(keys, max_members, self.submitit.cpus_per_task)
             where = (
                 f"in {len(packed)} submitit job(s) "
                 f"({self.submitit.cluster}, {self.submitit.cpus_per_task} core(s) each)"
             )
         else:
-            processes = self.processes if self.processes is not None else available_cores()
-            packed = [[g] for g in plan_groups(keys, self.max_members, processes)]
+            processes = self._processes(on_gpu)
+            packed = [[g] for g in plan_groups(keys, max_members, processes)]
             where = f"on {min(processes, len(packed))} process(es)"
+            if on_gpu:
+                where += f" on {len(self._gpus) if self._gpus else 1} GPU(s)"
         return [[[todo[k] for k in g] for g in job] for job in packed], where
+
+    def _placement(self, planned: SweepPlan) -> tuple[bool, list[str] | None]:
+        """Whether the training jobs run on CUDA, and the GPUs their workers take in turn."""
+        from lwh.engine import cuda_devices
+
+        devices = [m.s.engine.device for m in planned.members.values()]
+        return gpu_placement(devices, len(cuda_devices()) if devices else 0)
+
+    def _processes(self, on_gpu: bool) -> int:
+        """Worker processes (backend=local): the setting, or one per GPU or per core."""
+        if self.processes is not None:
+            return self.processes
+        if on_gpu:
+            return len(self._gpus) if self._gpus else 1
+        return available_cores()
 
     def _run_groups(
         self, jobs: list[SweepJob], planned: SweepPlan, launch_dir: str, results: dict[int, JobResult]
@@ -233,11 +277,11 @@ class PopulationLauncher(Launcher):
         if self.backend == "submitit":
             payloads = [[ship(of(g)) for g in job] for job in packed]
             ended: Any = run_on_submitit(self.submitit, packed, payloads, launch_dir, self.start_method)
-        elif (workers := min(self.processes or available_cores(), len(groups))) <= 1:
+        elif (workers := min(self._processes(self._on_gpu), len(groups))) <= 1:
             ended = self._here(groups, of, launch_dir)
         else:
             payloads = [ship(of(g)) for g in groups]
-            ended = run_in_processes(payloads, launch_dir, workers, groups, self.start_method)
+            ended = run_in_processes(payloads, launch_dir, workers, groups, self.start_method, self._gpus)
         for group, group_results in ended:
             results.update(zip(group, group_results, strict=True))
         return groups

@@ -77,19 +77,33 @@ def _worker_main(payload: bytes, launch_dir: str, conn: Any, env: dict[str, str]
         conn.close()
 
 
+def worker_env(method: str, gpu: str | None = None) -> dict[str, str] | None:
+    """The environment a worker starts with: the launcher's as it is now (a fork server's
+    worker would otherwise inherit the server's), with ``CUDA_VISIBLE_DEVICES`` set to its
+    GPU where it has one; None: a spawned or forked worker inherits the launcher's as is."""
+    if method != "forkserver" and gpu is None:
+        return None
+    env = dict(os.environ)
+    if gpu is not None:
+        env["CUDA_VISIBLE_DEVICES"] = gpu
+    return env
+
+
 def run_in_processes(
     payloads: list[bytes],
     launch_dir: str,
     workers: int,
     groups: list[list[int]],
     start_method: str | None = None,
+    gpus: list[str] | None = None,
 ) -> Iterator[tuple[list[int], list[JobResult]]]:
     """Each group (``payloads``: :func:`ship`'s) in a process of its own, at most ``workers``
     at a time; yields (group, results) as they end. A process that dies before it sends its
     results fails its own jobs only (results without a JobReturn). On Ctrl-C the running
     processes are stopped (their runs end KILLED), the waiting groups never start, and
     KeyboardInterrupt is raised again. ``start_method``: see :data:`START_METHODS` (None:
-    :func:`default_start_method`)."""
+    :func:`default_start_method`). ``gpus``: each worker takes a free one of these
+    (``CUDA_VISIBLE_DEVICES``) for as long as it runs; at most ``len(gpus)`` run at once."""
     method = check_start_method(start_method or default_start_method())
     context = multiprocessing.get_context(method)
     cap_thread_env()  # before the fork server starts: its BLAS and OpenMP read it once
@@ -99,18 +113,27 @@ def run_in_processes(
     # Each worker's pipe, not its sentinel, tells that it ended: it alone holds the pipe's
     # other end, whereas a fork server that dies would fire every sentinel at once.
     running: dict[Any, tuple[Any, list[int]]] = {}  # pipe -> (process, group)
+    free_gpus = list(gpus) if gpus else []
+    held: dict[Any, str] = {}  # pipe -> the GPU its worker holds
+    if gpus:
+        workers = min(workers, len(gpus))
     try:
         while pending or running:
             while pending and len(running) < workers:
                 group, payload = pending.pop(0)
                 recv, send = context.Pipe(duplex=False)
-                env = dict(os.environ) if method == "forkserver" else None
+                gpu = free_gpus.pop(0) if gpus else None
+                env = worker_env(method, gpu)
+                if gpu is not None:
+                    held[recv] = gpu
                 proc = context.Process(target=_worker_main, args=(payload, launch_dir, send, env))
                 proc.start()
                 send.close()
                 running[recv] = (proc, group)
             for recv in multiprocessing.connection.wait(list(running)):
                 proc, group = running.pop(recv)
+                if recv in held:
+                    free_gpus.append(held.pop(recv))
                 results = None
                 with contextlib.suppress(EOFError, OSError):
                     results = cloudpickle.loads(recv.recv_bytes())  # EOF: it died before it sent any

@@ -36,7 +36,7 @@ from lwh.engine.memory import member_bytes as estimate_member_bytes
 from lwh.engine.ops import contiguous, mean64, sum64
 from lwh.priors import prior_std
 from lwh.runs.context import RunContext
-from lwh.runs.rollout import BatchPolicy
+from lwh.runs.rollout import BatchPolicy, MemberPolicy
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -360,12 +360,15 @@ class LwHRunner(PopulationBase):
         ]
 
     def eval_policy(self, k: int = 0) -> BatchPolicy:
-        """Member k's learned policy: its mean action."""
-        net = self.net.member(k)
+        """Member k's learned policy: its mean action (all members' in one call where the
+        evaluation takes every member at once)."""
+        return MemberPolicy(self._mean_actions, k, self.members)
+
+    def _mean_actions(self, obs: np.ndarray) -> np.ndarray:
+        """Every member's mean action on its observations (K, n, D), host arrays."""
         if self.engine.is_numpy:
-            return lambda obs, start: net.forward(obs[None]).mu[0]
-        engine = self.engine
-        return lambda obs, start: to_numpy(net.forward(engine.asarray(obs, engine.xp.float32)[None]).mu[0])
+            return self.net.forward(obs).mu
+        return to_numpy(self.net.forward(self.engine.asarray(obs, self.engine.xp.float32)).mu)
 
     def state_dict(self, k: int = 0) -> dict[str, Any]:
         """Member k's network, optimizer, collector (envs, noise, prior, episodes) and step

@@ -22,6 +22,44 @@ from lwh.envs.vector_env import UavNavVectorEnv
 BatchPolicy = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
+@dataclass(frozen=True)
+class MemberPolicy:
+    """Member ``k``'s policy of a population whose members act in one call: ``joint(obs)``
+    maps every member's observations (K, n, D) to their actions (K, n, A). Evaluating all
+    members of one population (``joint_policy``) then costs one call a step, not K."""
+
+    joint: Callable[[np.ndarray], np.ndarray]
+    k: int
+    members: int
+
+    def __call__(self, obs: np.ndarray, start: np.ndarray) -> np.ndarray:
+        return self.joint(np.repeat(obs[None], self.members, axis=0))[self.k]
+
+
+def joint_policy(policies: list[BatchPolicy], n: int) -> BatchPolicy:
+    """One policy acting for all ``policies`` over consecutive blocks of ``n`` envs: one call a
+    step where they are every member of one population in order (:class:`MemberPolicy`),
+    else each policy on its block."""
+    first = policies[0]
+    if (
+        isinstance(first, MemberPolicy)
+        and first.members == len(policies)
+        and all(
+            isinstance(p, MemberPolicy) and p.joint == first.joint and p.k == k
+            for k, p in enumerate(policies)
+        )
+    ):
+        K = len(policies)
+        return lambda obs, start: first.joint(obs.reshape(K, n, obs.shape[-1])).reshape(K * n, -1)
+
+    def each(obs: np.ndarray, start: np.ndarray) -> np.ndarray:
+        return np.concatenate(
+            [p(obs[k * n : (k + 1) * n], start[k * n : (k + 1) * n]) for k, p in enumerate(policies)]
+        )
+
+    return each
+
+
 @dataclass
 class EpisodeStats:
     """Outcomes of a set of episodes, in the order they were assigned."""
