@@ -267,7 +267,8 @@ def validate(cfg: DictConfig) -> Settings:
 
 def flatten(cfg: DictConfig) -> dict[str, Any]:
     """The resolved config as ``{dotted.key: value}``, with each group's choice under its
-    group name (``algo``, ``prior``, ``reward``, ``env``) as well."""
+    group name (``algo``, ``prior``, ``reward``, ``env``) as well; ``engine=auto`` as the
+    engine and device it picks on this machine."""
     tree = OmegaConf.to_container(cfg, resolve=True)
     flat: dict[str, Any] = {}
 
@@ -279,6 +280,9 @@ def flatten(cfg: DictConfig) -> dict[str, Any]:
             flat[prefix] = node
 
     walk(tree, "")
+    if flat.get("engine.name") == "auto":  # keyed and logged as what it resolves to here
+        engine = resolve_engine("auto", str(flat.get("engine.device", "auto")))
+        flat["engine.name"], flat["engine.device"] = engine.name, engine.device
     flat["algo"] = cfg.algo.name
     flat["prior"] = cfg.prior.name
     flat["reward"] = cfg.reward.name

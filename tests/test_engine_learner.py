@@ -197,8 +197,13 @@ def test_engine_torch_trains_a_run_keyed_apart_from_numpy(tmp_path):
     assert validate(make_cfg(*TINY, "engine=auto")).engine == (
         Engine("torch", "cuda:0") if torch.cuda.is_available() else Engine("numpy", "cpu")
     )
-    keys = {e: run_key(flatten(make_cfg(*TINY, *e))) for e in [(), ("engine=numpy",), ("engine=torch",)]}
+    keys = {
+        e: run_key(flatten(make_cfg(*TINY, *e)))
+        for e in [(), ("engine=numpy",), ("engine=torch",), ("engine=auto",)]
+    }
     assert keys[()] == keys[("engine=numpy",)] != keys[("engine=torch",)]
+    # auto is keyed as what it picks here (numpy without a GPU, torch on one).
+    assert keys[("engine=auto",)] == keys[("engine=torch",) if torch.cuda.is_available() else ()]
 
 
 def test_a_population_too_large_for_the_device_is_refused_before_anything_is_written(tmp_path, monkeypatch):

@@ -38,8 +38,6 @@ def prepare(job: Job, launch_dir: Path) -> Member:
     s = validate(cfg)
     run_dir = Path(job.run_dir or Path.cwd())
     flat = flatten(cfg)
-    engine = s.engine  # engine=auto: keyed (and logged) as what it resolved to here
-    flat["engine.name"], flat["engine.device"] = engine.name, engine.device
     key = run_key(flat)
     name = f"{s.algo_name}-{s.prior}-s{s.seed}"
     ckpt_state: dict[str, Any] | None = None
