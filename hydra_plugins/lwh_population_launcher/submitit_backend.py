@@ -11,6 +11,7 @@ end KILLED), and the requeued job resumes each from the checkpoint in its run di
 
 import contextlib
 import logging
+import os
 import signal
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -19,6 +20,7 @@ from typing import Any
 from .group_run import run_group
 from .jobenv import cap_thread_env
 from .processes import run_in_processes
+from .slurm_status import use_squeue_where_no_accounting
 from .sweep_jobs import JobResult
 
 log = logging.getLogger(__name__)
@@ -68,7 +70,9 @@ class GroupsJob:
     One group runs in the job's process; several run in a process each. submitit calls
     :meth:`checkpoint` on pre-emption or at a time-out: the job is resubmitted with the same
     groups, to be planned again where it runs (``requeued``): the launcher's plan is from
-    before the runs trained, and each run now resumes from its checkpoint.
+    before the runs trained, and each run now resumes from its checkpoint. A job that SLURM
+    restarted by itself (``scontrol requeue``: ``SLURM_RESTART_COUNT`` > 0) is planned again
+    likewise.
     """
 
     def __init__(
@@ -84,7 +88,7 @@ class GroupsJob:
         import cloudpickle
 
         cap_thread_env()
-        if getattr(self, "requeued", False):
+        if getattr(self, "requeued", False) or slurm_restarted():
             payloads = [_replanned(p) for p in payloads]
         with _requeue_signal_stops_runs() if self.in_worker else contextlib.nullcontext():
             if len(payloads) == 1:
@@ -104,6 +108,16 @@ class GroupsJob:
 
         requeued = GroupsJob(self.in_worker, getattr(self, "start_method", None), requeued=True)
         return submitit.helpers.DelayedSubmission(requeued, groups, payloads, launch_dir)
+
+
+def slurm_restarted() -> bool:
+    """Whether SLURM itself restarted this job (``scontrol requeue``, a pre-emption with
+    requeue, a node that failed): it then runs the job as first submitted, whose plan is
+    from before its runs trained, so it must be planned again as submitit's own requeue is."""
+    try:
+        return int(os.environ.get("SLURM_RESTART_COUNT", "0")) > 0
+    except ValueError:
+        return False
 
 
 def _replanned(payload: bytes) -> bytes:
@@ -201,6 +215,8 @@ def run_on_submitit(
 
     if not jobs:  # a re-run with every job done
         return
+    if conf.cluster == "slurm":
+        use_squeue_where_no_accounting()  # no sacct warnings on every poll (slurm_status)
     executor = make_executor(conf)
     submitted = executor.map_array(
         GroupsJob(in_worker=conf.cluster != "debug", start_method=start_method),
