@@ -281,3 +281,30 @@ def test_jobs_on_cuda_are_spread_over_the_gpus_one_process_each():
     assert worker_env("forkserver", "3")["CUDA_VISIBLE_DEVICES"] == "3"
     assert worker_env("spawn", "1")["CUDA_VISIBLE_DEVICES"] == "1"
     assert worker_env("spawn") is None and worker_env("forkserver") == dict(os.environ)
+
+
+@pytest.mark.e2e  # run.py -m with a worker killed -9; fast: the abandoned-run lookup below
+def test_a_worker_killed_9_leaves_no_run_running(tmp_path):
+    """The launcher that saw its worker die ends the worker's runs FAILED, the signal named."""
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    args = [sys.executable, str(ROOT / "run.py"), "-m", "seed=0,1", "hydra.launcher.processes=2",
+            *budget(steps=10_000_000, checkpoint_every=1600, eval_every=10_000_000, episodes=2),
+            f"hydra.sweep.dir={tmp_path / 'sweep'}"]  # fmt: skip
+    with open(tmp_path / "log.txt", "w") as log:
+        proc = subprocess.Popen(args, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT, env=env)
+    dirs = [tmp_path / "sweep" / d for d in ("0-lwh-senavo-s0", "1-lwh-senavo-s1")]
+    deadline = time.monotonic() + 120  # tracked and checkpointed: the runs exist
+    while not all((d / "checkpoints" / "last.pt").is_file() for d in dirs) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    for d in dirs:
+        os.kill(_pid_in_lock(d), signal.SIGKILL)
+    proc.wait(timeout=120)
+    out = (tmp_path / "log.txt").read_text()
+    assert proc.returncode != 0 and "ended 1 run(s) left RUNNING by a process that died FAILED" in out, out[
+        -3000:
+    ]
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    runs = client.search_runs([client.get_experiment_by_name("lwh").experiment_id])
+    assert sorted(r.info.status for r in runs) == ["FAILED", "FAILED"]
+    for run in runs:
+        assert run.data.tags["failure"] == "its process died: its worker process exited with code -9"

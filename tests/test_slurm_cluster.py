@@ -130,3 +130,42 @@ def test_a_requeued_job_resumes_into_the_same_runs_with_no_step_written_twice(sl
         for key in run.data.metrics:
             steps = Counter(m.step for m in client.get_metric_history(run.info.run_id, key))
             assert max(steps.values()) == 1, (key, [s for s, n in steps.items() if n > 1])
+
+
+def test_a_cancelled_job_ends_its_runs_killed_and_the_sweep_run_again_completes_them(slurm, tmp_path):
+    budget = tiny(steps=40000, checkpoint_every=8000, eval_every=20000, log_every=4000)
+    args = ("seed=0,1", *budget)
+    proc = _sweep(tmp_path, slurm, *args)
+    checkpoints = [
+        tmp_path / "sweep" / d / "checkpoints" / "last.pt" for d in ("0-lwh-senavo-s0", "1-lwh-senavo-s1")
+    ]
+    _wait(lambda: all(c.is_file() for c in checkpoints), "no first checkpoints", proc, tmp_path)
+    (job,) = _squeue(slurm, "-o", "%i", "--states=RUNNING").split()
+    subprocess.run(["scancel", job], env=slurm, check=True, timeout=60)
+    out = _finish(proc, tmp_path)
+    assert proc.returncode != 0, out[-3000:]  # the multirun fails: its jobs had no result
+    assert re.search(r"multirun summary: 2 jobs, 1 population\(s\), \d+ s, 2 failed", out), out[-3000:]
+    assert sorted(r.info.status for r in _runs(tmp_path, "lwh")) == ["KILLED", "KILLED"], out[-3000:]
+    again = _sweep(tmp_path, slurm, *args)
+    out = _finish(again, tmp_path)
+    assert again.returncode == 0, out[-3000:]
+    runs = _runs(tmp_path, "lwh")
+    assert sorted(r.info.status for r in runs) == ["FINISHED", "FINISHED"], out[-3000:]  # the same two runs
+    assert {r.data.tags.get("resumed") for r in runs} == {"1"}
+
+
+def test_a_job_over_its_memory_limit_ends_its_runs_failed_with_the_reason(slurm, tmp_path):
+    # 2 members x 4000 envs with update=a3c: the first update's per-segment gradients
+    # (4000 x 2 x 121,792 floats) pass the job's 0.8 GB after its runs are tracked; SLURM
+    # kills the job (OverMemoryKill, SIGKILL).
+    big = ("train.num_envs=4000", "algo.update=a3c", "hydra.launcher.submitit.mem_gb=0.8")
+    proc = _sweep(tmp_path, slurm, "seed=0,1", *big, *TINY)
+    out = _finish(proc, tmp_path)
+    assert proc.returncode != 0, out[-3000:]
+    assert re.search(r"multirun summary: 2 jobs, 1 population\(s\), \d+ s, 2 failed", out), out[-3000:]
+    assert "Exceeded job memory limit" in out or "exceeded memory limit" in out, out[-3000:]
+    runs = _runs(tmp_path, "lwh")
+    assert sorted(r.info.status for r in runs) == ["FAILED", "FAILED"], out[-3000:]  # not RUNNING
+    for run in runs:
+        assert run.data.tags["failure"].startswith("its process died: submitit job"), run.data.tags["failure"]
+        assert "memory limit" in run.data.tags["failure"]

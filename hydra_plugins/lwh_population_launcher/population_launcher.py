@@ -149,6 +149,24 @@ def plan_jobs(keys: Sequence[Hashable | None], max_members: int, per_job: int) -
     return pack(form_groups(keys, max_members), per_job)
 
 
+def _end_abandoned(
+    group: list[int], group_results: list[JobResult], planned: SweepPlan, launch_dir: str
+) -> None:
+    """A group whose process died (killed -9, the OOM killer, a cluster's memory limit) left
+    its tracked runs RUNNING: end them FAILED, with the error the launcher saw as their
+    failure tag."""
+    from lwh.train.reuse import fail_abandoned_members
+
+    dead = [i for i, r in zip(group, group_results, strict=True) if r.ret is None and r.status == "FAILED"]
+    members = [planned.members[i] for i in dead if i in planned.members]
+    if not members:
+        return
+    reason = f"its process died: {_error(group_results[group.index(dead[0])])}"
+    ended = fail_abandoned_members(members, Path(launch_dir), reason)
+    if ended:
+        log.warning("ended %d run(s) left RUNNING by a process that died FAILED (%s)", ended, reason)
+
+
 class PopulationLauncher(Launcher):
     """Runs a multirun's jobs as populations (see the module's docstring)."""
 
@@ -284,6 +302,7 @@ class PopulationLauncher(Launcher):
             ended = run_in_processes(payloads, launch_dir, workers, groups, self.start_method, self._gpus)
         for group, group_results in ended:
             results.update(zip(group, group_results, strict=True))
+            _end_abandoned(group, group_results, planned, launch_dir)
         return groups
 
     def _here(self, groups: list[list[int]], of: Any, launch_dir: str) -> Any:

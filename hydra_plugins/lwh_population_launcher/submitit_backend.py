@@ -172,7 +172,24 @@ def no_result_error(job: Any, err: BaseException) -> RuntimeError:
     parts = text.split("-" * 22)
     lines = [line.strip() for line in (parts[1] if len(parts) > 2 else text).splitlines() if line.strip()]
     what = lines[-1] if len(parts) > 2 and lines else lines[0] if lines else repr(err)
-    return RuntimeError(f"submitit job {job.job_id} ended without a result: {what}")
+    why = _scheduler_reason(job)
+    return RuntimeError(
+        f"submitit job {job.job_id} ended without a result: {what}{f' ({why})' if why else ''}"
+    )
+
+
+def _scheduler_reason(job: Any) -> str:
+    """What SLURM said when it ended a job (``slurmstepd: error: ...`` in its stderr: a memory
+    limit, a cancellation, a time limit), the last such line; empty if it said nothing."""
+    try:
+        text = job.paths.stderr.read_text(errors="replace")
+    except (OSError, AttributeError):
+        return ""
+    said = [
+        ln.split("error:", 1)[1].strip() for ln in text.splitlines() if "slurmstepd" in ln and "error:" in ln
+    ]
+    memory = [x for x in said if "memory limit" in x]
+    return f"slurm: {(memory or said)[-1]}" if said else ""
 
 
 def make_executor(conf: SubmititConf) -> Any:

@@ -8,7 +8,7 @@ from pathlib import Path
 from lwh.tracking.runs import UnknownExperimentError, iter_runs
 from lwh.tracking.tags import PROGRESS_TAG, RETIRED_TAG, RUN_DIR_TAG, RUN_KEY_TAG, Progress
 
-__all__ = ["RUN_KEY_TAG", "PreviousRun", "previous_runs", "retire_run", "tag_run"]
+__all__ = ["RUN_KEY_TAG", "PreviousRun", "fail_abandoned", "previous_runs", "retire_run", "tag_run"]
 
 
 @dataclass(frozen=True)
@@ -64,3 +64,22 @@ def tag_run(tracking_uri: str, run_id: str, tags: dict[str, str]) -> None:
     client = MlflowClient(tracking_uri=tracking_uri)
     for key, value in tags.items():
         client.set_tag(run_id, key, value)
+
+
+def fail_abandoned(tracking_uri: str, experiment: str, run_key: str, run_dir: Path, reason: str) -> list[str]:
+    """End FAILED, with ``reason`` as the failure tag, the runs of ``run_key`` in ``run_dir``
+    still RUNNING: a process that held them died without closing them (killed -9, by the
+    OOM killer or a scheduler's memory limit). The ids of the runs ended."""
+    from mlflow.tracking import MlflowClient
+
+    from lwh.tracking.tags import FAILURE_TAG
+
+    ended = []
+    for run in previous_runs(tracking_uri, experiment, run_key):
+        if run.status != "RUNNING" or run.run_dir is None or Path(run.run_dir) != Path(run_dir):
+            continue
+        client = MlflowClient(tracking_uri=tracking_uri)
+        client.set_tag(run.run_id, FAILURE_TAG, reason[:5000])
+        client.set_terminated(run.run_id, "FAILED")
+        ended.append(run.run_id)
+    return ended

@@ -13,6 +13,7 @@ from lwh.checkpoint import CheckpointError, find_checkpoint, load_checkpoint
 from lwh.config import Settings
 from lwh.identity import is_alive
 from lwh.tracking.uri import resolve_tracking_uri
+from lwh.train.jobs import Member
 
 log = logging.getLogger(__name__)
 
@@ -87,3 +88,21 @@ def decide(s: Settings, key: str, launch_dir: Path, retire: bool = True) -> Earl
             retire_run(uri, prev.run_id, "interrupted before its first checkpoint; trained anew")
         return Earlier("train")
     return Earlier("train")
+
+
+def fail_abandoned_members(members: list[Member], launch_dir: Path, reason: str) -> int:
+    """End FAILED (``reason`` as the failure tag) the tracked runs of ``members`` that a
+    process which died left RUNNING; how many it ended. Called by a launcher that saw the
+    process (a worker, a cluster job) end without its results."""
+    from lwh.tracking.previous import fail_abandoned
+
+    ended = 0
+    for m in members:
+        if m.s.tracking_backend != "mlflow" or not m.key:
+            continue
+        try:
+            uri = tracking_uri(m.s, launch_dir)
+            ended += len(fail_abandoned(uri, m.s.experiment, m.key, m.run_dir, reason))
+        except Exception:  # the store is what failed: the others are still looked at
+            log.exception("%s: could not end its abandoned run", m.name)
+    return ended
