@@ -169,3 +169,30 @@ def test_a_job_over_its_memory_limit_ends_its_runs_failed_with_the_reason(slurm,
     for run in runs:
         assert run.data.tags["failure"].startswith("its process died: submitit job"), run.data.tags["failure"]
         assert "memory limit" in run.data.tags["failure"]
+
+
+def test_jobs_finish_after_the_launching_command_is_killed_and_a_rerun_skips_them(slurm, tmp_path):
+    budget = tiny(steps=30000, checkpoint_every=10000, eval_every=30000, log_every=5000)
+    args = ("+experiment=fig7", "seed=0", "prior=naive", "sigma_h=0.2,0.3", *budget)
+    proc = _sweep(tmp_path, slurm, *args)
+    _wait(lambda: bool(_squeue(slurm, "-o", "%i", "--states=RUNNING").split()), "no job ran", proc, tmp_path)
+    proc.kill()  # kill -9: the launcher cannot cancel anything
+    proc.wait(timeout=60)
+    deadline = time.monotonic() + 300
+    while _squeue(slurm, "-o", "%i").split() and time.monotonic() < deadline:
+        time.sleep(1)
+    assert not _squeue(slurm, "-o", "%i").split(), "the jobs did not finish"
+    assert sorted(r.info.status for r in _runs(tmp_path, "fig7")) == ["FINISHED", "FINISHED"]
+    status = subprocess.run(
+        [sys.executable, "-m", "experiments", "status", "fig7", *args[1:],
+         "--tracking-uri", f"sqlite:///{tmp_path / 'mlflow.db'}"],
+        cwd=ROOT, env=slurm, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert status.returncode == 0, status.stdout + status.stderr
+    assert "2 cells: 2 done" in status.stdout, status.stdout
+    again = _sweep(tmp_path, slurm, *args)
+    out = _finish(again, tmp_path)
+    assert again.returncode == 0, out[-3000:]
+    assert "2 of 2 jobs finished before" in out, out[-3000:]
+    assert "Submitted" not in out  # nothing trained again
+    assert len(_runs(tmp_path, "fig7")) == 2
