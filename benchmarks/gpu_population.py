@@ -44,6 +44,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from env_throughput import cpu_model, measure  # noqa: E402
+from train_throughput import _wait_rss  # noqa: E402
 
 from lwh.engine import Engine, cuda_devices, resolve_engine  # noqa: E402
 
@@ -60,13 +61,6 @@ def parse_engine(text: str) -> Engine:
 def label(engine: Engine) -> str:
     """How a row names its engine."""
     return "numpy" if engine.is_numpy else f"torch {engine.device}"
-
-
-def _wait_rss(proc: subprocess.Popen) -> tuple[int, float]:
-    """Wait for a child; (exit code, its peak resident memory in MiB)."""
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    return proc.returncode, usage.ru_maxrss / 1024
 
 
 def population(engine: Engine, members: int, steps: int, work: Path) -> dict:
