@@ -3,16 +3,21 @@
 from __future__ import annotations
 
 import logging
+import os
+import subprocess
+import sys
 import time
 
 import pytest
 import requests.exceptions
 import sqlalchemy.exc
+from budget import budget
 from mlflow.entities import Metric
 from mlflow.exceptions import MlflowException
 from mlflow.protos.databricks_pb2 import INVALID_PARAMETER_VALUE, TEMPORARILY_UNAVAILABLE
 from mlflow.tracking import MlflowClient
 from mlflow_server import MlflowServer, free_port
+from running import ROOT, start_training
 
 import lwh.tracking.mlflow_tracker as mt
 import lwh.tracking.store as store
@@ -228,3 +233,60 @@ def test_a_refused_batch_raises_and_is_not_retried_forever(sqlite_uri, tmp_path)
     tracker.log_metrics({"b": 2.0}, 0)
     tracker.close()
     assert [m.value for m in MlflowClient(uri).get_metric_history(tracker.run_id, "b")] == [2.0]
+
+
+def _histories(client: MlflowClient, run_id: str) -> dict[str, list[tuple[int, float]]]:
+    keys = client.get_run(run_id).data.metrics
+    return {k: sorted((m.step, m.value) for m in client.get_metric_history(run_id, k)) for k in keys}
+
+
+@pytest.mark.e2e  # run.py against a real mlflow server, killed during an outage and resumed
+def test_a_run_killed_9_during_an_outage_loses_no_metric_point(server, tmp_path):
+    """The server goes down after the first checkpoint; the run trains on through two more
+    checkpoints and is killed -9. With the server back, the same command resumes it: the
+    run's metric histories equal those of the same run trained without trouble, every point
+    once (none lost, none twice)."""
+    if not server.running:
+        server.start()
+    args = [*budget(steps=48_000, log_every=1600, checkpoint_every=8000, eval_every=16_000, episodes=2,
+                    max_steps=40),
+            f"tracking.tracking_uri={server.uri}", "tracking.flush_every_s=0.5"]  # fmt: skip
+    run_dir = tmp_path / "run"
+    ckpt = run_dir / "checkpoints" / "last.pt"
+    proc, log = start_training([*args, f"hydra.run.dir={run_dir}"], tmp_path, lines=0)
+    deadline = time.monotonic() + 120
+    while not ckpt.is_file() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    server.kill()
+    first = ckpt.stat().st_mtime_ns
+    seen = 0
+    while seen < 2 and time.monotonic() < deadline and proc.poll() is None:  # two checkpoints more
+        mtime = ckpt.stat().st_mtime_ns if ckpt.is_file() else first
+        if mtime != first:
+            seen, first = seen + 1, mtime
+        time.sleep(0.02)
+    assert proc.poll() is None, log.read_text()[-3000:]
+    proc.kill()  # -9, mid-outage
+    proc.wait(timeout=60)
+    spools = list(run_dir.glob("tracking_spool.*.jsonl"))
+    assert len(spools) == 1, log.read_text()[-3000:]
+
+    server.start()
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    reference = [f"hydra.run.dir={tmp_path / 'ref'}", "tracking.experiment=ref"]
+    for run_args in ([f"hydra.run.dir={run_dir}"], reference):
+        out = subprocess.run([sys.executable, str(ROOT / "run.py"), *args, *run_args], cwd=tmp_path, env=env,
+                             capture_output=True, text=True, timeout=300)  # fmt: skip
+        assert out.returncode == 0, out.stderr[-3000:]
+    assert not list(run_dir.glob("tracking_spool.*.jsonl"))  # all written, so removed
+
+    client = MlflowClient(server.uri)
+    (run,) = client.search_runs([client.get_experiment_by_name("lwh").experiment_id])
+    (ref,) = client.search_runs([client.get_experiment_by_name("ref").experiment_id])
+    assert run.info.status == "FINISHED" and run.data.tags["resumed"] == "1"
+    got, want = _histories(client, run.info.run_id), _histories(client, ref.info.run_id)
+    assert sorted(got) == sorted(want)
+    for key in want:  # timings differ; the steps never, and the learning not at all
+        assert [s for s, _ in got[key]] == [s for s, _ in want[key]], key
+        if key != "train/fps":
+            assert got[key] == want[key], key

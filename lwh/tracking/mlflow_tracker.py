@@ -15,6 +15,8 @@ from mlflow.entities import Dataset, DatasetInput, InputTag, Metric, Param, RunT
 from mlflow.exceptions import MlflowException
 from mlflow.utils.mlflow_tags import MLFLOW_DATASET_CONTEXT
 
+from lwh.tracking.spool import MetricSpool, spool_path, spooled_steps
+
 # The store's functions, importable from here as well (the tracker's users find them here).
 from lwh.tracking.store import (  # noqa: F401
     _REFUSED_CODES,
@@ -46,9 +48,10 @@ _PARAMS_PER_BATCH = 100
 MAX_RETRY_EVERY_S = 300.0
 #: close() tries this many more times, this many seconds apart, before it gives up.
 CLOSE_RETRY_DELAYS_S = (2.0, 5.0, 10.0)
-#: At most this many metric points are kept per run during an outage (~250 B each: 25 MB;
-#: ~3.5 h of a single run's logging at 17,000 env steps/s). Beyond, the oldest are dropped,
-#: with an ERROR and the run's tag ``tracking.dropped_points``.
+#: At most this many metric points are kept in memory per run during an outage (~250 B each:
+#: 25 MB; ~3.5 h of a single run's logging at 17,000 env steps/s). Beyond, the oldest stay
+#: only in the run directory's spool (read back when the store answers again); a run with no
+#: run directory drops them, with an ERROR and the run's tag ``tracking.dropped_points``.
 MAX_BUFFERED_POINTS = 100_000
 
 
@@ -90,6 +93,12 @@ class MlflowTracker:
     (WARNING) and its recovery too, and the run gets the tags ``tracking.outages`` and
     ``tracking.buffered_max``. Points are written with their original timestamps, and the
     store drops an exact duplicate, so a retried batch lands once.
+
+    While points wait for the store they are also appended to a spool in the run directory
+    (:mod:`lwh.tracking.spool`; the ``lwh.run_dir`` tag names it), so a process killed during
+    an outage loses none: the run resumed from its checkpoint writes what the store lacks,
+    each point once, and replays nothing the spool already holds. The spool is removed once
+    the store has every point.
     """
 
     def __init__(
@@ -119,6 +128,12 @@ class MlflowTracker:
         self._outages = 0
         self._buffered_max = 0
         self._dropped = 0
+        self._spool: MetricSpool | None = None
+        self._unspooled = 0  # the buffer's last points not in the spool yet
+        self._spool_used = False  # the spool file may exist
+        self._spilled = False  # the spool holds points no longer in the buffer
+        self._spill_warned = False  # said so, in this outage
+        self._spooled_up_to: dict[str, int] = {}  # steps read back from an earlier spool
         #: A resumed run's tags as the store had them before this process took it on.
         self.previous_tags: dict[str, str] = {}
         try:
@@ -135,6 +150,32 @@ class MlflowTracker:
             if not is_transient(err):
                 raise
             raise _unreachable(tracking_uri, "cannot start the MLflow run", err) from err
+        if self.run_dir is not None:
+            self._spool = MetricSpool(spool_path(Path(self.run_dir), self.run_id))
+            if resume_run_id is not None:
+                self._take_spool()
+
+    def _take_spool(self) -> None:
+        """A resumed run: the points an earlier process spooled that the store lacks go first
+        into the buffer; replayed steps up to theirs are not logged again."""
+        assert self._spool is not None
+        if not self._spool.exists():
+            return
+        self._spool_used = True
+        points = self._spool.read(self._logged_up_to)
+        if not points:
+            self._spool.clear()
+            self._spool_used = False
+            return
+        self._buffer = points
+        self._spooled_up_to = spooled_steps(points)
+        log.info(
+            "%s: %d metric points spooled in %s during an earlier outage are written now",
+            self.run_name,
+            len(points),
+            self._spool.path,
+        )
+        self.flush()
 
     def _start(
         self,
@@ -181,10 +222,27 @@ class MlflowTracker:
         """Buffer metrics at ``step``; flush when the buffer is old or full."""
         now_ms = int(time.time() * 1000)
         for key, value in metrics.items():
-            if step <= self._logged_up_to.get(key, -1):
-                continue  # already written before an interruption
+            if step <= max(self._logged_up_to.get(key, -1), self._spooled_up_to.get(key, -1)):
+                continue  # already written, or spooled, before an interruption
             self._buffer.append(Metric(key, float(value), now_ms, int(step)))
+            self._unspooled += 1
         if len(self._buffer) > MAX_BUFFERED_POINTS:
+            self._spool_tail()  # every point on disk: the oldest can leave the memory
+        if len(self._buffer) > MAX_BUFFERED_POINTS and self._spool_used and not self._unspooled:
+            assert self._spool is not None
+            if not self._spill_warned:
+                self._spill_warned = True
+                log.warning(
+                    "%s: more than %d metric points buffered while %s is unreachable: the "
+                    "oldest are kept in %s only, and read back from there once it answers",
+                    self.run_name,
+                    MAX_BUFFERED_POINTS,
+                    self.tracking_uri,
+                    self._spool.path,
+                )
+            self._spilled = True
+            del self._buffer[: len(self._buffer) - MAX_BUFFERED_POINTS]
+        elif len(self._buffer) > MAX_BUFFERED_POINTS:
             excess = len(self._buffer) - MAX_BUFFERED_POINTS
             if self._dropped == 0:
                 log.error(
@@ -195,6 +253,7 @@ class MlflowTracker:
                     self.tracking_uri,
                 )
             del self._buffer[:excess]
+            self._unspooled = min(self._unspooled, len(self._buffer))
             self._dropped += excess
         if (
             len(self._buffer) >= _METRICS_PER_BATCH
@@ -215,7 +274,8 @@ class MlflowTracker:
         the store cannot be reached, everything stays buffered for a later flush (after the
         store's retry time) and training goes on; a refusal (bad value) raises."""
         self._last_flush = time.monotonic()
-        if self._attempt(self._write_pending) and self._outage_since is not None:
+        written = self._attempt_pending()
+        if written and self._outage_since is not None:
             self._recovered()
 
     def close(self, status: str = "FINISHED") -> None:
@@ -228,7 +288,7 @@ class MlflowTracker:
         while True:
             self._store.retry_at = 0.0  # close tries now, whatever the retry time
             try:
-                written = self._attempt(self._write_pending)
+                written = self._attempt_pending()
             except Exception as err:  # a refusal: end the run anyway, then raise it
                 refused, written = err, True
             if written and self._outage_since is not None:
@@ -270,6 +330,13 @@ class MlflowTracker:
 
     def _write_pending(self) -> None:
         """Metrics (in chunks, each removed once written), then tags, then artifacts."""
+        store = self._store
+        if self._spilled and not (store.down_since is not None and time.monotonic() < store.retry_at):
+            # About to try the store: the points kept on disk only come back, oldest first.
+            assert self._spool is not None
+            tail = self._buffer[len(self._buffer) - self._unspooled :] if self._unspooled else []
+            self._buffer = self._spool.read(self._logged_up_to) + tail
+            self._spilled = False
         while self._buffer:
             chunk = self._buffer[:_METRICS_PER_BATCH]
             try:
@@ -279,6 +346,7 @@ class MlflowTracker:
                     del self._buffer[: len(chunk)]  # refused: retrying would not help
                 raise
             del self._buffer[: len(chunk)]
+            self._unspooled = min(self._unspooled, len(self._buffer))
             for m in chunk:
                 self._logged_up_to[m.key] = max(self._logged_up_to.get(m.key, -1), m.step)
         if self._pending_tags:
@@ -298,6 +366,30 @@ class MlflowTracker:
                     self._pending_artifacts.pop(0)
                 raise
             self._pending_artifacts.pop(0)
+
+    def _attempt_pending(self) -> bool:
+        """:meth:`_write_pending`, with the spool kept to it: what is left unwritten is
+        spooled, and the spool is removed once nothing is."""
+        written = self._attempt(self._write_pending)
+        if not written:
+            self._spool_tail()
+        elif self._spool_used and not self._buffer and not self._spilled:
+            assert self._spool is not None
+            self._spool.clear()
+            self._spool_used = False
+        return written
+
+    def _spool_tail(self) -> None:
+        """Append the buffered points not spooled yet to the spool (if the run has one)."""
+        if self._spool is None or not self._unspooled:
+            return
+        try:
+            self._spool.append(self._buffer[len(self._buffer) - self._unspooled :])
+        except OSError as err:  # a full disk must not stop training: the memory still has them
+            log.warning("%s: could not spool metric points to %s (%s)", self.run_name, self._spool.path, err)
+            return
+        self._unspooled = 0
+        self._spool_used = True
 
     def _attempt(self, write: Callable[[], None]) -> bool:
         """Run ``write``; False, with the outage noted, if the store cannot be reached."""
@@ -339,8 +431,9 @@ class MlflowTracker:
             self._buffered_max,
         )
         self._outage_since = None
+        self._spill_warned = False
         self._pending_tags.update(self._outage_tags())
-        self._attempt(self._write_pending)
+        self._attempt_pending()
 
     def _outage_tags(self) -> dict[str, str]:
         tags = {OUTAGES_TAG: str(self._outages), BUFFERED_MAX_TAG: str(self._buffered_max)}
@@ -350,9 +443,15 @@ class MlflowTracker:
 
     def _give_up(self, status: str) -> None:
         files = "".join(f", {p}" for p, _ in self._pending_artifacts)
+        self._spool_tail()
+        spooled = (
+            f" (the metric points are kept in {self._spool.path}: the run's resume writes them)"
+            if self._spool_used and self._spool is not None
+            else ""
+        )
         log.error(
             "%s: tracking store %s still unreachable; giving up: %d metric points, %d tags and "
-            "%d artifacts%s were not written, and the run stays RUNNING there instead of %s. "
+            "%d artifacts%s were not written, and the run stays RUNNING there instead of %s%s. "
             "Its files stay in %s",
             self.run_name,
             self.tracking_uri,
@@ -361,5 +460,6 @@ class MlflowTracker:
             len(self._pending_artifacts),
             files,
             status,
+            spooled,
             self.run_dir or "its run directory",
         )
