@@ -211,7 +211,16 @@ def test_the_cards_sweep_trains_as_one_population_and_lands_four_runs(tmp_path):
         run_dir = Path(r.data.tags["run_dir"])
         assert (run_dir / ".hydra" / "overrides.yaml").is_file() and (run_dir / "run.log").is_file()
         assert (run_dir / "result.json").is_file() and (run_dir / "trajectory_0.png").is_file()
+        # Its own lines only: its final evaluation, and the thread pools of its process.
+        own = (run_dir / "run.log").read_text()
+        assert re.findall(r"- (\S+): final ", own) == [r.info.run_name], own
+        assert own.count("threads: {") == 1, own
     assert out.stderr.count(" FINISHED ") == 4 and "multirun summary: 4 jobs, 1 population(s)" in out.stderr
+    # The launcher's log has every line, the launcher's own and the population's.
+    (sweep_dir,) = {Path(r.data.tags["run_dir"]).parent for r in found}
+    every = (sweep_dir / "multirun.log").read_text()
+    assert sorted(re.findall(r"- (\S+): final ", every)) == sorted(r.info.run_name for r in found)
+    assert "Launching 4 jobs as 1 population(s)" in every and "multirun summary: 4 jobs" in every
 
 
 @pytest.mark.e2e  # run.py -m; in process: the plan_groups and run_in_processes tests
@@ -285,10 +294,11 @@ def test_jobs_on_cuda_are_spread_over_the_gpus_one_process_each():
 
 @pytest.mark.e2e  # run.py -m with a worker killed -9; fast: the abandoned-run lookup below
 def test_a_worker_killed_9_leaves_no_run_running(tmp_path):
-    """The launcher that saw its worker die ends the worker's runs FAILED, the signal named."""
+    """The launcher that saw its worker die ends the worker's runs FAILED, the signal named;
+    the same command again resumes them from their checkpoints into the same runs."""
     env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
     args = [sys.executable, str(ROOT / "run.py"), "-m", "seed=0,1", "hydra.launcher.processes=2",
-            *budget(steps=10_000_000, checkpoint_every=1600, eval_every=10_000_000, episodes=2),
+            *budget(steps=60_000, checkpoint_every=1600, eval_every=60_000, episodes=2, max_steps=40),
             f"hydra.sweep.dir={tmp_path / 'sweep'}"]  # fmt: skip
     with open(tmp_path / "log.txt", "w") as log:
         proc = subprocess.Popen(args, cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT, env=env)
@@ -308,3 +318,13 @@ def test_a_worker_killed_9_leaves_no_run_running(tmp_path):
     assert sorted(r.info.status for r in runs) == ["FAILED", "FAILED"]
     for run in runs:
         assert run.data.tags["failure"] == "its process died: its worker process exited with code -9"
+
+    again = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert (again.stdout + again.stderr).count("its process died; resuming it") == 2
+    after = client.search_runs([client.get_experiment_by_name("lwh").experiment_id])
+    assert sorted(r.info.run_id for r in after) == sorted(r.info.run_id for r in runs)  # the same runs
+    for run in after:
+        assert run.info.status == "FINISHED" and run.data.tags["resumed"] == "1"
+        assert "failure" not in run.data.tags
+        assert run.data.tags["lwh.earlier_failure"].startswith("its process died: ")

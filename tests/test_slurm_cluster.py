@@ -82,6 +82,13 @@ def test_a_fig7_sweep_lands_every_run_finished_in_one_job_per_population(slurm, 
     assert len(re.findall(r"#\d FINISHED \+experiment=fig7", out)) == 8
     runs = _runs(tmp_path, "fig7")
     assert sorted(r.info.status for r in runs) == ["FINISHED"] * 8
+    # Each run's run.log holds its own lines; the launcher log every line, jobs' included.
+    for r in runs:
+        own = (Path(r.data.tags["run_dir"]) / "run.log").read_text()
+        assert re.findall(r"- (\S+): final ", own) == [r.info.run_name], own
+    every = (tmp_path / "sweep" / "multirun.log").read_text()
+    assert sorted(re.findall(r"- (\S+): final ", every)) == sorted(r.info.run_name for r in runs)
+    assert len(set(re.findall(r"\]\[(\d+)\]\[lwh.train.hooks\]", every))) == 2  # from the two jobs
     # Accounting is off: job states come from squeue, without sacct's warning on every poll.
     assert "job states come from squeue, not sacct" in out
     assert "Bypassing sacct error" not in out and "accounting storage is disabled" not in out

@@ -251,9 +251,10 @@ def test_a_run_killed_9_during_an_outage_loses_no_metric_point(server, tmp_path)
     args = [*budget(steps=48_000, log_every=1600, checkpoint_every=8000, eval_every=16_000, episodes=2,
                     max_steps=40),
             f"tracking.tracking_uri={server.uri}", "tracking.flush_every_s=0.5"]  # fmt: skip
+    run_args = ["tracking.experiment=killed"]  # the server's store is the module's
     run_dir = tmp_path / "run"
     ckpt = run_dir / "checkpoints" / "last.pt"
-    proc, log = start_training([*args, f"hydra.run.dir={run_dir}"], tmp_path, lines=0)
+    proc, log = start_training([*args, *run_args, f"hydra.run.dir={run_dir}"], tmp_path, lines=0)
     deadline = time.monotonic() + 120
     while not ckpt.is_file() and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -274,14 +275,14 @@ def test_a_run_killed_9_during_an_outage_loses_no_metric_point(server, tmp_path)
     server.start()
     env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
     reference = [f"hydra.run.dir={tmp_path / 'ref'}", "tracking.experiment=ref"]
-    for run_args in ([f"hydra.run.dir={run_dir}"], reference):
-        out = subprocess.run([sys.executable, str(ROOT / "run.py"), *args, *run_args], cwd=tmp_path, env=env,
+    for more in ([*run_args, f"hydra.run.dir={run_dir}"], reference):
+        out = subprocess.run([sys.executable, str(ROOT / "run.py"), *args, *more], cwd=tmp_path, env=env,
                              capture_output=True, text=True, timeout=300)  # fmt: skip
         assert out.returncode == 0, out.stderr[-3000:]
     assert not list(run_dir.glob("tracking_spool.*.jsonl"))  # all written, so removed
 
     client = MlflowClient(server.uri)
-    (run,) = client.search_runs([client.get_experiment_by_name("lwh").experiment_id])
+    (run,) = client.search_runs([client.get_experiment_by_name("killed").experiment_id])
     (ref,) = client.search_runs([client.get_experiment_by_name("ref").experiment_id])
     assert run.info.status == "FINISHED" and run.data.tags["resumed"] == "1"
     got, want = _histories(client, run.info.run_id), _histories(client, ref.info.run_id)

@@ -23,7 +23,10 @@ from hydra.core.singleton import Singleton
 from hydra.core.utils import configure_log, run_job, setup_globals
 from hydra.types import HydraContext, TaskFunction
 
+from lwh.runlog import OwnLines, about
+
 from .jobenv import cap_thread_env, thread_report
+from .launcher_log import attach_launcher_log, detach_launcher_log
 from .sweep_jobs import DIR_KEY, SUBDIR_KEY, JobResult, SweepJob, picklable, result_of
 
 log = logging.getLogger(__name__)
@@ -91,11 +94,14 @@ def run_group(group: Group, launch_dir: str, in_worker: bool) -> list[JobResult]
         for job in group.jobs
     ]
     gated: dict[int, Gated] = {}
-    with population_logging(group.jobs):
+    with population_logging(group.jobs, Path(launch_dir)) as own_lines:
         for batch in _planned(group, Path(launch_dir)):  # one population (or its settled jobs) each
+            for k, planned in batch:
+                if own_lines and isinstance(getattr(planned, "run_dir", None), Path):
+                    own_lines[k].add(planned.run_dir)  # a run it resumes elsewhere
             gated.update({k: Gated(group.jobs[k].output_dir, planned, calls[k]) for k, planned in batch})
             train_gated([gated[k] for k, _ in batch], Path(launch_dir))
-        log.info("%s", thread_report())
+        log.info("%s", thread_report(), extra=about(*(job.output_dir for job in group.jobs)))
     return [_sent(result_of(g.returned, g.answer, g.raised), in_worker) for _, g in sorted(gated.items())]
 
 
@@ -140,10 +146,16 @@ def _sent(result: JobResult, in_worker: bool) -> JobResult:
 
 
 @contextlib.contextmanager
-def population_logging(jobs: list[SweepJob]) -> Iterator[None]:
-    """The group's log lines in every job's log file: the first job's ``hydra.job_logging``
-    set up as ``run_job`` would, and each file it opens in that job's output directory also
-    opened at the same place in each other job's (``<output_dir>/<job name>.log``)."""
+def population_logging(jobs: list[SweepJob], launch_dir: Path) -> Iterator[list[OwnLines]]:
+    """The group's log lines: the first job's ``hydra.job_logging`` set up as ``run_job``
+    would, each file it opens in that job's output directory also opened at the same place
+    in each other job's (``<output_dir>/<job name>.log``), and every line in the sweep's
+    launcher log (``multirun.log``).
+
+    A population of one writes all its lines to its job's files. In a larger one each job's
+    files take only the lines about its run (``lwh.runlog.about``); the population's shared
+    lines are in the launcher log. Yields each job's filter (empty for a population of one),
+    to which the caller adds the directory of a run the job resumes elsewhere."""
     first = jobs[0]
     for job in jobs:
         job.output_dir.mkdir(parents=True, exist_ok=True)
@@ -156,23 +168,29 @@ def population_logging(jobs: list[SweepJob]) -> Iterator[None]:
         hydra_config.cfg = before
     root = logging.getLogger()
     added: list[logging.Handler] = []
+    own = [OwnLines([job.output_dir]) for job in jobs] if len(jobs) > 1 else []
     for handler in list(root.handlers):
         if not isinstance(handler, logging.FileHandler):
             continue
         where = Path(os.path.abspath(handler.baseFilename))
         if not where.is_relative_to(first.output_dir):
             continue
-        for job in jobs[1:]:
+        if own:
+            handler.addFilter(own[0])
+        for k, job in enumerate(jobs[1:], 1):
             path = job.output_dir / where.relative_to(first.output_dir)
             path.parent.mkdir(parents=True, exist_ok=True)
             copy = logging.FileHandler(path, mode=handler.mode, encoding=handler.encoding)
             copy.setFormatter(handler.formatter)
             copy.setLevel(handler.level)
+            copy.addFilter(own[k])
             root.addHandler(copy)
             added.append(copy)
+    launcher_log = attach_launcher_log(launch_dir / str(first.config.hydra.sweep.dir))
     try:
-        yield
+        yield own
     finally:
+        detach_launcher_log(launcher_log)
         for handler in added:
             root.removeHandler(handler)
             handler.close()

@@ -51,6 +51,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from .group_run import Group, run_group, run_settled
 from .jobenv import cap_thread_env
+from .launcher_log import attach_launcher_log, detach_launcher_log
 from .processes import START_METHODS, check_start_method, default_start_method, run_in_processes, ship
 from .submitit_backend import SubmititConf, run_on_submitit
 from .sweep_jobs import JobResult, SweepJob, SweepPlan, failed_return, plan_sweep, shown, sweep_job
@@ -161,7 +162,9 @@ def _end_abandoned(
     members = [planned.members[i] for i in dead if i in planned.members]
     if not members:
         return
-    reason = f"its process died: {_error(group_results[group.index(dead[0])])}"
+    from lwh.tracking.tags import PROCESS_DIED
+
+    reason = f"{PROCESS_DIED}{_error(group_results[group.index(dead[0])])}"
     ended = fail_abandoned_members(members, Path(launch_dir), reason)
     if ended:
         log.warning("ended %d run(s) left RUNNING by a process that died FAILED (%s)", ended, reason)
@@ -189,6 +192,7 @@ class PopulationLauncher(Launcher):
         self.submitit = SubmititConf(**submitit) if isinstance(submitit, dict) else submitit or SubmititConf()
         self._gpus: list[str] | None = None
         self._on_gpu = False
+        self._launcher_log: logging.Handler | None = None
         self.config: DictConfig | None = None
         self.task_function: TaskFunction | None = None
         self.hydra_context: HydraContext | None = None
@@ -199,12 +203,21 @@ class PopulationLauncher(Launcher):
         self.hydra_context = hydra_context
         self.task_function = task_function
 
+    def _configure_log(self) -> None:
+        """Hydra's logging for the launcher, and every line also in the sweep's launcher log
+        (``multirun.log``)."""
+        assert self.config is not None
+        if self._launcher_log is not None:
+            detach_launcher_log(self._launcher_log)
+        configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
+        self._launcher_log = attach_launcher_log(str(self.config.hydra.sweep.dir))
+
     def launch(self, job_overrides: Sequence[Sequence[str]], initial_job_idx: int) -> Sequence[JobReturn]:
         """Run the jobs, as populations where they are lwh's; one JobReturn per job, in order."""
         setup_globals()
         assert self.config is not None and self.hydra_context is not None and self.task_function is not None
-        configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
         Path(str(self.config.hydra.sweep.dir)).mkdir(parents=True, exist_ok=True)
+        self._configure_log()
         jobs = [
             sweep_job(self.hydra_context, self.config, initial_job_idx + i, list(o))
             for i, o in enumerate(job_overrides)
@@ -219,7 +232,7 @@ class PopulationLauncher(Launcher):
         results: dict[int, JobResult] = {}
         for i, outcome in planned.settled.items():  # answered here, at once
             results[i] = run_settled(jobs[i], outcome, self.task_function, self.hydra_context, launch_dir)
-            configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
+            self._configure_log()
         t0 = time.perf_counter()
         groups = self._run_groups(jobs, planned, launch_dir, results)
         self._summary(jobs, results, groups, time.perf_counter() - t0)
@@ -227,6 +240,9 @@ class PopulationLauncher(Launcher):
         for i, job in enumerate(jobs):
             r = results[i]
             returns.append(r.ret if r.ret is not None else failed_return(job, _error(r), launch_dir))
+        if self._launcher_log is not None:
+            detach_launcher_log(self._launcher_log)
+            self._launcher_log = None
         return returns
 
     def _groups(self, planned: SweepPlan) -> tuple[list[list[list[int]]], str]:
@@ -310,7 +326,7 @@ class PopulationLauncher(Launcher):
         assert self.config is not None
         for group in groups:
             yield group, run_group(of(group), launch_dir, in_worker=False)
-            configure_log(self.config.hydra.hydra_logging, self.config.hydra.verbose)
+            self._configure_log()
 
     @staticmethod
     def _summary(

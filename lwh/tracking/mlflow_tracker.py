@@ -15,6 +15,7 @@ from mlflow.entities import Dataset, DatasetInput, InputTag, Metric, Param, RunT
 from mlflow.exceptions import MlflowException
 from mlflow.utils.mlflow_tags import MLFLOW_DATASET_CONTEXT
 
+from lwh.runlog import about
 from lwh.tracking.spool import MetricSpool, spool_path, spooled_steps
 
 # The store's functions, importable from here as well (the tracker's users find them here).
@@ -33,7 +34,15 @@ from lwh.tracking.store import (  # noqa: F401
     prepare_store,
     retry_transient,
 )
-from lwh.tracking.tags import BUFFERED_MAX_TAG, DROPPED_POINTS_TAG, OUTAGES_TAG, RESUMED_TAG, RUN_DIR_TAG
+from lwh.tracking.tags import (
+    BUFFERED_MAX_TAG,
+    DROPPED_POINTS_TAG,
+    EARLIER_FAILURE_TAG,
+    FAILURE_TAG,
+    OUTAGES_TAG,
+    RESUMED_TAG,
+    RUN_DIR_TAG,
+)
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -116,6 +125,7 @@ class MlflowTracker:
         self.tracking_uri = tracking_uri
         self.run_name = run_name
         self.run_dir = tags.get(RUN_DIR_TAG)  # where the run's files stay if the store is lost
+        self._about = about(self.run_dir)  # its log lines go to its own run.log
         self.flush_every_s = flush_every_s
         self.retry_every_s = max(flush_every_s, 1.0) if retry_every_s is None else retry_every_s
         self._store = _STORES.setdefault(tracking_uri, _StoreState())
@@ -174,6 +184,7 @@ class MlflowTracker:
             self.run_name,
             len(points),
             self._spool.path,
+            extra=self._about,
         )
         self.flush()
 
@@ -196,6 +207,10 @@ class MlflowTracker:
         retry_transient(self.client.update_run, resume_run_id, status="RUNNING")
         resumed = str(int(run.data.tags.get(RESUMED_TAG, "0")) + 1)
         retry_transient(self.client.set_tag, resume_run_id, RESUMED_TAG, resumed)
+        failure = run.data.tags.get(FAILURE_TAG)
+        if failure is not None:  # its process died; it goes on, so it has not failed (yet)
+            retry_transient(self.client.set_tag, resume_run_id, EARLIER_FAILURE_TAG, failure)
+            retry_transient(self.client.delete_tag, resume_run_id, FAILURE_TAG)
         return resume_run_id
 
     def log_params(self, params: dict[str, Any]) -> None:
@@ -239,6 +254,7 @@ class MlflowTracker:
                     MAX_BUFFERED_POINTS,
                     self.tracking_uri,
                     self._spool.path,
+                    extra=self._about,
                 )
             self._spilled = True
             del self._buffer[: len(self._buffer) - MAX_BUFFERED_POINTS]
@@ -251,6 +267,7 @@ class MlflowTracker:
                     self.run_name,
                     MAX_BUFFERED_POINTS,
                     self.tracking_uri,
+                    extra=self._about,
                 )
             del self._buffer[:excess]
             self._unspooled = min(self._unspooled, len(self._buffer))
@@ -386,7 +403,13 @@ class MlflowTracker:
         try:
             self._spool.append(self._buffer[len(self._buffer) - self._unspooled :])
         except OSError as err:  # a full disk must not stop training: the memory still has them
-            log.warning("%s: could not spool metric points to %s (%s)", self.run_name, self._spool.path, err)
+            log.warning(
+                "%s: could not spool metric points to %s (%s)",
+                self.run_name,
+                self._spool.path,
+                err,
+                extra=self._about,
+            )
             return
         self._unspooled = 0
         self._spool_used = True
@@ -417,6 +440,7 @@ class MlflowTracker:
             len(self._buffer),
             self.retry_every_s,
             _short(err),
+            extra=self._about,
         )
 
     def _recovered(self) -> None:
@@ -429,6 +453,7 @@ class MlflowTracker:
             self.tracking_uri,
             time.time() - self._outage_since,
             self._buffered_max,
+            extra=self._about,
         )
         self._outage_since = None
         self._spill_warned = False
@@ -462,4 +487,5 @@ class MlflowTracker:
             status,
             spooled,
             self.run_dir or "its run directory",
+            extra=self._about,
         )

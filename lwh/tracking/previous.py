@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lwh.tracking.runs import UnknownExperimentError, iter_runs
-from lwh.tracking.tags import PROGRESS_TAG, RETIRED_TAG, RUN_DIR_TAG, RUN_KEY_TAG, Progress
+from lwh.tracking.tags import FAILURE_TAG, PROGRESS_TAG, RETIRED_TAG, RUN_DIR_TAG, RUN_KEY_TAG, Progress
 
 __all__ = ["RUN_KEY_TAG", "PreviousRun", "fail_abandoned", "previous_runs", "retire_run", "tag_run"]
 
@@ -21,6 +21,7 @@ class PreviousRun:
     start_time_ms: int
     success_rate: float | None  # its last eval/success_rate
     last_seen_s: float  # unix time of its last heartbeat (lwh.progress), else of its start
+    failure: str | None = None  # a failed run's failure tag
 
 
 def previous_runs(tracking_uri: str, experiment: str, run_key: str) -> list[PreviousRun]:
@@ -42,6 +43,7 @@ def previous_runs(tracking_uri: str, experiment: str, run_key: str) -> list[Prev
                 start_time_ms=int(r.start_time or 0),
                 success_rate=r.metrics.get("eval/success_rate"),
                 last_seen_s=max(float(beat.time or 0) if beat else 0.0, (r.start_time or 0) / 1000),
+                failure=r.tags.get(FAILURE_TAG),
             )
         )
     return out
@@ -71,8 +73,6 @@ def fail_abandoned(tracking_uri: str, experiment: str, run_key: str, run_dir: Pa
     still RUNNING: a process that held them died without closing them (killed -9, by the
     OOM killer or a scheduler's memory limit). The ids of the runs ended."""
     from mlflow.tracking import MlflowClient
-
-    from lwh.tracking.tags import FAILURE_TAG
 
     ended = []
     for run in previous_runs(tracking_uri, experiment, run_key):

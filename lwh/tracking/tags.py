@@ -34,6 +34,12 @@ PROGRESS_TAG = "lwh.progress"
 RUN_DIR_TAG = "run_dir"
 #: A failed run's error message (at most 5000 characters).
 FAILURE_TAG = "failure"
+#: How :data:`FAILURE_TAG` begins on a run whose process died (killed -9, by the OOM killer,
+#: a scheduler's memory limit), as the launcher that saw it die ends it: such a run resumes
+#: from its checkpoint when its sweep runs again.
+PROCESS_DIED = "its process died: "
+#: A resumed run's earlier failure tag (its process died; the run went on after).
+EARLIER_FAILURE_TAG = "lwh.earlier_failure"
 #: The run's place in its population, ``<k>/<n>``.
 POPULATION_TAG = "population"
 #: The job's Hydra overrides, space-separated.

@@ -15,6 +15,7 @@ import numpy as np
 from lwh.checkpoint import CHECKPOINT_NAME, save_checkpoint
 from lwh.engine.memory import peak_bytes
 from lwh.evaluation import eval_metrics, evaluate_run_policies
+from lwh.runlog import about
 from lwh.train.jobs import Member
 from lwh.train.loop import Hook, LoopState
 from lwh.train.tracked import heartbeat
@@ -63,7 +64,7 @@ class DropFailed(Hook):
             m.error = FloatingPointError(
                 f"{m.name} ({m.run_dir}): non-finite loss at step {st.steps} ({shown})"
             )
-            log.error("%s; it ends FAILED, the others go on", m.error)
+            log.error("%s; it ends FAILED, the others go on", m.error, extra=about(m.run_dir))
         if len(bad) == len(st.members):
             st.members = []
             return
@@ -171,7 +172,9 @@ class Finish(Hook):
             try:
                 self._finish(m, episodes, st, k, seconds)
             except Exception as err:  # this member's files or tracker: the others still finish
-                log.exception("%s: the final evaluation's files could not be written", m.name)
+                log.exception(
+                    "%s: the final evaluation's files could not be written", m.name, extra=about(m.run_dir)
+                )
                 m.status, m.error = "FAILED", err
 
     def _finish(self, m: Member, episodes: Any, st: LoopState, k: int, eval_seconds: float) -> None:
@@ -204,6 +207,7 @@ class Finish(Hook):
             100 * m.eval_seconds / wall,
             m.tracker.seconds,
             100 * m.tracker.seconds / wall,
+            extra=about(m.run_dir),
         )
         heartbeat(m, st.steps, (st.steps - m.start_steps) / max(wall, 1e-9), force=True)
         m.status, m.result = "FINISHED", final

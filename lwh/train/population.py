@@ -20,6 +20,7 @@ from lwh.errors import ConfigError
 from lwh.machine import MACHINE_TAG, RESUMED_ON_TAG, machine_tags, resumed_on, resumed_on_tag
 from lwh.progress import ProgressLine
 from lwh.runlock import RunLock
+from lwh.runlog import about
 from lwh.tracking.tags import FAILURE_TAG, LWH_TAG_PREFIX, OVERRIDES_TAG, POPULATION_TAG, RUN_DIR_TAG
 from lwh.train.hooks import standard_hooks
 from lwh.train.jobs import Member, Outcome
@@ -72,7 +73,11 @@ def run_population(members: list[Member], launch_dir: Path, label: str | None = 
                 m.status, m.error = "KILLED", err
         raise
     except Exception as err:
-        log.exception("population %s failed", ", ".join(m.name for m in members))
+        log.exception(
+            "population %s failed",
+            ", ".join(m.name for m in members),
+            extra=about(*(m.run_dir for m in members)),
+        )
         for m in members:
             if m.status != "FINISHED" and m.error is None:
                 m.status, m.error = "FAILED", err
@@ -107,7 +112,12 @@ def _lock(members: list[Member]) -> list[Member]:
             free.append(m)
         else:
             m.lock, m.status, m.skipped = None, "RUNNING", "running elsewhere"
-            log.warning("%s: another process trains the run in %s now; left to it", m.name, m.run_dir)
+            log.warning(
+                "%s: another process trains the run in %s now; left to it",
+                m.name,
+                m.run_dir,
+                extra=about(m.run_dir),
+            )
     return free
 
 
@@ -142,7 +152,12 @@ def _begin(members: list[Member], runner: Runner, label: str | None) -> LoopStat
             m.losses = m.ckpt["pending_losses"]
             m.best_success = float(m.ckpt.get("best_success", -math.inf))
             m.start_steps = runner.global_steps
-        log.info("resumed %d run(s) from step %d", len(members), runner.global_steps)
+        log.info(
+            "resumed %d run(s) from step %d",
+            len(members),
+            runner.global_steps,
+            extra=about(*(m.run_dir for m in members)),
+        )
     else:
         for m in members:
             m.tracker.log_params({k: v for k, v in m.flat.items() if not k.startswith("sweep.")})
@@ -181,11 +196,11 @@ def _close(members: list[Member]) -> None:
                 try:
                     m.tracker.set_tags({FAILURE_TAG: str(m.error)[:5000]})
                 except Exception:  # the tracker is what failed: still try to close it
-                    log.exception("could not tag %s", m.name)
+                    log.exception("could not tag %s", m.name, extra=about(m.run_dir))
             try:
                 m.tracker.close(m.status)
             except Exception:  # the others still close, and every lock is released
-                log.exception("could not close %s's tracked run", m.name)
+                log.exception("could not close %s's tracked run", m.name, extra=about(m.run_dir))
         if m.lock is not None:
             m.lock.release()
 

@@ -12,6 +12,9 @@ from pathlib import Path
 from lwh.checkpoint import CheckpointError, find_checkpoint, load_checkpoint
 from lwh.config import Settings
 from lwh.identity import is_alive
+from lwh.runlog import about
+from lwh.tracking.previous import PreviousRun
+from lwh.tracking.tags import PROCESS_DIED
 from lwh.tracking.uri import resolve_tracking_uri
 from lwh.train.jobs import Member
 
@@ -61,6 +64,10 @@ def decide(s: Settings, key: str, launch_dir: Path, retire: bool = True) -> Earl
         return Earlier("skip", prev.run_dir, "finished before", result)
     for prev in earlier:
         if prev.status == "FAILED":
+            if (prev.failure or "").startswith(PROCESS_DIED) and _resumable(prev, key):
+                # Killed from outside, not by its own error: it goes on from its checkpoint.
+                log.info("run %s (key %s): its process died; resuming it", prev.run_id, key)
+                return Earlier("resume", prev.run_dir)
             log.info("run %s (key %s) failed before: training it anew", prev.run_id, key)
             return Earlier("train")  # the failed run stays, for its record
         # RUNNING or KILLED: alive elsewhere, or interrupted (kill -9 leaves RUNNING).
@@ -76,18 +83,25 @@ def decide(s: Settings, key: str, launch_dir: Path, retire: bool = True) -> Earl
                 prev.run_dir,
             )
             return Earlier("train")
-        try:
-            state, _ = load_checkpoint(find_checkpoint(prev.run_dir))
-        except (FileNotFoundError, CheckpointError) as err:
-            log.info("run %s (key %s) has no usable checkpoint (%s)", prev.run_id, key, err)
-        else:
-            if state.get("run_id") == prev.run_id:
-                return Earlier("resume", prev.run_dir)
+        if _resumable(prev, key):
+            return Earlier("resume", prev.run_dir)
         if retire:
             log.info("run %s (key %s) stopped before a checkpoint: training it anew", prev.run_id, key)
             retire_run(uri, prev.run_id, "interrupted before its first checkpoint; trained anew")
         return Earlier("train")
     return Earlier("train")
+
+
+def _resumable(prev: PreviousRun, key: str) -> bool:
+    """Whether the earlier run's directory is here with a checkpoint of that run."""
+    if prev.run_dir is None or not prev.run_dir.is_dir():
+        return False
+    try:
+        state, _ = load_checkpoint(find_checkpoint(prev.run_dir))
+    except (FileNotFoundError, CheckpointError) as err:
+        log.info("run %s (key %s) has no usable checkpoint (%s)", prev.run_id, key, err)
+        return False
+    return state.get("run_id") == prev.run_id
 
 
 def fail_abandoned_members(members: list[Member], launch_dir: Path, reason: str) -> int:
@@ -104,5 +118,5 @@ def fail_abandoned_members(members: list[Member], launch_dir: Path, reason: str)
             uri = tracking_uri(m.s, launch_dir)
             ended += len(fail_abandoned(uri, m.s.experiment, m.key, m.run_dir, reason))
         except Exception:  # the store is what failed: the others are still looked at
-            log.exception("%s: could not end its abandoned run", m.name)
+            log.exception("%s: could not end its abandoned run", m.name, extra=about(m.run_dir))
     return ended

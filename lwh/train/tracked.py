@@ -10,6 +10,7 @@ from typing import Any
 
 from lwh.config import Settings
 from lwh.machine import RESUMED_ON_TAG, machines_in
+from lwh.runlog import about
 from lwh.tracking import NullTracker, Tracker
 from lwh.tracking.tags import (
     CELL_TAG,
@@ -93,7 +94,7 @@ def heartbeat(m: Member, steps: int, fps: float, force: bool = False) -> None:
         try:
             m.tracker.set_tags({PROGRESS_TAG: progress.to_tag()})
         except Exception as err:  # a tracking outage must not stop training
-            log.warning("%s: could not write its progress tag (%s)", m.name, err)
+            log.warning("%s: could not write its progress tag (%s)", m.name, err, extra=about(m.run_dir))
 
 
 def resumed_before(m: Member) -> list[str]:
