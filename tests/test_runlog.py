@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 
-from lwh.runlog import RUNS_ATTR, OwnLines, about
+from lwh.tracking.runlog import RUNS_ATTR, OwnLines, about
 
 
 def test_each_file_takes_the_lines_about_its_runs(tmp_path):

@@ -23,6 +23,7 @@ def test_every_tag_keeps_its_string():
         "PROGRESS_TAG": "lwh.progress",
         "RUN_DIR_TAG": "run_dir",
         "FAILURE_TAG": "failure",
+        "EARLIER_FAILURE_TAG": "lwh.earlier_failure",
         "POPULATION_TAG": "population",
         "OVERRIDES_TAG": "hydra.overrides",
         "GIT_COMMIT_TAG": "git.commit",

@@ -23,7 +23,7 @@ from hydra.core.singleton import Singleton
 from hydra.core.utils import configure_log, run_job, setup_globals
 from hydra.types import HydraContext, TaskFunction
 
-from lwh.runlog import OwnLines, about
+from lwh.tracking.runlog import OwnLines, about
 
 from .jobenv import cap_thread_env, thread_report
 from .launcher_log import attach_launcher_log, detach_launcher_log
@@ -153,7 +153,7 @@ def population_logging(jobs: list[SweepJob], launch_dir: Path) -> Iterator[list[
     launcher log (``multirun.log``).
 
     A population of one writes all its lines to its job's files. In a larger one each job's
-    files take only the lines about its run (``lwh.runlog.about``); the population's shared
+    files take only the lines about its run (``lwh.tracking.runlog.about``); the population's shared
     lines are in the launcher log. Yields each job's filter (empty for a population of one),
     to which the caller adds the directory of a run the job resumes elsewhere."""
     first = jobs[0]

@@ -1,7 +1,7 @@
 """The launcher's log file, ``<sweep dir>/multirun.log``: every line of the multirun, from
 the launching process and from each process that trains a population (its workers, its
 submitit jobs), each line with the process it came from. The lines about one run also go to
-that run's own ``run.log`` (``lwh.runlog``); a population's shared lines are here only."""
+that run's own ``run.log`` (``lwh.tracking.runlog``); a population's shared lines are here only."""
 
 import logging
 from pathlib import Path

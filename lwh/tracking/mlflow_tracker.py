@@ -15,7 +15,7 @@ from mlflow.entities import Dataset, DatasetInput, InputTag, Metric, Param, RunT
 from mlflow.exceptions import MlflowException
 from mlflow.utils.mlflow_tags import MLFLOW_DATASET_CONTEXT
 
-from lwh.runlog import about
+from lwh.tracking.runlog import about
 from lwh.tracking.spool import MetricSpool, spool_path, spooled_steps
 
 # The store's functions, importable from here as well (the tracker's users find them here).

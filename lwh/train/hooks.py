@@ -15,7 +15,7 @@ import numpy as np
 from lwh.checkpoint import CHECKPOINT_NAME, save_checkpoint
 from lwh.engine.memory import peak_bytes
 from lwh.evaluation import eval_metrics, evaluate_run_policies
-from lwh.runlog import about
+from lwh.tracking.runlog import about
 from lwh.train.jobs import Member
 from lwh.train.loop import Hook, LoopState
 from lwh.train.tracked import heartbeat

@@ -20,7 +20,7 @@ from lwh.errors import ConfigError
 from lwh.machine import MACHINE_TAG, RESUMED_ON_TAG, machine_tags, resumed_on, resumed_on_tag
 from lwh.progress import ProgressLine
 from lwh.runlock import RunLock
-from lwh.runlog import about
+from lwh.tracking.runlog import about
 from lwh.tracking.tags import FAILURE_TAG, LWH_TAG_PREFIX, OVERRIDES_TAG, POPULATION_TAG, RUN_DIR_TAG
 from lwh.train.hooks import standard_hooks
 from lwh.train.jobs import Member, Outcome

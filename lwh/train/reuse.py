@@ -12,8 +12,8 @@ from pathlib import Path
 from lwh.checkpoint import CheckpointError, find_checkpoint, load_checkpoint
 from lwh.config import Settings
 from lwh.identity import is_alive
-from lwh.runlog import about
 from lwh.tracking.previous import PreviousRun
+from lwh.tracking.runlog import about
 from lwh.tracking.tags import PROCESS_DIED
 from lwh.tracking.uri import resolve_tracking_uri
 from lwh.train.jobs import Member

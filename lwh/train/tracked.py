@@ -10,8 +10,8 @@ from typing import Any
 
 from lwh.config import Settings
 from lwh.machine import RESUMED_ON_TAG, machines_in
-from lwh.runlog import about
 from lwh.tracking import NullTracker, Tracker
+from lwh.tracking.runlog import about
 from lwh.tracking.tags import (
     CELL_TAG,
     GIT_COMMIT_TAG,
