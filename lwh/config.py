@@ -107,6 +107,9 @@ class Settings:
     sweep_variant = _Key[str]("sweep.variant")
     sweep_cell = _Key[str]("sweep.cell")
     sweep_args = _Key[str]("sweep.args")
+    sweep_study = _Key[str]("sweep.study")
+    sweep_trial = _Key[int]("sweep.trial")
+    sweep_parent_run = _Key[str]("sweep.parent_run")
     sweep_reuse = _Key[bool]("sweep.reuse")
 
     @property

@@ -117,6 +117,11 @@ class SweepSchema:
     variant: str = ""  # the sweep command's settings besides the grid
     cell: str = ""  # the run's place on the grid
     args: str = ""  # the sweep command's overrides, a JSON list (`experiments status` reads it)
+    #: Set by ``hydra/sweeper=optuna`` on a trial's job: its study, its trial number and the
+    #: study's MLflow parent run (the trial's run is its child).
+    study: str = ""
+    trial: int = -1
+    parent_run: str = ""
     #: In a multirun, skip runs that finished before (same run key, same MLflow experiment)
     #: and resume interrupted ones; false trains every job anew.
     reuse: bool = True

@@ -214,9 +214,9 @@ def test_a_list_partly_off_the_grid_is_refused():
 def test_sweep_records_survive_hydras_quoting(text):
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    from hydra_plugins.lwh_grid_sweeper.grid_sweeper import _quoted
+    from hydra_plugins.lwh_grid_sweeper.grid_sweeper import quoted
 
-    assert OverridesParser.create().parse_override(f"sweep.variant={_quoted(text)}").value() == text
+    assert OverridesParser.create().parse_override(f"sweep.variant={quoted(text)}").value() == text
 
 
 def test_a_checkpoint_written_before_a_neutral_setting_existed_resumes():

@@ -48,7 +48,18 @@ class GridSweeperConf:
     grids: dict[str, Any] = field(default_factory=dict)
 
 
-ConfigStore.instance().store(group="hydra/sweeper", name="grid", node=GridSweeperConf, provider="lwh")
+def _open(conf: type) -> DictConfig:
+    """A dataclass's defaults as a plain config node (keys not in the dataclass may be added)."""
+    node = OmegaConf.create(OmegaConf.to_container(OmegaConf.structured(conf)))
+    assert isinstance(node, DictConfig)
+    return node
+
+
+# Stored as a plain (open) node, so that a preset can hand the sweep to another lwh sweeper
+# by its ``_target_`` with that sweeper's own keys: Hydra does not apply an
+# ``override /hydra/sweeper`` from a config appended on the command line (``+experiment=``).
+# A key that neither sweeper takes is refused when the sweeper is made (TypeError naming it).
+ConfigStore.instance().store(group="hydra/sweeper", name="grid", node=_open(GridSweeperConf), provider="lwh")
 
 
 def hydra_parser(config_loader: Any = None) -> Any:
@@ -99,16 +110,16 @@ def job_overrides(name: str | None, cells: list[Cell], arguments: list[str]) -> 
     jobs = []
     for cell in cells:
         record = [
-            f"sweep.args={_quoted(args)}",
-            f"sweep.name={_quoted(name or '')}",
-            f"sweep.variant={_quoted(variant(cell.fixed))}",
-            f"sweep.cell={_quoted(cell.label)}",
+            f"sweep.args={quoted(args)}",
+            f"sweep.name={quoted(name or '')}",
+            f"sweep.variant={quoted(variant(cell.fixed))}",
+            f"sweep.cell={quoted(cell.label)}",
         ]
         jobs.append([*cell.overrides, *record])
     return jobs
 
 
-def _prepare_store(config: DictConfig) -> None:
+def prepare_store_before_jobs(config: DictConfig) -> None:
     """Create the MLflow store and experiment before any job starts, whatever the launcher
     (``jobenv.prepare_tracking_stores``); a URI with credentials is refused first."""
     from hydra_plugins.lwh_population_launcher.jobenv import prepare_tracking_stores
@@ -120,17 +131,17 @@ def _prepare_store(config: DictConfig) -> None:
         )
         prepare_tracking_stores([config], Path.cwd())  # $MLFLOW_TRACKING_URI is checked there
     except CredentialsInUriError as err:  # the message names the setting, not the URI
-        _refuse(str(err))
+        refuse(str(err))
 
 
-def _refuse(message: str) -> NoReturn:
+def refuse(message: str) -> NoReturn:
     """A bad sweep: the message alone (as run.py reports a bad config), exit status 2, before
     any job starts."""
     print(f"error: {message}", file=sys.stderr)
     sys.exit(2)
 
 
-def _quoted(text: str) -> str:
+def quoted(text: str) -> str:
     """``text`` as a quoted override value (Hydra's grammar)."""
     # The grammar reads a backslash as an escape only before a quote (or the closing quote).
     text = re.sub(r"(\\+)(?='|$)", lambda m: m.group(1) * 2, text)
@@ -165,10 +176,10 @@ class GridSweeper(Sweeper):
         try:
             name, cells = sweep_cells(self.config, arguments, self.hydra_context.config_loader)
         except GridError as err:
-            _refuse(str(err))
+            refuse(str(err))
         jobs = job_overrides(name, cells, arguments)
         log.info("Sweep %s: %d job(s)", name or "(no preset)", len(jobs))
-        _prepare_store(self.config)
+        prepare_store_before_jobs(self.config)
         sweep_dir = Path(self.config.hydra.sweep.dir)
         sweep_dir.mkdir(parents=True, exist_ok=True)
         OmegaConf.save(self.config, sweep_dir / "multirun.yaml")

@@ -6,7 +6,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lwh.tracking.runs import UnknownExperimentError, iter_runs
-from lwh.tracking.tags import FAILURE_TAG, PROGRESS_TAG, RETIRED_TAG, RUN_DIR_TAG, RUN_KEY_TAG, Progress
+from lwh.tracking.tags import (
+    FAILURE_TAG,
+    PROGRESS_TAG,
+    PRUNED_TAG,
+    RETIRED_TAG,
+    RUN_DIR_TAG,
+    RUN_KEY_TAG,
+    Progress,
+)
 
 __all__ = ["RUN_KEY_TAG", "PreviousRun", "fail_abandoned", "previous_runs", "retire_run", "tag_run"]
 
@@ -22,6 +30,7 @@ class PreviousRun:
     success_rate: float | None  # its last eval/success_rate
     last_seen_s: float  # unix time of its last heartbeat (lwh.progress), else of its start
     failure: str | None = None  # a failed run's failure tag
+    pruned: str | None = None  # a trial's run stopped by its study's pruner: why
 
 
 def previous_runs(tracking_uri: str, experiment: str, run_key: str) -> list[PreviousRun]:
@@ -44,6 +53,7 @@ def previous_runs(tracking_uri: str, experiment: str, run_key: str) -> list[Prev
                 success_rate=r.metrics.get("eval/success_rate"),
                 last_seen_s=max(float(beat.time or 0) if beat else 0.0, (r.start_time or 0) / 1000),
                 failure=r.tags.get(FAILURE_TAG),
+                pruned=r.tags.get(PRUNED_TAG),
             )
         )
     return out

@@ -79,6 +79,23 @@ BUFFERED_MAX_TAG = "tracking.buffered_max"
 #: Metric points dropped because the buffer was full.
 DROPPED_POINTS_TAG = "tracking.dropped_points"
 
+# -- tuning (``hydra/sweeper=optuna``) -------------------------------------------------------
+
+#: A trial's (and its study's parent run's) Optuna study name.
+STUDY_TAG = "lwh.study"
+#: A trial's number in its study.
+TRIAL_TAG = "lwh.trial"
+#: ``parent`` on a study's MLflow parent run.
+STUDY_ROLE_TAG = "lwh.study_role"
+#: MLflow's own tag that makes a run the child of another (the UI nests it there).
+PARENT_RUN_TAG = "mlflow.parentRunId"
+#: A trial's state as its study holds it: COMPLETE, PRUNED, FAIL (Optuna's names).
+TRIAL_STATE_TAG = "optuna.trial_state"
+#: A completed trial's objective value.
+TRIAL_VALUE_TAG = "optuna.value"
+#: Why a trial's run was stopped early by the study's pruner (the step and the value).
+PRUNED_TAG = "lwh.pruned"
+
 #: The prefix of the project's own run tags (the key and the sweep's: a resumed run has
 #: those of its new sweep set).
 LWH_TAG_PREFIX = "lwh."

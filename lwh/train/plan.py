@@ -39,7 +39,7 @@ def prepare(job: Job, launch_dir: Path) -> Member:
     run_dir = Path(job.run_dir or Path.cwd())
     flat = flatten(cfg)
     key = run_key(flat)
-    name = f"{s.algo_name}-{s.prior}-s{s.seed}"
+    name = f"{s.algo_name}-{s.prior}-s{s.seed}" + (f"-t{s.sweep_trial}" if s.sweep_study else "")
     ckpt_state: dict[str, Any] | None = None
     resuming = False  # a sweep's job resuming its interrupted run
     if job.reuse and s.sweep_reuse and s.tracking_backend == "mlflow" and s.resume_from is None:

@@ -16,10 +16,13 @@ from lwh.tracking.tags import (
     CELL_TAG,
     GIT_COMMIT_TAG,
     GIT_DIRTY_TAG,
+    PARENT_RUN_TAG,
     PROGRESS_TAG,
     RUN_KEY_TAG,
+    STUDY_TAG,
     SWEEP_ARGS_TAG,
     SWEEP_TAG,
+    TRIAL_TAG,
     VARIANT_TAG,
     Progress,
 )
@@ -78,6 +81,11 @@ def sweep_tags(m: Member) -> dict[str, str]:
         tags[VARIANT_TAG] = m.s.sweep_variant
         tags[CELL_TAG] = m.s.sweep_cell
         tags[SWEEP_ARGS_TAG] = m.s.sweep_args
+    if m.s.sweep_study:  # a trial of an Optuna study: the child of the study's run
+        tags[STUDY_TAG] = m.s.sweep_study
+        tags[TRIAL_TAG] = str(m.s.sweep_trial)
+        if m.s.sweep_parent_run:
+            tags[PARENT_RUN_TAG] = m.s.sweep_parent_run
     return tags
 
 

@@ -1,0 +1,50 @@
+"""A trial's result, read back from MLflow by its run key: the objective of its finished run
+(the mean of the last ``last_k`` points of a metric), pruned, or failed."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from lwh.tracking.previous import previous_runs
+
+
+@dataclass(frozen=True)
+class TrialOutcome:
+    """What to tell the study: ``state`` COMPLETE (with ``value``), PRUNED or FAIL (``why``);
+    ``run_id``: the run it comes from (None: no run of the key)."""
+
+    state: str
+    value: float | None = None
+    run_id: str | None = None
+    why: str = ""
+
+
+def objective(history: list[tuple[int, float]], last_k: int) -> float | None:
+    """The mean of the last ``last_k`` values by step (None: no values)."""
+    if not history:
+        return None
+    values = [v for _, v in sorted(history)[-last_k:]]
+    return sum(values) / len(values)
+
+
+def trial_outcome(tracking_uri: str, experiment: str, key: str, metric: str, last_k: int) -> TrialOutcome:
+    """The outcome of the run of ``key`` in ``experiment``: its finished run's objective (a
+    finished run settles it, whichever came after), else pruned or failed."""
+    from mlflow.tracking import MlflowClient
+
+    earlier = previous_runs(tracking_uri, experiment, key)
+    finished = [r for r in earlier if r.status == "FINISHED"]
+    if finished:
+        run = finished[0]
+        history = MlflowClient(tracking_uri).get_metric_history(run.run_id, metric)
+        value = objective([(m.step, m.value) for m in history], last_k)
+        if value is None:
+            return TrialOutcome("FAIL", None, run.run_id, f"its run logged no {metric}")
+        return TrialOutcome("COMPLETE", value, run.run_id)
+    for run in earlier:
+        if run.pruned:
+            return TrialOutcome("PRUNED", None, run.run_id, run.pruned)
+    if earlier:
+        run = earlier[0]
+        return TrialOutcome("FAIL", None, run.run_id, run.failure or f"its run ended {run.status}")
+    return TrialOutcome("FAIL", None, None, "no run of its key in MLflow")
