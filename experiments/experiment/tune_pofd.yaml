@@ -26,9 +26,12 @@ hydra:
     last_k: 3
     sampler: {name: tpe, seed: 0, n_startup_trials: 4}
     pruner: {name: median, n_startup_trials: 4, n_warmup_steps: 1000000}
+    # Nested by config key, so that the command line reaches each bound
+    # (hydra.sweeper.params.algo.lambda_1.high=0.1).
     params:
-      # lambda_1 in [1e-4, 1]: POfD's reported values span 1e-3..1e-1 (Kang et al. 2018, Table 3).
-      algo.lambda_1: {type: float, low: 1.0e-4, high: 1.0, log: true}
-      algo.disc_lr: {type: float, low: 1.0e-5, high: 1.0e-3, log: true}
+      algo:
+        # lambda_1 in [1e-4, 1] around POfD's own 1e-3..1e-1 (Kang et al. 2018).
+        lambda_1: {type: float, low: 1.0e-4, high: 1.0, log: true}
+        disc_lr: {type: float, low: 1.0e-5, high: 1.0e-3, log: true}
 tracking:
   experiment: tune_pofd

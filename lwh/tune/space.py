@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Mapping
 from typing import Any
 
@@ -116,15 +117,32 @@ def _fits(kind: str, current: Any, spec: Mapping[str, Any]) -> bool:
     return False
 
 
+def _leaves(params: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{dotted key: spec}``: nested mappings (``algo: {lambda_1: {type: ...}}``, which the
+    command line can reach: ``hydra.sweeper.params.algo.lambda_1.high=0.5``) and dotted keys
+    (``algo.lambda_1: {type: ...}``) alike; a spec is a mapping with a ``type`` (or not a
+    mapping: refused by :func:`distribution`)."""
+    out: dict[str, Any] = {}
+    for key, spec in params.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(spec, Mapping) and "type" not in spec and spec:
+            out.update(_leaves(spec, f"{dotted}."))
+        else:
+            out[dotted] = spec
+    return out
+
+
 def search_space(params: Mapping[str, Any] | None, config: DictConfig) -> dict[str, Any]:
     """``{key: distribution}`` of ``hydra.sweeper.params``, each key checked against the
     task's composed ``config``: it must exist (a setting of the chosen algorithm, say), not be
     Hydra's or the sweep's own, and take the distribution's values."""
-    if not params:
+    if OmegaConf.is_config(params):
+        params = OmegaConf.to_container(params, resolve=True)  # type: ignore[assignment]
+    leaves = _leaves(params or {})
+    if not leaves:
         raise SpaceError("hydra.sweeper.params is empty: give the study something to search")
     space = {}
-    for key, spec in params.items():
-        key = str(key)
+    for key, spec in leaves.items():
         if key.startswith(("hydra.", "sweep.", "+", "~")) or key in ("hydra", "sweep"):
             raise SpaceError(f"hydra.sweeper.params.{key}: only the run's own settings can be searched")
         plain = OmegaConf.to_container(spec, resolve=True) if OmegaConf.is_config(spec) else spec
@@ -152,7 +170,9 @@ def as_override(key: str, value: Any) -> str:
     elif isinstance(value, int | float):
         text = repr(value)
     else:
-        text = "'" + str(value).replace("\\", "\\\\").replace("'", "\\'") + "'"
+        # The grammar reads a backslash as an escape only before a quote (or the closing one).
+        escaped = re.sub(r"(\\+)(?='|$)", lambda m: m.group(1) * 2, str(value))
+        text = "'" + escaped.replace("'", "\\'") + "'"
     return f"{key}={text}"
 
 

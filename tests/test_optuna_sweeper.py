@@ -1,0 +1,122 @@
+"""``hydra/sweeper=optuna`` end to end: a study's trials land as child runs of its parent, the
+same command again adds none, a killed study goes on with no trial trained twice, and a bad
+search space is refused before any trial starts."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import optuna
+import pytest
+from budget import budget
+from mlflow.tracking import MlflowClient
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.e2e
+
+#: A tiny POfD study: 4 trials of 20,000 steps on small demonstration sets.
+STUDY = [
+    "+experiment=tune_pofd", "hydra.sweeper.n_trials=4", "hydra.sweeper.batch_size=2",
+    *budget(steps=20_000, checkpoint_every=2000, eval_every=10_000, episodes=2, max_steps=40),
+    "algo.demo_transitions=2000",
+]  # fmt: skip
+
+
+def _env() -> dict[str, str]:
+    return {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+
+
+def _study(tmp_path: Path, *args: str, name: str = "s") -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(ROOT / "run.py"), "-m", *STUDY, *args, f"hydra.sweep.dir={tmp_path / name}"],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=900, env=_env(),
+    )  # fmt: skip
+
+
+def _runs(tmp_path: Path) -> tuple[list, list]:
+    """The study's parent runs and trial runs in MLflow."""
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    found = client.search_runs([client.get_experiment_by_name("tune_pofd").experiment_id])
+    parents = [r for r in found if r.data.tags.get("lwh.study_role") == "parent"]
+    return parents, [r for r in found if r not in parents]
+
+
+def _trials(tmp_path: Path) -> list:
+    (summary,) = optuna.get_all_study_summaries(f"sqlite:///{tmp_path / 'optuna.db'}")
+    study = optuna.load_study(study_name=summary.study_name, storage=f"sqlite:///{tmp_path / 'optuna.db'}")
+    return study.get_trials()
+
+
+def test_a_study_lands_its_trials_under_one_parent_and_again_adds_none(tmp_path):
+    out = _study(tmp_path)
+    assert out.returncode == 0, out.stdout[-3000:]
+    (parent,), trials = _runs(tmp_path)
+    assert parent.info.status == "FINISHED" and parent.info.run_name.startswith("study tune_pofd-")
+    assert sorted(int(r.data.tags["lwh.trial"]) for r in trials) == [0, 1, 2, 3]
+    for r in trials:
+        assert r.info.status == "FINISHED" and r.data.tags["mlflow.parentRunId"] == parent.info.run_id
+        assert r.data.tags["optuna.trial_state"] == "COMPLETE" and r.data.tags["lwh.sweep"] == "tune_pofd"
+    assert [t.state.name for t in _trials(tmp_path)] == ["COMPLETE"] * 4
+    assert parent.data.params["space.algo.lambda_1"].startswith('{"name": "FloatDistribution"')
+
+    again = _study(tmp_path, name="again")
+    assert again.returncode == 0, again.stdout[-3000:]
+    assert "4 of 4 trials done" in again.stdout and "Trials " not in again.stdout
+    (parent2,), trials2 = _runs(tmp_path)
+    assert parent2.info.run_id == parent.info.run_id and len(trials2) == 4
+    assert len(_trials(tmp_path)) == 4
+
+
+def test_a_killed_study_goes_on_with_no_trial_trained_twice(tmp_path):
+    log = tmp_path / "log.txt"
+    with open(log, "w") as f:
+        proc = subprocess.Popen(
+            [sys.executable, str(ROOT / "run.py"), "-m", *STUDY, f"hydra.sweep.dir={tmp_path / 'first'}"],
+            cwd=tmp_path, stdout=f, stderr=subprocess.STDOUT, env=_env(), start_new_session=True,
+        )  # fmt: skip
+    deadline = time.monotonic() + 600
+    # The first batch told, the second batch checkpointed: kill it all (-9, workers too).
+    while time.monotonic() < deadline and proc.poll() is None:
+        text = log.read_text()
+        if "Trials 2, 3" in text and len(list((tmp_path / "first").glob("[23]-*/checkpoints/last.pt"))) == 2:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, log.read_text()[-3000:]
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=60)
+    assert sorted(t.state.name for t in _trials(tmp_path)) == ["COMPLETE", "COMPLETE", "RUNNING", "RUNNING"]
+
+    out = _study(tmp_path, name="second")
+    assert out.returncode == 0, out.stdout[-3000:]
+    assert "2 of 4 trials done, 2 left unfinished by an earlier command: trained again" in out.stdout
+    assert out.stdout.count("resuming the interrupted run in") == 2
+    (parent,), trials = _runs(tmp_path)
+    assert sorted(int(r.data.tags["lwh.trial"]) for r in trials) == [0, 1, 2, 3]  # no new run
+    assert {r.info.status for r in trials} == {"FINISHED"}
+    assert sorted(r.data.tags.get("resumed", "0") for r in trials) == ["0", "0", "1", "1"]
+    assert [t.state.name for t in _trials(tmp_path)] == ["COMPLETE"] * 4
+    assert parent.info.status == "FINISHED"
+
+
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        (
+            "+hydra.sweeper.params.algo.lamda={type: float, low: 0.1, high: 1}",
+            "the config has no key algo.lamda",
+        ),
+        ("hydra.sweeper.params.algo.lambda_1.low=2.0", "algo.lambda_1: the range"),
+        ("hydra.sweeper.params.algo.disc_lr.type=uniform", "type 'uniform' is not a"),
+    ],
+)
+def test_a_bad_search_space_is_refused_before_any_trial(tmp_path, override, message):
+    out = _study(tmp_path, override)
+    assert out.returncode == 2 and "error: hydra.sweeper.params." in out.stdout and message in out.stdout, (
+        out.stdout[-2000:]
+    )
+    assert not (tmp_path / "optuna.db").exists() and "Trials " not in out.stdout
