@@ -110,6 +110,8 @@ class Settings:
     sweep_study = _Key[str]("sweep.study")
     sweep_trial = _Key[int]("sweep.trial")
     sweep_parent_run = _Key[str]("sweep.parent_run")
+    sweep_storage = _Key[str]("sweep.storage")
+    sweep_pruner = _Key[str]("sweep.pruner")
     sweep_reuse = _Key[bool]("sweep.reuse")
 
     @property

@@ -122,6 +122,10 @@ class SweepSchema:
     study: str = ""
     trial: int = -1
     parent_run: str = ""
+    #: The study's storage URL and its pruner (JSON, with the metric it judges), for the
+    #: trial's evaluations to be reported to it (``lwh.tune.prune``).
+    storage: str = ""
+    pruner: str = ""
     #: In a multirun, skip runs that finished before (same run key, same MLflow experiment)
     #: and resume interrupted ones; false trains every job anew.
     reuse: bool = True

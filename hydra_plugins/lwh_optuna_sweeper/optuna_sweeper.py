@@ -93,18 +93,6 @@ def make_sampler(spec: dict[str, Any]) -> Any:
     return optuna.samplers.TPESampler(constant_liar=True, **opts)
 
 
-def make_pruner(spec: dict[str, Any]) -> Any:
-    """The Optuna pruner ``spec`` names (the trials' training asks it at each evaluation)."""
-    import optuna
-
-    opts = {k: v for k, v in spec.items() if k != "name"}
-    if spec["name"] == "median":
-        return optuna.pruners.MedianPruner(**opts)
-    if spec["name"] == "successive_halving":
-        return optuna.pruners.SuccessiveHalvingPruner(**opts)
-    return optuna.pruners.NopPruner()
-
-
 class OptunaSweeper(Sweeper):
     """Runs an Optuna study as batches of jobs (see the module's docstring)."""
 
@@ -191,6 +179,7 @@ class OptunaSweeper(Sweeper):
         """Create or load the study."""
         import optuna
 
+        from lwh.tune.prune import make_pruner
         from lwh.tune.space import describe
         from lwh.tune.study import default_storage, study_name
 
@@ -258,6 +247,12 @@ class OptunaSweeper(Sweeper):
             f"sweep.study={quoted(self.name)}",
             f"sweep.parent_run={parent.run_id}",
         ]
+        if self.pruner["name"] != "none":  # the trials report their evaluations to it
+            pruner = {**self.pruner, "metric": self.metric}
+            record += [
+                f"sweep.storage={quoted(self.storage_url)}",
+                f"sweep.pruner={quoted(json.dumps(pruner))}",
+            ]
         next_idx = 0
         try:
             while True:

@@ -32,18 +32,20 @@ class Evaluate(Hook):
     learned policy on the fixed evaluation tasks (``eval/*`` metrics)."""
 
     def before_iteration(self, st: LoopState) -> None:
+        st.evaluated = None
         if st.steps < st.due["eval"]:
             return
         t0, at = time.perf_counter(), st.steps  # the policy's step, taken first
         stats = evaluate_run_policies([st.runner.eval_policy(k) for k in range(len(st.members))], st.s)
         seconds = (time.perf_counter() - t0) / len(st.members)
-        rates = []
+        rates, st.evaluated, st.evaluated_at = [], [], at
         for m, episodes in zip(st.members, stats, strict=True):
             metrics = eval_metrics(episodes)
             m.best_success = max(m.best_success, metrics["eval/success_rate"])
             metrics["eval/best_success_rate"] = m.best_success
             m.eval_seconds += seconds
             m.tracker.log_metrics(metrics, at)
+            st.evaluated.append(metrics)
             rates.append(metrics["eval/success_rate"])
         st.last_eval = "eval success " + " ".join(f"{r:.2f}" for r in rates)
         st.due["eval"] += st.s.eval_every
@@ -65,13 +67,62 @@ class DropFailed(Hook):
                 f"{m.name} ({m.run_dir}): non-finite loss at step {st.steps} ({shown})"
             )
             log.error("%s; it ends FAILED, the others go on", m.error, extra=about(m.run_dir))
-        if len(bad) == len(st.members):
-            st.members = []
+        remove_members(st, bad)
+
+
+def remove_members(st: LoopState, ks: list[int]) -> None:
+    """Members ``ks`` leave the population (their status set by the caller); the others go
+    on exactly as before."""
+    if len(ks) == len(st.members):
+        st.members = []
+        return
+    st.runner.remove(ks)
+    if st.out:
+        st.out = [x for k, x in enumerate(st.out) if k not in ks]
+    st.members = [m for k, m in enumerate(st.members) if k not in ks]
+    st.progress.runs = len(st.members)
+
+
+class Prune(Hook):
+    """After each evaluation, the members that are trials of a study with a pruner report
+    it to their trials (``lwh.tune.prune``); a member its pruner stops ends KILLED, with the
+    tag ``lwh.pruned`` saying when and on what, and leaves the population; the others go on
+    exactly as before."""
+
+    def __init__(self) -> None:
+        self.reporters: dict[int, Any] = {}  # by id(member)
+
+    def on_start(self, st: LoopState) -> None:
+        if not any(m.s.sweep_pruner for m in st.members):
             return
-        st.runner.remove(bad)
-        st.out = [x for k, x in enumerate(st.out) if k not in bad]
-        st.members = [m for k, m in enumerate(st.members) if k not in bad]
-        st.progress.runs = len(st.members)
+        from lwh.tune.prune import reporter_for
+
+        for m in st.members:
+            reporter = reporter_for(m.s)
+            if reporter is not None:
+                self.reporters[id(m)] = reporter
+
+    def before_iteration(self, st: LoopState) -> None:
+        if not self.reporters or st.evaluated is None:
+            return
+        from lwh.tracking.tags import PRUNED_TAG
+        from lwh.tune.prune import Pruned
+
+        pruned = []
+        for k, (m, metrics) in enumerate(zip(st.members, st.evaluated, strict=True)):
+            reporter = self.reporters.get(id(m))
+            why = reporter.report(metrics, st.evaluated_at) if reporter is not None else None
+            if why is None:
+                continue
+            m.status, m.error = "KILLED", Pruned(f"{m.name}: trial {reporter.number} {why}")
+            log.info("%s", m.error, extra=about(m.run_dir))
+            try:
+                m.tracker.set_tags({PRUNED_TAG: why})
+            except Exception as err:  # a tracking outage: the sweeper still sees it KILLED
+                log.warning("%s: could not tag it pruned (%s)", m.name, err, extra=about(m.run_dir))
+            pruned.append(k)
+        if pruned:
+            remove_members(st, pruned)
 
 
 class LogMetrics(Hook):
@@ -214,7 +265,16 @@ class Finish(Hook):
 
 
 def standard_hooks(artifacts: ArtifactWriter | None = None) -> list[Hook]:
-    """The hooks of every run, in the order they run: evaluation (before an iteration);
-    then non-finite members dropped, metrics, heartbeat, checkpoint and progress (after
+    """The hooks of every run, in the order they run: evaluation and a study's pruning
+    (before an iteration); then non-finite members dropped, metrics, heartbeat, checkpoint and progress (after
     it); at the end the progress line closed and the run finished."""
-    return [Evaluate(), DropFailed(), LogMetrics(), Heartbeat(), Checkpoint(), Progress(), Finish(artifacts)]
+    return [
+        Evaluate(),
+        Prune(),
+        DropFailed(),
+        LogMetrics(),
+        Heartbeat(),
+        Checkpoint(),
+        Progress(),
+        Finish(artifacts),
+    ]

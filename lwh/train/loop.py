@@ -28,6 +28,7 @@ class LoopState:
             due (restored from a checkpoint on resume).
         out: the last iteration's update metrics, one dict per member.
         logged: whether the metrics were logged this iteration (the heartbeat goes with them).
+        evaluated: the evaluation metrics of this iteration, if one was due.
     """
 
     members: list[Member]
@@ -38,6 +39,10 @@ class LoopState:
     out: list[dict[str, float]] = field(default_factory=list)
     logged: bool = False
     last_eval: str = ""
+    #: This iteration's evaluation, one metrics dict per member, at step ``evaluated_at``
+    #: (None: no evaluation this iteration).
+    evaluated: list[dict[str, float]] | None = None
+    evaluated_at: int = 0
     t_start: float = field(default_factory=time.perf_counter)
     steps_start: int = 0
 
@@ -75,6 +80,8 @@ def train_loop(st: LoopState, hooks: list[Hook]) -> None:
     while st.members and st.steps < st.s.total_steps:
         for hook in hooks:
             hook.before_iteration(st)
+        if not st.members:  # every member pruned at its evaluation
+            break
         st.out = st.runner.iterate()
         for hook in hooks:
             hook.after_iteration(st)

@@ -48,7 +48,9 @@ def prepare(job: Job, launch_dir: Path) -> Member:
             log.info("%s: %s (%s), skipped", name, earlier.why, earlier.run_dir)
             member = Member(job, s, flat, earlier.run_dir or run_dir, None, name=name, key=key)
             member.skipped, member.result = earlier.why, earlier.result
-            member.status = "FINISHED" if earlier.why == "finished before" else "RUNNING"
+            member.status = {"finished before": "FINISHED", "pruned before": "KILLED"}.get(
+                earlier.why, "RUNNING"
+            )
             return member
         if earlier.action == "resume":
             assert earlier.run_dir is not None

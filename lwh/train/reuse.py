@@ -23,8 +23,8 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Earlier:
-    """The decision: ``train``, ``skip`` (``why``: "finished before", with its ``result``, or
-    "running elsewhere") or ``resume`` (in ``run_dir``)."""
+    """The decision: ``train``, ``skip`` (``why``: "finished before", with its ``result``,
+    "pruned before" or "running elsewhere") or ``resume`` (in ``run_dir``)."""
 
     action: str
     run_dir: Path | None = None
@@ -63,6 +63,8 @@ def decide(s: Settings, key: str, launch_dir: Path, retire: bool = True) -> Earl
             result = {"eval/success_rate": prev.success_rate}
         return Earlier("skip", prev.run_dir, "finished before", result)
     for prev in earlier:
+        if prev.pruned:  # its study's pruner stopped it: the study has its outcome
+            return Earlier("skip", prev.run_dir, "pruned before")
         if prev.status == "FAILED":
             if (prev.failure or "").startswith(PROCESS_DIED) and _resumable(prev, key):
                 # Killed from outside, not by its own error: it goes on from its checkpoint.
