@@ -24,6 +24,7 @@ from typing import Any
 
 from omegaconf import OmegaConf
 
+from experiments.study_status import is_study_preset
 from lwh.identity import is_alive
 from lwh.schema import TrainSchema
 from lwh.sweep import Cell, expand, preset_grid, variant
@@ -102,10 +103,24 @@ def load_preset(name: str) -> Preset:
     assert isinstance(node, dict)
     sweeper = node.get("hydra", {}).get("sweeper", {})
     grid_name, subgrids = preset_grid(sweeper.get("grids"))
-    params = {str(k): str(v) for k, v in (sweeper.get("params") or {}).items()}
+    params = (
+        {} if is_study_preset(sweeper) else {str(k): str(v) for k, v in (sweeper.get("params") or {}).items()}
+    )
     total = node.get("train", {}).get("total_steps", TrainSchema.total_steps)
     experiment = node.get("tracking", {}).get("experiment", name)
     return Preset(grid_name or name, experiment, subgrids, params, int(total))
+
+
+def _study_preset(name: str) -> bool:
+    """Whether preset ``name`` runs an Optuna study (its grid is a search space)."""
+    path = PRESET_DIR / f"{name}.yaml"
+    if not path.is_file():
+        return False
+    from experiments.study_status import is_study_preset
+
+    node = OmegaConf.to_container(OmegaConf.load(path))
+    assert isinstance(node, dict)
+    return is_study_preset(node.get("hydra", {}).get("sweeper", {}))
 
 
 def default_uri() -> str:
@@ -356,6 +371,7 @@ def main(argv: Sequence[str]) -> int:
         "--tracking-uri", default=None, help="MLflow store (default: $MLFLOW_TRACKING_URI, ./mlflow.db)"
     )
     args = parser.parse_args(list(argv))
+    study = _study_preset(args.preset)
     preset = load_preset(args.preset)
     overrides = [o for o in args.overrides if not o.startswith("tracking.tracking_uri=")]
     configured = next(
@@ -369,6 +385,11 @@ def main(argv: Sequence[str]) -> int:
     experiment = next(
         (o.split("=", 1)[1] for o in overrides if o.startswith("tracking.experiment=")), preset.experiment
     )
+    if study:
+        from experiments.study_status import render_studies
+
+        print(render_studies(uri, experiment, args.preset))
+        return 0
     preset = Preset(preset.name, experiment, preset.subgrids, preset.params, preset.total_steps)
     found = read_runs(uri, preset.experiment, preset.name)
     print(render(preset, uri, found, sections(preset, found or [], overrides, time.time())))

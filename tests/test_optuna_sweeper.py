@@ -63,6 +63,13 @@ def test_a_study_lands_its_trials_under_one_parent_and_again_adds_none(tmp_path)
         assert r.data.tags["optuna.trial_state"] == "COMPLETE" and r.data.tags["lwh.sweep"] == "tune_pofd"
     assert [t.state.name for t in _trials(tmp_path)] == ["COMPLETE"] * 4
     assert parent.data.params["space.algo.lambda_1"].startswith('{"name": "FloatDistribution"')
+    status = subprocess.run(
+        [sys.executable, "-m", "experiments", "status", "tune_pofd"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=120, env=_env(),
+    )  # fmt: skip
+    assert status.returncode == 0, status.stderr
+    assert f"study {parent.data.tags['lwh.study']} (finished): 4 of 4 trials ended (4 done)" in status.stdout
+    assert "algo.disc_lr  algo.lambda_1" in status.stdout
 
     again = _study(tmp_path, name="again")
     assert again.returncode == 0, again.stdout[-3000:]

@@ -40,6 +40,17 @@ def test_every_tag_keeps_its_string():
         "OUTAGES_TAG": "tracking.outages",
         "BUFFERED_MAX_TAG": "tracking.buffered_max",
         "DROPPED_POINTS_TAG": "tracking.dropped_points",
+        "STUDY_TAG": "lwh.study",
+        "TRIAL_TAG": "lwh.trial",
+        "STUDY_ROLE_TAG": "lwh.study_role",
+        "PARENT_RUN_TAG": "mlflow.parentRunId",
+        "TRIAL_STATE_TAG": "optuna.trial_state",
+        "TRIAL_VALUE_TAG": "optuna.value",
+        "PRUNED_TAG": "lwh.pruned",
+        "N_TRIALS_TAG": "optuna.n_trials",
+        "BEST_TRIAL_TAG": "optuna.best_trial",
+        "BEST_PARAMS_TAG": "optuna.best_params",
+        "TRIAL_COUNTS_TAG": "optuna.trials",
     }
 
 

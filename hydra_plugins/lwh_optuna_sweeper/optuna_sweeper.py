@@ -209,6 +209,7 @@ class OptunaSweeper(Sweeper):
         from lwh.config import flatten
         from lwh.identity import run_key
         from lwh.sweep import variant
+        from lwh.tracking.tags import N_TRIALS_TAG
         from lwh.tracking.uri import resolve_tracking_uri
         from lwh.tune.objective import trial_outcome
         from lwh.tune.space import as_override
@@ -223,6 +224,7 @@ class OptunaSweeper(Sweeper):
         parent = StudyRun(
             uri, experiment, launch_dir / "mlruns", self.name, self.preset, self._run_params(space)
         )
+        parent.client.set_tag(parent.run_id, N_TRIALS_TAG, str(self.n_trials))
         sweep_dir = Path(self.config.hydra.sweep.dir)
         sweep_dir.mkdir(parents=True, exist_ok=True)
         OmegaConf.save(self.config, sweep_dir / "multirun.yaml")
@@ -367,7 +369,13 @@ class StudyRun:
     def trial_told(self, study: Any, number: int, outcome: Any) -> None:
         """Record a told trial: on the parent, its value and the best so far; on the trial's
         own run (when it belongs to this study), its state and value."""
-        from lwh.tracking.tags import STUDY_TAG, TRIAL_STATE_TAG, TRIAL_VALUE_TAG
+        from lwh.tracking.tags import (
+            BEST_PARAMS_TAG,
+            BEST_TRIAL_TAG,
+            STUDY_TAG,
+            TRIAL_STATE_TAG,
+            TRIAL_VALUE_TAG,
+        )
 
         now = int(time.time() * 1000)
         if outcome.value is not None:
@@ -378,8 +386,8 @@ class StudyRun:
             best = None
         if best is not None:
             self.client.log_metric(self.run_id, "study/best_value", best.value, now, number)
-            self.client.set_tag(self.run_id, "optuna.best_trial", str(best.number))
-            self.client.set_tag(self.run_id, "optuna.best_params", json.dumps(best.params)[:5000])
+            self.client.set_tag(self.run_id, BEST_TRIAL_TAG, str(best.number))
+            self.client.set_tag(self.run_id, BEST_PARAMS_TAG, json.dumps(best.params)[:5000])
         if outcome.run_id is not None:
             run = self.client.get_run(outcome.run_id)
             if run.data.tags.get(STUDY_TAG) == study.study_name:
@@ -391,9 +399,11 @@ class StudyRun:
         """End the parent run with ``status``, its progress tag set."""
         from optuna.trial import TrialState
 
+        from lwh.tracking.tags import TRIAL_COUNTS_TAG
+
         counts = {s.name: 0 for s in (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL)}
         for t in study.get_trials(deepcopy=False):
             if t.state.name in counts:
                 counts[t.state.name] += 1
-        self.client.set_tag(self.run_id, "optuna.trials", json.dumps(counts))
+        self.client.set_tag(self.run_id, TRIAL_COUNTS_TAG, json.dumps(counts))
         self.client.set_terminated(self.run_id, status)

@@ -95,6 +95,12 @@ TRIAL_STATE_TAG = "optuna.trial_state"
 TRIAL_VALUE_TAG = "optuna.value"
 #: Why a trial's run was stopped early by the study's pruner (the step and the value).
 PRUNED_TAG = "lwh.pruned"
+#: On a study's parent run: the trials its last command asked for, the best trial's number
+#: and params (JSON), and the count of trials by state (JSON).
+N_TRIALS_TAG = "optuna.n_trials"
+BEST_TRIAL_TAG = "optuna.best_trial"
+BEST_PARAMS_TAG = "optuna.best_params"
+TRIAL_COUNTS_TAG = "optuna.trials"
 
 #: The prefix of the project's own run tags (the key and the sweep's: a resumed run has
 #: those of its new sweep set).
