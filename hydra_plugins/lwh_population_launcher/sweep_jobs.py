@@ -128,7 +128,7 @@ class JobResult:
     """How a job ended, as the summary shows it, with the JobReturn ``run_job`` gave (None: it
     has none, its process died or was stopped; the launcher makes one)."""
 
-    status: str  # FINISHED, SKIPPED, FAILED, KILLED, RUNNING; COMPLETED for a job not lwh's
+    status: str  # FINISHED, SKIPPED, PRUNED, FAILED, KILLED, RUNNING; COMPLETED for a job not lwh's
     rate: float | None
     error: BaseException | None
     ret: JobReturn | None = None
@@ -136,7 +136,7 @@ class JobResult:
     @property
     def ok(self) -> bool:
         """Whether the job counts as done (a run that finished before is)."""
-        return self.status in ("FINISHED", "SKIPPED", "COMPLETED")
+        return self.status in ("FINISHED", "SKIPPED", "PRUNED", "COMPLETED")
 
 
 def result_of(ret: JobReturn | None, answer: Any, raised: BaseException | None) -> JobResult:
@@ -161,7 +161,11 @@ def as_result(o: Any) -> tuple[str, float | None, BaseException | None]:
     error = o.error
     if o.skipped == "running elsewhere":
         error = RuntimeError(f"another process trains this run now ({o.run_dir})")
+    from lwh.tune.prune import Pruned
+
     status = "SKIPPED" if o.skipped == "finished before" else o.status
+    if o.skipped == "pruned before" or isinstance(error, Pruned):
+        status = "PRUNED"  # a trial its study's pruner stopped: an end, not a failure
     return status, rate, error
 
 

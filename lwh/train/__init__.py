@@ -72,8 +72,10 @@ def train(
     outcome = answer(run_dir)
     if outcome is None:
         (outcome,) = train_population([Job(cfg, run_dir, list(overrides or []), reuse)], launch_dir)
-    if outcome.error is not None:
-        raise outcome.error
+    from lwh.tune.prune import Pruned
+
+    if outcome.error is not None and not isinstance(outcome.error, Pruned):
+        raise outcome.error  # (a pruned trial's run ended as its study's pruner said: no error)
     if outcome.skipped == "running elsewhere":
         raise ConfigError(f"the run in {outcome.run_dir} is being trained by another process now")
     return outcome.result or {}  # a run skipped as finished whose result is not readable here
