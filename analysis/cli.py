@@ -1,7 +1,8 @@
 """``python -m analysis <artifact> [--experiment NAME ...] [--tracking-uri URI] [--from FILE ...]``
 
 Artifacts: table1, table2, fig4 ... fig9, all (every one into one folder with an index.html),
-export (the runs to one file, --out FILE) and experiments (list the store's). Exit codes:
+export (the runs to one file, --out FILE), experiments (list the store's) and tuning (each
+Optuna study's history, importances and best settings: default, the tune_* experiments). Exit codes:
 0 done; 1 the data cannot make the artifact (no runs of that kind, trajectories not
 exported); 2 a usage error, an experiment or a store that does not exist.
 """
@@ -35,7 +36,7 @@ def parser() -> argparse.ArgumentParser:
         epilog=EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("artifact", nargs="?", choices=[*ARTIFACTS, "all", "export", "experiments"])
+    p.add_argument("artifact", nargs="?", choices=[*ARTIFACTS, "all", "export", "experiments", "tuning"])
     p.add_argument(
         "--experiment",
         nargs="+",
@@ -85,6 +86,9 @@ def parser() -> argparse.ArgumentParser:
         metavar="N",
         help="export: evaluation episodes per run (0: none)",
     )
+    p.add_argument(
+        "--storage", metavar="URL", help="tuning: the studies' RDB (default: where each study's run says)"
+    )
     p.add_argument("--via", choices=["auto", "sqlite", "client"], default="auto", help=argparse.SUPPRESS)
     return p
 
@@ -130,6 +134,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         if args.artifact == "export":
             return _export(args)
+        if args.artifact == "tuning":
+            return _tuning(args)
         return _artifacts(args, t0)
     except UnknownExperimentError as err:
         return _fail(2, str(err))
@@ -137,6 +143,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(2, str(err))
     except AnalysisError as err:
         return _fail(1, str(err))
+
+
+def _tuning(args: argparse.Namespace) -> int:
+    from analysis.tuning import tuning
+
+    if args.source is not None:
+        return _fail(2, "tuning reads the studies' storage: give --tracking-uri, not --from")
+    experiments = args.experiment or [e for e in _available(args) if e.startswith("tune_")]
+    files = tuning(
+        args.tracking_uri or default_uri(),
+        experiments,
+        args.out or Path("results/tuning"),
+        args.format,
+        args.storage,
+    )
+    print("\n".join(str(f) for f in files))
+    return 0
 
 
 def _export(args: argparse.Namespace) -> int:

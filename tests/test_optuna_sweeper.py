@@ -70,6 +70,17 @@ def test_a_study_lands_its_trials_under_one_parent_and_again_adds_none(tmp_path)
     assert status.returncode == 0, status.stderr
     assert f"study {parent.data.tags['lwh.study']} (finished): 4 of 4 trials ended (4 done)" in status.stdout
     assert "algo.disc_lr  algo.lambda_1" in status.stdout
+    report = subprocess.run(
+        [sys.executable, "-m", "analysis", "tuning", "--out", str(tmp_path / "tuning"), "--format", "png"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=120, env=_env(),
+    )  # fmt: skip
+    assert report.returncode == 0, report.stderr
+    study = parent.data.tags["lwh.study"]
+    assert (tmp_path / "tuning" / f"{study}_history.png").is_file()
+    assert (
+        f"| {study} | mean of the last 3 eval/success_rate | 4 | 0 | 0 |"
+        in (tmp_path / "tuning" / "tuning.md").read_text()
+    )
 
     again = _study(tmp_path, name="again")
     assert again.returncode == 0, again.stdout[-3000:]

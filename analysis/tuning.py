@@ -1,0 +1,124 @@
+"""``python -m analysis tuning``: each Optuna study of the given experiments (their parent
+runs in MLflow; ``hydra/sweeper=optuna``), from its own storage: the optimisation history and
+the parameter importances (Optuna's own plots, matplotlib backend), and a table of the
+studies (trials by state, the best value and its settings) as Markdown and CSV."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from analysis.load import AnalysisError
+from lwh.tracking.runs import iter_runs
+from lwh.tracking.tags import STUDY_ROLE_TAG, STUDY_TAG
+
+
+@dataclass(frozen=True)
+class StudyRecord:
+    """A study's parent run: its experiment, name and storage."""
+
+    experiment: str
+    name: str
+    storage: str
+    objective: str
+
+
+def studies(uri: str, experiments: Sequence[str], storage: str | None = None) -> list[StudyRecord]:
+    """The studies whose parent runs are in ``experiments`` (``storage`` overrides where
+    each parent says its study is stored)."""
+    found = []
+    for r in iter_runs(uri, list(experiments), tags={STUDY_ROLE_TAG: "parent"}):
+        found.append(
+            StudyRecord(
+                r.experiment,
+                r.tags[STUDY_TAG],
+                storage or r.params.get("storage", ""),
+                r.params.get("objective", ""),
+            )
+        )
+    return sorted(found, key=lambda s: (s.experiment, s.name))
+
+
+def _save(fig: Any, out: Path, stem: str, formats: Sequence[str]) -> list[Path]:
+    files = []
+    for fmt in formats:
+        path = out / f"{stem}.{fmt}"
+        fig.savefig(path, bbox_inches="tight")
+        files.append(path)
+    return files
+
+
+def tuning(
+    uri: str, experiments: Sequence[str], out: Path, formats: Sequence[str], storage: str | None = None
+) -> list[Path]:
+    """Write the plots and the table into ``out``; the files written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import optuna
+    import optuna.visualization.matplotlib as ovm
+    from optuna.trial import TrialState
+
+    found = studies(uri, experiments, storage)
+    if not found:
+        raise AnalysisError(
+            f"no Optuna study in {', '.join(experiments)} at {uri} (hydra/sweeper=optuna makes them)"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    files: list[Path] = []
+    rows = []
+    for rec in found:
+        study = optuna.load_study(study_name=rec.name, storage=rec.storage)
+        trials = study.get_trials(deepcopy=False)
+        count = {
+            s: sum(t.state == s for t in trials)
+            for s in (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL)
+        }
+        complete = count[TrialState.COMPLETE]
+        best = study.best_trial if complete else None
+        rows.append(
+            {
+                "experiment": rec.experiment,
+                "study": rec.name,
+                "objective": rec.objective,
+                "complete": complete,
+                "pruned": count[TrialState.PRUNED],
+                "failed": count[TrialState.FAIL],
+                "best_trial": best.number if best else None,
+                "best_value": best.value if best else None,
+                "best_params": json.dumps(best.params) if best else "",
+            }
+        )
+        if not complete:
+            continue
+        with warnings.catch_warnings():  # Optuna marks its matplotlib plots experimental
+            warnings.simplefilter("ignore")
+            ax = ovm.plot_optimization_history(study)
+            files += _save(ax.figure, out, f"{rec.name}_history", formats)
+            plt.close(ax.figure)
+            if complete >= 2 and len({t.value for t in trials if t.state == TrialState.COMPLETE}) > 1:
+                ax = ovm.plot_param_importances(study)
+                files += _save(ax.figure, out, f"{rec.name}_importances", formats)
+                plt.close(ax.figure)
+    table = pd.DataFrame(rows)
+    table.to_csv(out / "tuning.csv", index=False)
+    md = [
+        "| study | objective | complete | pruned | failed | best trial | best value | best settings |",
+        "|---|---|---:|---:|---:|---:|---:|---|",
+    ]
+    for r in rows:
+        value = f"{r['best_value']:.3f}" if r["best_value"] is not None else "-"
+        md.append(
+            f"| {r['study']} | {r['objective']} | {r['complete']} | {r['pruned']} | {r['failed']} | "
+            f"{r['best_trial'] if r['best_trial'] is not None else '-'} | {value} | `{r['best_params']}` |"
+        )
+    (out / "tuning.md").write_text("\n".join(md) + "\n")
+    return [*files, out / "tuning.csv", out / "tuning.md"]
