@@ -8,6 +8,7 @@ defaults:
   - env: paper
   - engine: numpy   # torch: engine.device=cpu|cuda|cuda:N; auto: torch on a GPU where present
   - tracking: mlflow
+  - pbt: none       # truncation: population-based training (lwh/train/pbt.py)
   # -m: runs alike but for seed / sigma_h / beta train as populations (hydra/launcher=basic: one by one)
   - override hydra/launcher: population
   # -m: presets' grids (hydra.sweeper.grids), narrowed by the command line; see lwh/sweep.py

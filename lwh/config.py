@@ -113,6 +113,7 @@ class Settings:
     sweep_storage = _Key[str]("sweep.storage")
     sweep_pruner = _Key[str]("sweep.pruner")
     sweep_reuse = _Key[bool]("sweep.reuse")
+    pbt = _Key[Any]("pbt")  # PbtSchema
 
     @property
     def naive_legs(self) -> NaiveLegs:
@@ -209,6 +210,43 @@ def _typed(cfg: DictConfig) -> ConfigSchema:
     return run
 
 
+#: The settings PBT can copy and perturb, with the bound each keeps.
+PBT_SETTINGS = {"sigma_h": 1e-6, "beta": 0.0}
+
+
+def _check_pbt(run: ConfigSchema, algo: str) -> None:
+    """``pbt.*``: a positive interval or 0, a quantile in (0, 0.5], known settings, positive
+    factors; on a runner that can copy its members (LwH, A3C, sync)."""
+    p = run.pbt
+    if p.interval == 0:
+        return
+    if p.interval < 0:
+        raise ConfigError(f"pbt.interval={p.interval} must be >= 0 (0: off)")
+    if not 0.0 < p.quantile <= 0.5:
+        raise ConfigError(f"pbt.quantile={p.quantile} must be in (0, 0.5]")
+    unknown = [k for k in p.perturb.split(",") if k.strip() and k.strip() not in PBT_SETTINGS]
+    if unknown:
+        raise ConfigError(
+            f"pbt.perturb={p.perturb!r}: {', '.join(unknown)} cannot be perturbed; "
+            f"choose from {', '.join(PBT_SETTINGS)}"
+        )
+    try:
+        factors = [float(f) for f in p.factors.split(",")]
+    except ValueError:
+        raise ConfigError(f"pbt.factors={p.factors!r} must be comma-separated numbers") from None
+    if not factors or any(not f > 0 for f in factors):
+        raise ConfigError(f"pbt.factors={p.factors!r} must be positive numbers")
+    if algo not in ("lwh", "a3c") or getattr(run.algo, "runner", "sync") != "sync":
+        raise ConfigError(
+            f"pbt.interval={p.interval}: PBT copies members within a population: algo=lwh or a3c "
+            f"with runner=sync, not algo={algo}"
+        )
+    if p.interval < run.eval.every:
+        raise ConfigError(
+            f"pbt.interval={p.interval} is shorter than eval.every={run.eval.every}: PBT acts at evaluations"
+        )
+
+
 def validate(cfg: DictConfig) -> Settings:
     """Check every value and return :class:`Settings`.
 
@@ -262,6 +300,7 @@ def validate(cfg: DictConfig) -> Settings:
         raise ConfigError(f"algo={a.name}: {err}") from None
     except ValueError as err:
         raise ConfigError(str(err)) from None
+    _check_pbt(run, a.name)
     if spec.check is not None:
         try:
             spec.check(settings.algo, settings.context)

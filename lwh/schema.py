@@ -132,6 +132,25 @@ class SweepSchema:
 
 
 @dataclass
+class PbtSchema:
+    """``pbt.*``: population-based training (``lwh.train.pbt``; ``pbt=truncation``). Every
+    ``interval`` env steps, at the evaluation then due, the members of a population whose
+    ``metric`` is in the bottom ``quantile`` take the weights, the optimizer state and the
+    settings of a member of the top ``quantile`` (drawn with ``seed``) and multiply each
+    setting of ``perturb`` by one of ``factors`` (drawn alike). 0: off. Every value is
+    neutral at its default: runs without PBT keep their keys."""
+
+    interval: int = neutral(0)
+    quantile: float = neutral(0.25)
+    metric: str = neutral("eval/success_rate")
+    #: The settings that are copied and perturbed, comma-separated: sigma_h, beta.
+    perturb: str = neutral("sigma_h,beta")
+    #: The factors one is drawn from, comma-separated.
+    factors: str = neutral("0.8,1.25")
+    seed: int = neutral(0)
+
+
+@dataclass
 class ConfigSchema:
     """One training run (``conf/config.yaml``, Hydra's ``base_config``). Defaults are the
     paper's Table II (SPEC section 4)."""
@@ -146,6 +165,7 @@ class ConfigSchema:
     train: TrainSchema = field(default_factory=TrainSchema)
     eval: EvalSchema = field(default_factory=EvalSchema)
     sweep: SweepSchema = field(default_factory=SweepSchema)
+    pbt: PbtSchema = field(default_factory=PbtSchema)
     seed: int = field(default=0, metadata={"ge": 0})
     #: The prior's standard deviation (``prior.sigma_is_variance`` reads it as a variance);
     #: > 0 with a prior, >= 0 without one (unused then).

@@ -38,7 +38,16 @@ from lwh.identity import (
 from lwh.runlock import RunLock
 
 ROOT = Path(__file__).resolve().parents[1]
-#: The neutral values as lwh.sweep.KEY_NEUTRAL listed them by hand before.
+#: PBT's settings (lwh/schema.py, PbtSchema), neutral where it is off.
+PBT_OFF = {
+    "pbt.interval": 0,
+    "pbt.quantile": 0.25,
+    "pbt.metric": "eval/success_rate",
+    "pbt.perturb": "sigma_h,beta",
+    "pbt.factors": "0.8,1.25",
+    "pbt.seed": 0,
+}
+#: The neutral values as lwh.sweep.KEY_NEUTRAL listed them by hand before, and PBT's.
 TODAY = {
     "algo.policy_loss": "a2c",
     "algo.ppo_epochs": 4,
@@ -46,6 +55,7 @@ TODAY = {
     "algo.ppo_normalize_advantages": True,
     "algo.reward_scale": 1.0,
     "engine.name": "numpy",
+    **PBT_OFF,
 }
 SMALL = {"algo": "lwh", "algo.lr": 0.0001, "seed": 0, "sigma_h": 0.4, "beta": 5e-05}
 
@@ -111,7 +121,20 @@ def test_identity_imports_no_tracking_hydra_or_torch():
 def test_the_neutral_values_are_todays_table():
     assert neutral_values() == TODAY
     # Each with its type (the analysis compares their text with MLflow's: "1.0", not "1").
-    assert [type(v) for v in neutral_values().values()] == [str, int, float, bool, float, str]
+    assert [type(v) for v in neutral_values().values()] == [
+        str,
+        int,
+        float,
+        bool,
+        float,
+        str,
+        int,
+        float,
+        str,
+        str,
+        str,
+        int,
+    ]
 
 
 def test_each_algorithm_declares_its_own():
@@ -120,7 +143,7 @@ def test_each_algorithm_declares_its_own():
     assert neutral_fields(POfDConfig()) == later  # inherited with LwHConfig's fields
     assert neutral_fields(DDPGfDConfig) == {}
     assert neutral_fields(ALGOS["a3c"].defaults, "algo.") == {f"algo.{k}": v for k, v in later.items()}
-    assert neutral_fields(ConfigSchema) == {"engine.name": "numpy"}
+    assert neutral_fields(ConfigSchema) == {"engine.name": "numpy", **PBT_OFF}
 
 
 def test_a_neutral_field_is_an_ordinary_default():
@@ -411,6 +434,7 @@ def test_cells_ignore_the_seed_and_what_the_key_ignores():
         "algo.ppo_normalize_advantages": "True",
         "algo.reward_scale": "1.0",
         "engine.name": "numpy",
+        **{k: str(v) for k, v in PBT_OFF.items()},
     }
     params = {"seed": "3", "algo.lr": "0.0001", "algo.reward_scale": "1.0", "algo.ppo_clip": "0.3"}
     params |= {"hydra.job": "x", "tracking.experiment": "e", "env.id": "None", "algo": "lwh"}

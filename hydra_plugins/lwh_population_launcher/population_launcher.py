@@ -38,7 +38,7 @@ job in a process of its own, as it would under any launcher.
 import logging
 import os
 import time
-from collections.abc import Hashable, Sequence
+from collections.abc import Collection, Hashable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -125,21 +125,25 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def plan_groups(keys: Sequence[Hashable | None], max_members: int, processes: int) -> list[list[int]]:
+def plan_groups(
+    keys: Sequence[Hashable | None], max_members: int, processes: int, whole: Collection[int] = ()
+) -> list[list[int]]:
     """Job indices grouped into populations.
 
     Jobs with the same key (None: cannot share) go together, at most ``max_members`` per
     group, in job order; then, while there are fewer groups than ``processes``, the
-    largest group is halved.
+    largest group is halved, except a group of jobs in ``whole`` (PBT populations).
     """
     from lwh.train.plan import fill, form_groups
 
     if processes < 1:
         raise ValueError(f"hydra.launcher.processes={processes} must be >= 1")
-    return fill(form_groups(keys, max_members), processes)
+    return fill(form_groups(keys, max_members), processes, lambda group: group[0] in whole)
 
 
-def plan_jobs(keys: Sequence[Hashable | None], max_members: int, per_job: int) -> list[list[list[int]]]:
+def plan_jobs(
+    keys: Sequence[Hashable | None], max_members: int, per_job: int, whole: Collection[int] = ()
+) -> list[list[list[int]]]:
     """Groups (as :func:`plan_groups` makes them, without halving) packed into jobs of
     ``per_job`` groups, a job's cores; a job left with fewer groups than cores halves its
     largest to fill them."""
@@ -147,7 +151,7 @@ def plan_jobs(keys: Sequence[Hashable | None], max_members: int, per_job: int) -
 
     if per_job < 1:  # before the groups are formed: the error names the setting
         raise ValueError(f"hydra.launcher.submitit.cpus_per_task={per_job} must be >= 1")
-    return pack(form_groups(keys, max_members), per_job)
+    return pack(form_groups(keys, max_members), per_job, lambda group: group[0] in whole)
 
 
 def _end_abandoned(
@@ -249,6 +253,8 @@ class PopulationLauncher(Launcher):
         """The groups to run, as jobs of groups (one group each, backend=local), and where."""
         todo = sorted([*planned.members, *planned.foreign])
         keys = [planned.keys.get(i) for i in todo]
+        # A PBT population acts within itself: it is not halved to fill the cores.
+        whole = {k for k, i in enumerate(todo) if i in planned.members and planned.members[i].s.pbt.interval}
         on_gpu, self._gpus = self._placement(planned)
         self._on_gpu = on_gpu
         max_members = self.max_members or (GPU_MAX_MEMBERS if on_gpu else CPU_MAX_MEMBERS)
@@ -256,14 +262,14 @@ class PopulationLauncher(Launcher):
             if self.processes is not None:
                 log.warning("hydra.launcher.processes is not used with backend=submitit: "
                             "a job trains submitit.cpus_per_task populations at once")  # fmt: skip
-            packed = plan_jobs(keys, max_members, self.submitit.cpus_per_task)
+            packed = plan_jobs(keys, max_members, self.submitit.cpus_per_task, whole)
             where = (
                 f"in {len(packed)} submitit job(s) "
                 f"({self.submitit.cluster}, {self.submitit.cpus_per_task} core(s) each)"
             )
         else:
             processes = self._processes(on_gpu)
-            packed = [[g] for g in plan_groups(keys, max_members, processes)]
+            packed = [[g] for g in plan_groups(keys, max_members, processes, whole)]
             where = f"on {min(processes, len(packed))} process(es)"
             if on_gpu:
                 where += f" on {len(self._gpus) if self._gpus else 1} GPU(s)"

@@ -12,6 +12,7 @@ axis (after time).
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from typing import Any, NamedTuple
@@ -370,14 +371,38 @@ class LwHRunner(PopulationBase):
             return self.net.forward(obs).mu
         return to_numpy(self.net.forward(self.engine.asarray(obs, self.engine.xp.float32)).mu)
 
+    def member_settings(self, k: int) -> dict[str, float]:
+        """Member k's settings that population-based training copies and perturbs."""
+        return {"sigma_h": float(self.ctxs[k].sigma_h), "beta": float(self.betas[k])}
+
+    def set_member_settings(self, k: int, sigma_h: float | None = None, beta: float | None = None) -> None:
+        """Give member k another ``sigma_h`` (its prior's spread before decay) or ``beta``
+        (its decay rate) from now on."""
+        ctx = self.ctxs[k]
+        if sigma_h is not None:
+            ctx = dataclasses.replace(ctx, sigma_h=float(sigma_h))
+            if self.cfg.use_prior:
+                self.collector.prior_var[k] = prior_std(ctx.sigma_h, ctx.sigma_is_variance) ** 2
+        if beta is not None:
+            ctx = dataclasses.replace(ctx, beta=float(beta))
+            self.betas[k] = float(beta)
+        self.ctxs[k] = ctx
+
+    def copy_member(self, src: int, dst: int) -> None:
+        """Member ``dst`` takes member ``src``'s weights and optimizer state (its envs, noise
+        and settings stay its own)."""
+        self.net.load_state_dict(self.net.state_dict(src), dst)
+        self.opt.load_state_dict(self.opt.state_dict(src), dst)
+
     def state_dict(self, k: int = 0) -> dict[str, Any]:
-        """Member k's network, optimizer, collector (envs, noise, prior, episodes) and step
-        count: exactly a single run's state."""
+        """Member k's network, optimizer, collector (envs, noise, prior, episodes), step
+        count and settings: exactly a single run's state."""
         return {
             "net": self.net.state_dict(k),
             "optimizer": self.opt.state_dict(k),
             "collector": self.collector.state_dict(k),
             "global_steps": self.steps,
+            "settings": self.member_settings(k),
         }
 
     def load_state_dict(self, states: list[dict[str, Any]]) -> None:
@@ -391,6 +416,9 @@ class LwHRunner(PopulationBase):
             self.net.load_state_dict(state["net"], m)
             self.opt.load_state_dict(state["optimizer"], m)
         self.collector.load_state_dict([s["collector"] for s in states])
+        for m, state in enumerate(states):  # PBT may have changed them (older checkpoints lack them)
+            if "settings" in state:
+                self.set_member_settings(m, **state["settings"])
         self.steps = steps.pop()
 
     def close(self) -> None:

@@ -18,6 +18,7 @@ from lwh.evaluation import eval_metrics, evaluate_run_policies
 from lwh.tracking.runlog import about
 from lwh.train.jobs import Member
 from lwh.train.loop import Hook, LoopState
+from lwh.train.pbt import Exploit
 from lwh.train.tracked import heartbeat
 
 log = logging.getLogger(__name__)
@@ -173,6 +174,8 @@ def save_member(m: Member, st: LoopState, k: int, due: tuple, finished: bool = F
         "best_success": m.best_success,
         "resumed_on": m.resumed_on,
     }
+    if m.lineage:
+        state["pbt_lineage"] = m.lineage
     if finished:
         state["finished"] = True
     save_checkpoint(state, m.run_dir / "checkpoints")
@@ -271,6 +274,7 @@ def standard_hooks(artifacts: ArtifactWriter | None = None) -> list[Hook]:
     return [
         Evaluate(),
         Prune(),
+        Exploit(),
         DropFailed(),
         LogMetrics(),
         Heartbeat(),

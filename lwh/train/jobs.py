@@ -60,6 +60,8 @@ class Member:
     eval_seconds: float = 0.0
     best_success: float = -math.inf  # the best evaluation so far (POfD's Table I entry)
     resumed_on: list[str] = field(default_factory=list)  # the machines it was resumed on, in order
+    #: Population-based training: each time it copied another member (``lwh.train.pbt``).
+    lineage: list[dict[str, Any]] = field(default_factory=list)
     status: str = "FAILED"
     error: BaseException | None = None
     result: dict[str, float] | None = None

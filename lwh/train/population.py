@@ -151,6 +151,7 @@ def _begin(members: list[Member], runner: Runner, label: str | None) -> LoopStat
         for m in members:
             m.losses = m.ckpt["pending_losses"]
             m.best_success = float(m.ckpt.get("best_success", -math.inf))
+            m.lineage = list(m.ckpt.get("pbt_lineage", []))
             m.start_steps = runner.global_steps
         log.info(
             "resumed %d run(s) from step %d",

@@ -1,0 +1,1 @@
+# No population-based training, the schema's default (lwh/schema.py, PbtSchema: interval 0).

@@ -1,0 +1,144 @@
+"""Population-based training: at each interval the bottom of the population takes the top's
+weights, optimizer state and (perturbed) settings; each copy is in the member's lineage; a
+resumed PBT population makes the same choices and ends exactly where it would have."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from mlflow.tracking import MlflowClient
+from test_population import MEMBERS, _jobs
+from test_train import make_cfg
+
+import lwh.train.population as population
+from lwh.algos.lwh import LwHRunner
+from lwh.checkpoint import read_checkpoint
+from lwh.config import ConfigError, validate
+from lwh.train import hooks, train_population
+from lwh.train.pbt import truncation
+
+#: Four members; the toy objective knows the best: member 1.
+FOUR = [*MEMBERS, (3, 0.35, 2e-5)]
+TOY = [0.1, 0.9, 0.5, 0.3]
+PBT = ["pbt=truncation", "pbt.interval=1600", "train.total_steps=4800"]
+
+
+def test_truncation_pairs_the_bottom_with_a_better_member_of_the_top():
+    rng = np.random.default_rng(0)
+    assert truncation([0.1, 0.9, 0.5, 0.3], 0.25, rng) == [(0, 1)]
+    assert truncation([0.5, 0.5, 0.5, 0.5], 0.25, rng) == []  # nobody scored higher
+    pairs = truncation([0.0, 0.2, 0.4, 0.6, 0.8, 1.0, 0.7, 0.1], 0.25, np.random.default_rng(1))
+    assert sorted(loser for loser, _ in pairs) == [0, 7] and {w for _, w in pairs} <= {4, 5}
+    assert truncation([0.3], 0.5, rng) == []
+
+
+class _ToyEvaluate(hooks.Evaluate):
+    """Evaluation replaced by the toy objective: member k scores TOY[k] at every evaluation."""
+
+    def before_iteration(self, st):
+        st.evaluated = None
+        if st.steps < st.due["eval"]:
+            return
+        st.evaluated, st.evaluated_at = [], st.steps
+        for m in st.members:
+            metrics = {"eval/success_rate": TOY[FOUR.index(next(x for x in FOUR if x[0] == m.s.seed))]}
+            m.tracker.log_metrics(metrics, st.steps)
+            st.evaluated.append(metrics)
+        st.due["eval"] += st.s.eval_every
+
+
+@pytest.fixture
+def toy(monkeypatch):
+    real = hooks.standard_hooks
+
+    def with_toy(artifacts=None):
+        return [_ToyEvaluate() if isinstance(h, hooks.Evaluate) else h for h in real(artifacts)]
+
+    monkeypatch.setattr(population, "standard_hooks", with_toy)
+    copies = []
+    real_copy = LwHRunner.copy_member
+
+    def copy_member(self, src, dst):
+        real_copy(self, src, dst)
+        assert np.array_equal(self.net.state_dict(dst)["flat"], self.net.state_dict(src)["flat"])
+        for key, value in self.opt.state_dict(src).items():
+            assert np.array_equal(np.asarray(self.opt.state_dict(dst)[key]), np.asarray(value)), key
+        copies.append((self.steps, src, dst))
+
+    monkeypatch.setattr(LwHRunner, "copy_member", copy_member)
+    return copies
+
+
+def test_the_worst_member_takes_the_best_members_weights_and_perturbed_settings_each_interval(tmp_path, toy):
+    outcomes = train_population(_jobs(tmp_path, *PBT, members=FOUR), tmp_path)
+    assert [o.status for o in outcomes] == ["FINISHED"] * 4
+    # Intervals at 1600 and 3200 (4800 is the end): member 0 (0.1) copies member 1 (0.9) each time.
+    assert [(src, dst) for _, src, dst in toy] == [(1, 0), (1, 0)]
+    assert [step for step, _, _ in toy] == [1600, 3200]
+    lineage = read_checkpoint(tmp_path / "m0/checkpoints/last.pt")["pbt_lineage"]
+    assert [(e["step"], e["copied"], e["score"], e["copied_score"]) for e in lineage] == [
+        (1600, "m1", 0.1, 0.9), (3200, "m1", 0.1, 0.9)
+    ]  # fmt: skip
+    sigma_1, beta_1 = MEMBERS[1][1], MEMBERS[1][2]
+    first = lineage[0]["settings"]
+    assert first["sigma_h"] / sigma_1 in (pytest.approx(0.8), pytest.approx(1.25))
+    assert first["beta"] / beta_1 in (pytest.approx(0.8), pytest.approx(1.25))
+    settings = read_checkpoint(tmp_path / "m0/checkpoints/last.pt")["runner"]["settings"]
+    assert settings == lineage[-1]["settings"]  # its settings now are the last copy's
+    for s in (1, 2, 3):  # the others kept theirs and have no lineage
+        ckpt = read_checkpoint(tmp_path / f"m{s}/checkpoints/last.pt")
+        assert "pbt_lineage" not in ckpt and ckpt["runner"]["settings"]["sigma_h"] == FOUR[s][1]
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    runs = {
+        r.data.params["seed"]: r
+        for r in client.search_runs([client.get_experiment_by_name("lwh").experiment_id])
+    }
+    assert json.loads(runs["0"].data.tags["pbt.lineage"]) == lineage
+    history = client.get_metric_history(runs["0"].info.run_id, "pbt/sigma_h")
+    assert [(m.step, m.value) for m in sorted(history, key=lambda m: m.step)] == [
+        (1600, pytest.approx(first["sigma_h"])), (3200, pytest.approx(lineage[1]["settings"]["sigma_h"]))
+    ]  # fmt: skip
+    assert "pbt.lineage" not in runs["1"].data.tags
+
+
+def test_a_resumed_pbt_population_ends_exactly_where_it_would_have(tmp_path, toy):
+    whole = train_population(_jobs(tmp_path, *PBT, "tracking=none", members=FOUR, prefix="w"), tmp_path)
+    assert [o.status for o in whole] == ["FINISHED"] * 4
+    part = _jobs(tmp_path, *PBT, "tracking=none", "train.total_steps=2400", members=FOUR, prefix="p")
+    assert [o.status for o in train_population(part, tmp_path)] == ["FINISHED"] * 4
+    again = _jobs(tmp_path, *PBT, "tracking=none", members=FOUR, prefix="p")
+    assert [o.status for o in train_population(again, tmp_path)] == ["FINISHED"] * 4
+    for s, _, _ in FOUR:
+        a = read_checkpoint(tmp_path / f"w{s}/checkpoints/last.pt")
+        b = read_checkpoint(tmp_path / f"p{s}/checkpoints/last.pt")
+        np.testing.assert_array_equal(a["runner"]["net"]["flat"], b["runner"]["net"]["flat"])
+        assert a["runner"]["settings"] == b["runner"]["settings"]
+        same = [{**e, "copied": e["copied"][1:]} for e in a.get("pbt_lineage", [])]  # w1 and p1: member 1
+        assert same == [{**e, "copied": e["copied"][1:]} for e in b.get("pbt_lineage", [])]
+    assert read_checkpoint(tmp_path / "p0/checkpoints/last.pt")["pbt_lineage"]  # it did copy
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["pbt=truncation", "pbt.quantile=0.7"], r"pbt.quantile=0.7 must be in \(0, 0.5\]"),
+        (["pbt=truncation", "pbt.perturb='sigma_h,lr'"], "lr cannot be perturbed; choose from sigma_h, beta"),
+        (["pbt=truncation", "pbt.factors='0.8,-1'"], "must be positive numbers"),
+        (["pbt=truncation", "algo=ddpgfd"], "algo=lwh or a3c with runner=sync, not algo=ddpgfd"),
+        (["pbt=truncation", "eval.every=2000000"], "shorter than eval.every=2000000"),
+    ],
+)
+def test_bad_pbt_settings_are_refused_naming_them(overrides, message):
+    with pytest.raises(ConfigError, match=message):
+        validate(make_cfg(*overrides))
+
+
+def test_a_pbt_population_is_not_halved_to_fill_the_cores():
+    from hydra_plugins.lwh_population_launcher.population_launcher import plan_groups, plan_jobs
+
+    assert plan_groups(["k"] * 4, 16, 2) == [[0, 1], [2, 3]]
+    assert plan_groups(["k"] * 4, 16, 2, whole={0, 1, 2, 3}) == [[0, 1, 2, 3]]
+    assert plan_groups(["k", "k", "j", "j"], 16, 4, whole={0, 1}) == [[0, 1], [2], [3]]
+    assert plan_jobs(["k"] * 4, 16, 2, whole={0, 1, 2, 3}) == [[[0, 1, 2, 3]]]
