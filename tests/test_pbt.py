@@ -142,3 +142,54 @@ def test_a_pbt_population_is_not_halved_to_fill_the_cores():
     assert plan_groups(["k"] * 4, 16, 2, whole={0, 1, 2, 3}) == [[0, 1, 2, 3]]
     assert plan_groups(["k", "k", "j", "j"], 16, 4, whole={0, 1}) == [[0, 1], [2], [3]]
     assert plan_jobs(["k"] * 4, 16, 2, whole={0, 1, 2, 3}) == [[[0, 1, 2, 3]]]
+
+
+@pytest.mark.e2e  # run.py -m killed -9 mid-population and run again
+def test_a_pbt_sweep_killed_9_resumes_exactly(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from running import ROOT
+
+    env = {k: v for k, v in os.environ.items() if k != "MLFLOW_TRACKING_URI"}
+    args = [sys.executable, str(ROOT / "run.py"), "-m", "+experiment=pbt_lwh", "seed=0", "pbt.interval=1600",
+            "pbt.metric=eval/episode_length", "train.total_steps=32000", "train.checkpoint_every=1600",
+            "eval.every=1600", "eval.episodes=4", "+env.overrides.max_steps=60"]  # fmt: skip
+
+    def sweep(name: str, *more: str) -> subprocess.Popen:
+        log = open(tmp_path / f"{name}.txt", "w")  # noqa: SIM115 - the process writes it
+        return subprocess.Popen([*args, *more, f"hydra.sweep.dir={tmp_path / name}"], cwd=tmp_path, env=env,
+                                stdout=log, stderr=subprocess.STDOUT, start_new_session=True)  # fmt: skip
+
+    ref = sweep("ref", "tracking.experiment=ref")
+    assert ref.wait(timeout=600) == 0, (tmp_path / "ref.txt").read_text()[-3000:]
+    assert "Launching 4 jobs as 1 population(s) (sizes 4)" in (tmp_path / "ref.txt").read_text()
+    proc = sweep("run")
+    ckpt = tmp_path / "run" / "0-lwh-naive-s0" / "checkpoints" / "last.pt"
+    deadline = time.monotonic() + 600
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            if read_checkpoint(ckpt)["runner"]["global_steps"] >= 8000:
+                break
+        except Exception:  # not written yet, or being replaced
+            pass
+        time.sleep(0.05)
+    assert proc.poll() is None, (tmp_path / "run.txt").read_text()[-3000:]
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=60)
+    again = sweep("run2")
+    assert again.wait(timeout=600) == 0, (tmp_path / "run2.txt").read_text()[-3000:]
+    assert (tmp_path / "run2.txt").read_text().count("resuming the interrupted run in") == 4
+    copies = 0
+    for k, name in enumerate(("0-lwh-naive-s0", "1-lwh-naive-s0", "2-lwh-naive-s0", "3-lwh-naive-s0")):
+        a = read_checkpoint(tmp_path / "ref" / name / "checkpoints" / "last.pt")
+        b = read_checkpoint(tmp_path / "run" / name / "checkpoints" / "last.pt")
+        np.testing.assert_array_equal(a["runner"]["net"]["flat"], b["runner"]["net"]["flat"])
+        assert a["runner"]["settings"] == b["runner"]["settings"], k
+        strip = lambda lineage: [{x: e[x] for x in e if x != "copied_run"} for e in lineage]  # noqa: E731
+        assert strip(a.get("pbt_lineage", [])) == strip(b.get("pbt_lineage", [])), k
+        copies += len(a.get("pbt_lineage", []))
+    assert copies > 0  # it did exploit

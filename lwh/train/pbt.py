@@ -68,7 +68,10 @@ class Exploit(Hook):
         self.quantile, self.metric, self.seed = float(p.quantile), str(p.metric), int(p.seed)
         self.perturb = [k.strip() for k in p.perturb.split(",") if k.strip()]
         self.factors = [float(f) for f in p.factors.split(",")]
-        self.done = st.steps // self.interval  # intervals acted on before (a resume)
+        # The intervals acted on before (a resume): those of the evaluations made, the last
+        # one eval.every before the one due (a checkpoint at an evaluation's step is written
+        # before that evaluation, and so before its PBT step).
+        self.done = max(0, (st.due["eval"] - st.s.eval_every) // self.interval)
 
     def before_iteration(self, st: LoopState) -> None:
         if not self.interval or st.evaluated is None:

@@ -110,6 +110,43 @@ class Plan:
         return [[self.members[i] for i in group] for group in self.populations]
 
 
+def _align_pbt(members: dict[int, Member]) -> None:
+    """A PBT population must resume together. A kill while its members' checkpoints were
+    being written leaves some a checkpoint interval ahead of the others: those resume from
+    their previous checkpoint, at the others' step, where it is there (else the population
+    resumes in parts, with a WARNING)."""
+    by_key: dict[str, list[Member]] = {}
+    for m in members.values():
+        if m.ckpt is not None and m.s.pbt.interval:
+            by_key.setdefault(population_key(m.flat), []).append(m)
+    for group in by_key.values():
+        steps = {m.resume_point[0] for m in group}
+        if len(steps) < 2:
+            continue
+        target = min(steps)
+        for m in group:
+            if m.resume_point[0] == target:
+                continue
+            previous = m.run_dir / "checkpoints" / PREVIOUS_NAME
+            try:
+                state, path = load_checkpoint(previous)
+            except (FileNotFoundError, CheckpointError):
+                state = None
+            if state is not None and int(state["runner"]["global_steps"]) == target:
+                log.info(
+                    "%s: resumes from its previous checkpoint, at step %d, with its PBT population",
+                    m.name,
+                    target,
+                )
+                m.ckpt, m.ckpt_path = state, path
+            else:
+                log.warning(
+                    "%s: its checkpoint is at step %d, its PBT population's at %d, and it has no "
+                    "checkpoint at %d: the population resumes in parts",
+                    m.name, m.resume_point[0], target, target,
+                )  # fmt: skip
+
+
 def plan(
     jobs: list[Job], launch_dir: Path, max_members: int | None = None, prepare_stores: bool = False
 ) -> Plan:
@@ -149,8 +186,10 @@ def plan(
 
             prepare_store(tracking_uri(s, launch_dir), s.experiment, launch_dir / "mlruns")
             stores.add((tracking_uri(s, launch_dir), s.experiment))
+    _align_pbt(out.members)
+    for i, member in out.members.items():
         key: tuple = (population_key(member.flat), member.resume_point)
-        if not ALGOS[s.algo_name].can_share(s.algo):
+        if not ALGOS[member.s.algo_name].can_share(member.s.algo):
             key += (i,)
         keys[i] = key
     groups = form_groups(keys, max_members or max(len(jobs), 1))
