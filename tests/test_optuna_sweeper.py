@@ -138,3 +138,20 @@ def test_a_bad_search_space_is_refused_before_any_trial(tmp_path, override, mess
         out.stdout[-2000:]
     )
     assert not (tmp_path / "optuna.db").exists() and "Trials " not in out.stdout
+
+
+def test_trials_that_repeat_another_trials_settings_train_once(tmp_path):
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "run.py"), "-m", "algo=lwh", "hydra/sweeper=optuna",
+         "hydra.sweeper.n_trials=3",
+         "+hydra.sweeper.params.sigma_h={type: categorical, choices: [0.4]}", "tracking.experiment=repeat",
+         *budget(steps=3200, eval_every=1600, episodes=2, max_steps=40), f"hydra.sweep.dir={tmp_path / 's'}"],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600, env=_env(),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stdout[-3000:]
+    assert "Trials 0, 1, 2: 1 job(s) (trials 1, 2 repeat another's settings)" in out.stdout
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    found = client.search_runs([client.get_experiment_by_name("repeat").experiment_id])
+    assert len([r for r in found if "lwh.trial" in r.data.tags]) == 1
+    assert [t.state.name for t in _trials(tmp_path)] == ["COMPLETE"] * 3
+    assert len({t.value for t in _trials(tmp_path)}) == 1

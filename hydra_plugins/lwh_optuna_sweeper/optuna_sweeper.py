@@ -274,7 +274,17 @@ class OptunaSweeper(Sweeper):
                     run_key(flatten(sweep_job(self.hydra_context, self.config, next_idx + i, job).task_cfg))
                     for i, job in enumerate(jobs)
                 ]
-                log.info("Trials %s: %d job(s)", ", ".join(str(t.number) for t in batch), len(jobs))
+                # A trial whose settings another of the batch already has (TPE may ask the same
+                # choices twice) is not trained twice: it is told that run's outcome.
+                first_of = {key: i for i, key in reversed(list(enumerate(keys)))}
+                jobs = [job for i, job in enumerate(jobs) if first_of[keys[i]] == i]
+                repeats = [t.number for i, t in enumerate(batch) if first_of[keys[i]] != i]
+                log.info(
+                    "Trials %s: %d job(s)%s",
+                    ", ".join(str(t.number) for t in batch),
+                    len(jobs),
+                    f" (trials {', '.join(map(str, repeats))} repeat another's settings)" if repeats else "",
+                )
                 self.validate_batch_is_legal(jobs)
                 returns = list(self.launcher.launch(jobs, initial_job_idx=next_idx))
                 next_idx += len(jobs)
