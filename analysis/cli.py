@@ -146,18 +146,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _tuning(args: argparse.Namespace) -> int:
-    from analysis.tuning import tuning
+    from analysis.tuning import studies_in_export, tuning
 
-    if args.source is not None:
-        return _fail(2, "tuning reads the studies' storage: give --tracking-uri, not --from")
     experiments = args.experiment or [e for e in _available(args) if e.startswith("tune_")]
-    files = tuning(
-        args.tracking_uri or default_uri(),
-        experiments,
-        args.out or Path("results/tuning"),
-        args.format,
-        args.storage,
-    )
+    out = args.out or Path("results/tuning")
+    if args.source is not None:  # the parent runs from an export; the studies from their storage
+        found = studies_in_export(read_exports(args.source, experiments or None), args.storage)
+        files = tuning(None, experiments, out, args.format, args.storage, found)
+    else:
+        files = tuning(args.tracking_uri or default_uri(), experiments, out, args.format, args.storage)
     print("\n".join(str(f) for f in files))
     return 0
 

@@ -29,6 +29,23 @@ class StudyRecord:
     objective: str
 
 
+def studies_in_export(ds: Any, storage: str | None = None) -> list[StudyRecord]:
+    """The studies whose parent runs an export (``analysis.export``) holds."""
+    tags = ds.tags.pivot_table(index="run_id", columns="key", values="value", aggfunc="first")
+    params = ds.params.pivot_table(index="run_id", columns="key", values="value", aggfunc="first")
+    experiment = ds.runs.set_index("run_id")["experiment"]
+    found = []
+    for run_id, row in tags.iterrows():
+        if row.get(STUDY_ROLE_TAG) != "parent":
+            continue
+        p = params.loc[run_id] if run_id in params.index else {}
+        where = storage or str(p.get("storage", ""))
+        found.append(
+            StudyRecord(str(experiment[run_id]), str(row[STUDY_TAG]), where, str(p.get("objective", "")))
+        )
+    return sorted(found, key=lambda s: (s.experiment, s.name))
+
+
 def studies(uri: str, experiments: Sequence[str], storage: str | None = None) -> list[StudyRecord]:
     """The studies whose parent runs are in ``experiments`` (``storage`` overrides where
     each parent says its study is stored)."""
@@ -55,9 +72,15 @@ def _save(fig: Any, out: Path, stem: str, formats: Sequence[str]) -> list[Path]:
 
 
 def tuning(
-    uri: str, experiments: Sequence[str], out: Path, formats: Sequence[str], storage: str | None = None
+    uri: str | None,
+    experiments: Sequence[str],
+    out: Path,
+    formats: Sequence[str],
+    storage: str | None = None,
+    found: list[StudyRecord] | None = None,
 ) -> list[Path]:
-    """Write the plots and the table into ``out``; the files written."""
+    """Write the plots and the table into ``out`` for the studies of ``experiments`` in the
+    store at ``uri`` (or the ``found`` ones, read from an export); the files written."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -66,10 +89,12 @@ def tuning(
     import optuna.visualization.matplotlib as ovm
     from optuna.trial import TrialState
 
-    found = studies(uri, experiments, storage)
+    if found is None:
+        assert uri is not None
+        found = studies(uri, experiments, storage)
     if not found:
         raise AnalysisError(
-            f"no Optuna study in {', '.join(experiments)} at {uri} (hydra/sweeper=optuna makes them)"
+            f"no Optuna study in {', '.join(experiments) or 'the data'} (hydra/sweeper=optuna makes them)"
         )
     out.mkdir(parents=True, exist_ok=True)
     optuna.logging.set_verbosity(optuna.logging.WARNING)

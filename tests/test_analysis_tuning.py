@@ -1,0 +1,28 @@
+"""``python -m analysis tuning`` rebuilds a published study's table and plots from its export
+and its study database (docs/results/tune_pofd_2m)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from analysis.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+PUBLISHED = ROOT / "docs" / "results" / "tune_pofd_2m"
+
+
+def test_the_published_study_is_rebuilt_from_its_export_and_database(tmp_path):
+    code = main(
+        ["tuning", "--from", str(PUBLISHED / "runs.zip"), "--storage", f"sqlite:///{PUBLISHED / 'optuna.db'}",
+         "--out", str(tmp_path), "--format", "png"]
+    )  # fmt: skip
+    assert code == 0
+    assert (tmp_path / "tuning.md").read_text() == (PUBLISHED / "tuning.md").read_text()
+    assert (tmp_path / "tune_pofd-61331d55a5c8_history.png").stat().st_size > 10_000
+    assert (tmp_path / "tune_pofd-61331d55a5c8_importances.png").stat().st_size > 10_000
+
+
+def test_no_study_in_the_data_is_a_clear_error(tmp_path, capsys):
+    table1 = ROOT / "docs" / "results" / "table1.zip"
+    assert main(["tuning", "--from", str(table1), "--experiment", "table1", "--out", str(tmp_path)]) == 1
+    assert "no Optuna study in table1" in capsys.readouterr().err
