@@ -83,6 +83,11 @@ def _options(what: str, spec: Any, known: dict[str, tuple[str, ...]]) -> dict[st
     return {"name": name, **spec}
 
 
+def _plain(node: Any) -> Any:
+    """A config node as plain containers (anything else as it is)."""
+    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+
+
 def make_sampler(spec: dict[str, Any]) -> Any:
     """The Optuna sampler ``spec`` names (TPE with the constant liar: batches of trials)."""
     import optuna
@@ -124,13 +129,12 @@ class OptunaSweeper(Sweeper):
                 refuse(f"hydra.sweeper.{key}={value!r} must be a whole number >= 1")
         if direction not in DIRECTIONS:
             refuse(f"hydra.sweeper.direction={direction!r} must be one of {', '.join(DIRECTIONS)}")
-        plain = lambda x: OmegaConf.to_container(x, resolve=True) if OmegaConf.is_config(x) else x  # noqa: E731
         self.n_trials, self.batch_size, self.direction = n_trials, batch_size, direction
         self.metric, self.last_k = metric, last_k
-        self.sampler = _options("sampler", plain(sampler) or {"name": "tpe", "seed": 0}, SAMPLERS)
-        self.pruner = _options("pruner", plain(pruner) or {"name": "none"}, PRUNERS)
+        self.sampler = _options("sampler", _plain(sampler) or {"name": "tpe", "seed": 0}, SAMPLERS)
+        self.pruner = _options("pruner", _plain(pruner) or {"name": "none"}, PRUNERS)
         self.storage, self.study_name, self.preset = storage, study_name, preset
-        self.params = plain(params) or {}
+        self.params = _plain(params) or {}
         self.config: DictConfig | None = None
         self.launcher: Launcher | None = None
         self.hydra_context: HydraContext | None = None
