@@ -47,9 +47,10 @@ def _keyed_runs(path: Path) -> list[tuple[str, str, list[str]]]:
 def test_the_exports_hold_keyed_runs():
     counts = {p.stem: len(_keyed_runs(p)) for p in EXPORTS}
     # The exports as published: Table I 21, Figs. 6-8 96 + 24 + 27, Fig. 8's reward-scale 9,
-    # the torch engine's learning check 2.
+    # the torch engine's learning check 2, PBT against the fixed schedule 16.
     assert counts == {
         "engine_torch_learning": 2,
+        "pbt_lwh_3m": 16,
         "fig6": 96,
         "fig7": 24,
         "fig8": 27,
