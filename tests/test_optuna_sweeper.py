@@ -155,3 +155,23 @@ def test_trials_that_repeat_another_trials_settings_train_once(tmp_path):
     assert len([r for r in found if "lwh.trial" in r.data.tags]) == 1
     assert [t.state.name for t in _trials(tmp_path)] == ["COMPLETE"] * 3
     assert len({t.value for t in _trials(tmp_path)}) == 1
+
+
+def test_the_ddpgfd_preset_searches_its_whole_space(tmp_path):
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "run.py"), "-m", "+experiment=tune_ddpgfd", "hydra.sweeper.n_trials=2",
+         *budget(steps=6000, eval_every=3000, episodes=2, max_steps=40), "algo.demo_transitions=2000",
+         "algo.learning_starts=1000", "algo.buffer_size=10000", f"hydra.sweep.dir={tmp_path / 's'}"],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=600, env=_env(),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stdout[-3000:]
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    found = client.search_runs([client.get_experiment_by_name("tune_ddpgfd").experiment_id])
+    trials = [r for r in found if "lwh.trial" in r.data.tags]
+    assert len(trials) == 2 and {r.data.tags["optuna.trial_state"] for r in trials} == {"COMPLETE"}
+    for r in trials:  # every searched key reached the run; per_beta anneals over the trial's budget
+        assert {"algo.actor_lr", "algo.critic_lr", "algo.n_step", "algo.lambda_n", "algo.lambda_a",
+                "algo.per_alpha", "algo.per_beta"} <= set(r.data.params)  # fmt: skip
+        assert r.data.params["algo.per_beta_steps"] == "6000"
+    (trial,) = [t for t in _trials(tmp_path) if t.number == 0]
+    assert trial.params["algo.n_step"] in (1, 5, 10)

@@ -13,9 +13,9 @@ defaults:
   - override /algo: ddpgfd
 train:
   total_steps: 3500000
-  # per_beta anneals to 1 over the trial's budget, as over T_max in a full run.
 algo:
-  per_beta_steps: 3500000
+  # per_beta anneals to 1 over the trial's budget, as over T_max in a full run.
+  per_beta_steps: ${train.total_steps}
 eval:
   every: 250000
 hydra:
