@@ -63,6 +63,18 @@ def _jobs(tmp_path: Path, *extra: str, members=MEMBERS, prefix: str = "m") -> li
     ]
 
 
+def assert_equal_to_runs_alone(tmp_path: Path, members: list[tuple]) -> None:
+    """Each of ``members`` (seed, sigma_h, beta), trained in ``tmp_path/m<seed>``, ends with
+    the weights of the same run trained alone (in ``tmp_path/alone<seed>``)."""
+    for s, h, b in members:
+        train(
+            make_cfg(*TINY, f"seed={s}", f"sigma_h={h}", f"beta={b}", "tracking=none"), tmp_path / f"alone{s}"
+        )
+        pop = read_checkpoint(tmp_path / f"m{s}/checkpoints/last.pt")["runner"]["net"]["flat"]
+        alone = read_checkpoint(tmp_path / f"alone{s}/checkpoints/last.pt")["runner"]["net"]["flat"]
+        np.testing.assert_array_equal(pop, alone)
+
+
 def _client(tmp_path: Path) -> MlflowClient:
     return MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
 
@@ -92,13 +104,7 @@ def test_a_non_finite_member_ends_failed_and_the_others_go_on(tmp_path, monkeypa
     (failed,) = [r for r in runs if r.data.params["seed"] == "1"]
     assert "non-finite loss" in failed.data.tags["failure"]
     # The survivors went on exactly as runs alone (no poisoning there: K = 1).
-    for s, h, b in (MEMBERS[0], MEMBERS[2]):
-        train(
-            make_cfg(*TINY, f"seed={s}", f"sigma_h={h}", f"beta={b}", "tracking=none"), tmp_path / f"alone{s}"
-        )
-        pop = read_checkpoint(tmp_path / f"m{s}/checkpoints/last.pt")["runner"]["net"]["flat"]
-        alone = read_checkpoint(tmp_path / f"alone{s}/checkpoints/last.pt")["runner"]["net"]["flat"]
-        np.testing.assert_array_equal(pop, alone)
+    assert_equal_to_runs_alone(tmp_path, [MEMBERS[0], MEMBERS[2]])
 
 
 def test_a_population_resumes_as_a_whole_and_a_member_alone(tmp_path):

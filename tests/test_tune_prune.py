@@ -5,15 +5,12 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import optuna
 from mlflow.tracking import MlflowClient
-from test_population import MEMBERS, _jobs
-from test_train import TINY, make_cfg
+from test_population import MEMBERS, _jobs, assert_equal_to_runs_alone
 
 import lwh.tune.prune as prune
-from lwh.checkpoint import read_checkpoint
-from lwh.train import train, train_population
+from lwh.train import train_population
 
 
 def test_a_pruned_member_leaves_and_its_siblings_equal_their_runs_alone(tmp_path, monkeypatch):
@@ -63,10 +60,4 @@ def test_a_pruned_member_leaves_and_its_siblings_equal_their_runs_alone(tmp_path
     assert {by_trial["0"].info.status, by_trial["2"].info.status} == {"FINISHED"}
     assert not (tmp_path / "m1" / "result.json").exists()
     # The siblings went on exactly as runs alone.
-    for s, h, b in (MEMBERS[0], MEMBERS[2]):
-        train(
-            make_cfg(*TINY, f"seed={s}", f"sigma_h={h}", f"beta={b}", "tracking=none"), tmp_path / f"alone{s}"
-        )
-        pop = read_checkpoint(tmp_path / f"m{s}/checkpoints/last.pt")["runner"]["net"]["flat"]
-        alone = read_checkpoint(tmp_path / f"alone{s}/checkpoints/last.pt")["runner"]["net"]["flat"]
-        np.testing.assert_array_equal(pop, alone)
+    assert_equal_to_runs_alone(tmp_path, [MEMBERS[0], MEMBERS[2]])
