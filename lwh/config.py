@@ -210,8 +210,9 @@ def _typed(cfg: DictConfig) -> ConfigSchema:
     return run
 
 
-#: The settings PBT can copy and perturb, with the bound each keeps.
-PBT_SETTINGS = {"sigma_h": 1e-6, "beta": 0.0}
+#: The settings PBT can copy and perturb, with the lowest value each keeps (``lr`` is
+#: Adam's, ``entropy_coef`` the entropy bonus's, each member's own in the engine).
+PBT_SETTINGS = {"sigma_h": 1e-6, "beta": 0.0, "lr": 1e-8, "entropy_coef": 0.0}
 
 
 def _check_pbt(run: ConfigSchema, algo: str) -> None:

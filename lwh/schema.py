@@ -143,7 +143,8 @@ class PbtSchema:
     interval: int = neutral(0)
     quantile: float = neutral(0.25)
     metric: str = neutral("eval/success_rate")
-    #: The settings that are copied and perturbed, comma-separated: sigma_h, beta.
+    #: The settings that are perturbed, comma-separated: sigma_h, beta, lr, entropy_coef
+    #: (all four are copied).
     perturb: str = neutral("sigma_h,beta")
     #: The factors one is drawn from, comma-separated.
     factors: str = neutral("0.8,1.25")

@@ -258,3 +258,32 @@ def test_a_population_is_evaluated_in_one_call_a_step_with_each_members_own_outc
     for a, b in zip(together, alone, strict=True):
         assert np.array_equal(a.returns, b.returns) and np.array_equal(a.lengths, b.lengths)
         assert np.array_equal(a.success, b.success)
+
+
+@pytest.mark.parametrize("engine", [NUMPY, TORCH], ids=["numpy", "torch"])
+def test_members_with_their_own_lr_and_entropy_coef_train_as_their_runs_alone(engine):
+    """PBT's per-member lr and entropy coefficient: set on members 1 and 2 of a population,
+    each member trains exactly as its run alone configured with them; a removal and a
+    resume from the members' states keep them."""
+    ctxs = [_ctx(engine, seed=s) for s in range(3)]
+    own = {1: {"lr": 2e-4, "entropy_coef": 0.0125}, 2: {"lr": 8e-5, "entropy_coef": 0.0}}
+    pop = LwHRunner(LwHConfig(), ctxs)
+    for k, settings in own.items():
+        pop.set_member_settings(k, **settings)
+    assert pop.member_settings(1) == {"sigma_h": 0.4, "beta": 5e-5, "lr": 2e-4, "entropy_coef": 0.0125}
+    alone = {k: LwHRunner(LwHConfig(**own.get(k, {})), [ctxs[k]]) for k in range(3)}
+    for _ in range(12):
+        out = pop.iterate()
+        for k, runner in alone.items():
+            assert out[k] == runner.iterate()[0], k
+    states = [pop.state_dict(k) for k in range(3)]
+    assert states[2]["settings"]["lr"] == 8e-5
+    resumed = LwHRunner(LwHConfig(), ctxs)
+    resumed.load_state_dict(states)
+    assert [resumed.member_settings(k) for k in range(3)] == [pop.member_settings(k) for k in range(3)]
+    pop.remove([0])
+    assert pop.member_settings(0)["lr"] == 2e-4 and pop.member_settings(1)["entropy_coef"] == 0.0
+    for _ in range(5):
+        out, again = pop.iterate(), resumed.iterate()
+        assert out == again[1:]
+        assert out[1] == alone[2].iterate()[0]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -11,7 +12,15 @@ from reference_lwh import flat_grad, torch_forward, torch_loss, torch_params
 
 from lwh.algos.actor_critic import ActorCritic
 from lwh.algos.adam import FlatAdam
-from lwh.algos.lwh import Batch, LwHConfig, lwh_loss_grad, prior_variance_scale, segment_major, update
+from lwh.algos.lwh import (
+    Batch,
+    LwHConfig,
+    lwh_loss_grad,
+    ppo_update,
+    prior_variance_scale,
+    segment_major,
+    update,
+)
 from lwh.algos.onpolicy import Rollout, gae, gaussian_product
 
 
@@ -310,3 +319,54 @@ def test_a_population_update_is_each_members_update_alone(kind, clip):
         np.testing.assert_array_equal(opt.state_dict(k)["exp_avg"], alone_opt.state_dict()["exp_avg"])
     # Member views see the population's weights.
     np.testing.assert_array_equal(pop.member(1).flat, pop.flat[1:2])
+
+
+@pytest.mark.parametrize("kind", ["sequential", "a3c", "ppo"])
+def test_members_with_their_own_lr_and_entropy_coef_update_as_alone(kind):
+    """Per-member learning rates (FlatAdam.set_lr) and entropy coefficients, as PBT sets
+    them: each member's weights, moments and losses equal its run alone with its values, bit
+    for bit; the shared step count advances once a step."""
+    rng = np.random.default_rng(12)
+    K, J, T = 3, 4, 20
+    b = _batch(rng, J * T, K=K)
+    lrs, coefs = [1e-3, 1.25e-3, 8e-4], np.array([0.01, 0.0125, 0.0])
+    update_kind = "sequential" if kind == "ppo" else kind
+    cfg = LwHConfig(
+        update=update_kind, lr=1e-3, max_grad_norm=5.0, policy_loss="ppo" if kind == "ppo" else "a2c"
+    )
+
+    def step(net, opt, batch, c, ks):
+        if kind == "ppo":
+            return ppo_update(net, opt, batch, c, J, [np.random.default_rng(50 + k) for k in ks], coef_of(ks))
+        return update(net, opt, batch, c, J, coef_of(ks))
+
+    def coef_of(ks):
+        return coefs[ks] if len(ks) > 1 else float(coefs[ks[0]])
+
+    pop = ActorCritic(22, rngs=[np.random.default_rng(100 + k) for k in range(K)])
+    opt = FlatAdam(pop.flat, cfg.lr, max_grad_norm=cfg.max_grad_norm, size=pop.num_params)
+    for k, lr in enumerate(lrs):
+        opt.set_lr(k, lr)
+    for _ in range(2):
+        info = step(pop, opt, b, cfg, list(range(K)))
+    assert opt.steps == 2 * (J * cfg.ppo_epochs if kind == "ppo" else J)
+    for k in range(K):
+        alone_cfg = dataclasses.replace(cfg, lr=lrs[k], entropy_coef=float(coefs[k]))
+        alone = ActorCritic(22, rng=np.random.default_rng(100 + k))
+        alone_opt = FlatAdam(alone.flat, alone_cfg.lr, max_grad_norm=cfg.max_grad_norm, size=alone.num_params)
+        part = Batch(*(None if x is None else x[k : k + 1] for x in b))
+        for _ in range(2):
+            if kind == "ppo":
+                alone_info = ppo_update(alone, alone_opt, part, alone_cfg, J, [np.random.default_rng(50 + k)])
+            else:
+                alone_info = update(alone, alone_opt, part, alone_cfg, J)
+        np.testing.assert_array_equal(pop.flat[k], alone.flat[0])
+        np.testing.assert_array_equal(opt.state_dict(k)["exp_avg_sq"], alone_opt.state_dict()["exp_avg_sq"])
+        assert info["loss/policy"][k] == alone_info["loss/policy"][0]
+        assert info["loss/entropy"][k] == alone_info["loss/entropy"][0]
+        assert opt.state_dict(k)["step"] == alone_opt.state_dict()["step"]
+    assert not np.array_equal(pop.flat[0], pop.flat[1])
+    with pytest.raises(ValueError, match=r"members have different learning rates"):
+        _ = opt.lr
+    with pytest.raises(ValueError, match=r"lr=0\.0 must be > 0"):
+        opt.set_lr(0, 0.0)

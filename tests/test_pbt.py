@@ -103,12 +103,37 @@ def test_the_worst_member_takes_the_best_members_weights_and_perturbed_settings_
     assert "pbt.lineage" not in runs["1"].data.tags
 
 
-def test_a_resumed_pbt_population_ends_exactly_where_it_would_have(tmp_path, toy):
-    whole = train_population(_jobs(tmp_path, *PBT, "tracking=none", members=FOUR, prefix="w"), tmp_path)
+def test_lr_and_entropy_coef_are_copied_and_perturbed_and_the_copy_trains_with_them(tmp_path, toy):
+    perturb = [*PBT, "pbt.perturb='lr,entropy_coef'", "train.total_steps=3200"]
+    outcomes = train_population(_jobs(tmp_path, *perturb, members=FOUR), tmp_path)
+    assert [o.status for o in outcomes] == ["FINISHED"] * 4
+    assert [(step, src, dst) for step, src, dst in toy] == [(1600, 1, 0)]
+    (entry,) = read_checkpoint(tmp_path / "m0/checkpoints/last.pt")["pbt_lineage"]
+    new = entry["settings"]
+    # sigma_h and beta are member 1's, copied; lr and the entropy bonus its, perturbed.
+    assert (new["sigma_h"], new["beta"]) == (MEMBERS[1][1], MEMBERS[1][2])
+    assert new["lr"] / 1e-4 in (pytest.approx(0.8), pytest.approx(1.25))
+    assert new["entropy_coef"] / 0.01 in (pytest.approx(0.8), pytest.approx(1.25))
+    assert read_checkpoint(tmp_path / "m0/checkpoints/last.pt")["runner"]["settings"] == new
+    assert read_checkpoint(tmp_path / "m1/checkpoints/last.pt")["runner"]["settings"]["lr"] == 1e-4
+    client = MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    run = next(
+        r
+        for r in client.search_runs([client.get_experiment_by_name("lwh").experiment_id])
+        if r.data.params["seed"] == "0"
+    )
+    assert run.data.metrics["pbt/lr"] == pytest.approx(new["lr"])
+    assert run.data.metrics["pbt/entropy_coef"] == pytest.approx(new["entropy_coef"])
+
+
+@pytest.mark.parametrize("perturb", ["sigma_h,beta", "sigma_h,beta,lr,entropy_coef"])
+def test_a_resumed_pbt_population_ends_exactly_where_it_would_have(tmp_path, toy, perturb):
+    pbt = [*PBT, f"pbt.perturb='{perturb}'"]
+    whole = train_population(_jobs(tmp_path, *pbt, "tracking=none", members=FOUR, prefix="w"), tmp_path)
     assert [o.status for o in whole] == ["FINISHED"] * 4
-    part = _jobs(tmp_path, *PBT, "tracking=none", "train.total_steps=2400", members=FOUR, prefix="p")
+    part = _jobs(tmp_path, *pbt, "tracking=none", "train.total_steps=2400", members=FOUR, prefix="p")
     assert [o.status for o in train_population(part, tmp_path)] == ["FINISHED"] * 4
-    again = _jobs(tmp_path, *PBT, "tracking=none", members=FOUR, prefix="p")
+    again = _jobs(tmp_path, *pbt, "tracking=none", members=FOUR, prefix="p")
     assert [o.status for o in train_population(again, tmp_path)] == ["FINISHED"] * 4
     for s, _, _ in FOUR:
         a = read_checkpoint(tmp_path / f"w{s}/checkpoints/last.pt")
@@ -124,7 +149,10 @@ def test_a_resumed_pbt_population_ends_exactly_where_it_would_have(tmp_path, toy
     ("overrides", "message"),
     [
         (["pbt=truncation", "pbt.quantile=0.7"], r"pbt.quantile=0.7 must be in \(0, 0.5\]"),
-        (["pbt=truncation", "pbt.perturb='sigma_h,lr'"], "lr cannot be perturbed; choose from sigma_h, beta"),
+        (
+            ["pbt=truncation", "pbt.perturb='sigma_h,gamma'"],
+            "gamma cannot be perturbed; choose from sigma_h, beta, lr, entropy_coef",
+        ),
         (["pbt=truncation", "pbt.factors='0.8,-1'"], "must be positive numbers"),
         (["pbt=truncation", "algo=ddpgfd"], "algo=lwh or a3c with runner=sync, not algo=ddpgfd"),
         (["pbt=truncation", "eval.every=2000000"], "shorter than eval.every=2000000"),

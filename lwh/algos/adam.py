@@ -24,7 +24,10 @@ class FlatAdam:
     """Adam over K members' float32 parameter rows, updated in place; per member the same
     arithmetic as ``torch.optim.Adam(fused=True)`` on its own vector.
 
-    All members step together (one step count). Gradient clipping is per member.
+    All members step together (one step count). Gradient clipping is per member. Each
+    member has its own learning rate (:meth:`set_lr`, population-based training's): while
+    all are equal a step is one fused call; otherwise one call a member, each from the
+    shared step count, the arithmetic of one row of the fused call.
 
     Args:
         flat: the parameters, (K, P) or (P,), updated in place (numpy views of them stay
@@ -51,7 +54,8 @@ class FlatAdam:
         param = flat if isinstance(flat, torch.Tensor) else torch.from_numpy(flat)
         self.param = param.view(-1, param.shape[-1])
         self.size = self.param.shape[1] if size is None else size
-        self.lr, self.amsgrad, self.max_grad_norm = lr, amsgrad, max_grad_norm
+        self.amsgrad, self.max_grad_norm = amsgrad, max_grad_norm
+        self.lrs = [float(lr)] * self.param.shape[0]
         if state is None:
             state = {
                 "step": torch.zeros((), dtype=torch.float32, device=self.param.device),
@@ -83,22 +87,64 @@ class FlatAdam:
             grad = torch.from_numpy(grad)
         s = self.state
         with torch.no_grad():
-            adam_step(
-                [self.param],
-                [grad],
-                [s["exp_avg"]],
-                [s["exp_avg_sq"]],
-                [s["max_exp_avg_sq"]] if self.amsgrad else [],
-                [s["step"]],
-                fused=True,
-                amsgrad=self.amsgrad,
-                beta1=BETA1,
-                beta2=BETA2,
-                lr=self.lr,
-                weight_decay=0.0,
-                eps=EPS,
-                maximize=False,
-            )
+            if len(set(self.lrs)) == 1:
+                self._fused(
+                    self.param,
+                    grad,
+                    s["exp_avg"],
+                    s["exp_avg_sq"],
+                    s["max_exp_avg_sq"],
+                    s["step"],
+                    self.lrs[0],
+                )
+                return
+            before = s["step"].clone()
+            for k, lr in enumerate(self.lrs):  # each row from the same count, as in one call
+                step = before.clone()
+                max_sq = s["max_exp_avg_sq"][k] if self.amsgrad else s["max_exp_avg_sq"]
+                self._fused(self.param[k], grad[k], s["exp_avg"][k], s["exp_avg_sq"][k], max_sq, step, lr)
+            s["step"].copy_(step)
+
+    def _fused(
+        self,
+        param: torch.Tensor,
+        grad: torch.Tensor,
+        exp_avg: torch.Tensor,
+        exp_avg_sq: torch.Tensor,
+        max_exp_avg_sq: torch.Tensor,
+        step: torch.Tensor,
+        lr: float,
+    ) -> None:
+        """One fused Adam step of ``param`` (all rows, or one) at ``lr``; ``step`` counts it."""
+        adam_step(
+            [param],
+            [grad],
+            [exp_avg],
+            [exp_avg_sq],
+            [max_exp_avg_sq] if self.amsgrad else [],
+            [step],
+            fused=True,
+            amsgrad=self.amsgrad,
+            beta1=BETA1,
+            beta2=BETA2,
+            lr=lr,
+            weight_decay=0.0,
+            eps=EPS,
+            maximize=False,
+        )
+
+    @property
+    def lr(self) -> float:
+        """The learning rate, while every member has the same one."""
+        if len(set(self.lrs)) > 1:
+            raise ValueError(f"members have different learning rates: {self.lrs}")
+        return self.lrs[0]
+
+    def set_lr(self, k: int, lr: float) -> None:
+        """Member k's learning rate from the next step on."""
+        if not lr > 0:
+            raise ValueError(f"lr={lr!r} must be > 0")
+        self.lrs[k] = float(lr)
 
     @property
     def steps(self) -> int:

@@ -32,7 +32,7 @@ from lwh.algos.adam import FlatAdam
 from lwh.algos.lwh_config import LwHConfig, num_groups
 from lwh.algos.onpolicy import Collector, Rollout, env_base_seed, gaussian_product
 from lwh.algos.registry import PopulationBase, check_population, seed_stream
-from lwh.engine import namespace, to_numpy
+from lwh.engine import device_of, namespace, to_numpy
 from lwh.engine.memory import member_bytes as estimate_member_bytes
 from lwh.engine.ops import contiguous, mean64, sum64
 from lwh.priors import prior_std
@@ -124,7 +124,28 @@ def log_prob(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> np.ndarray:
     return sum64(_log_prob(mu, var, batch, cfg)[3], -1)
 
 
-def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+def _entropy_coefs(cfg: LwHConfig, coefs: float | np.ndarray | None, out: Any) -> tuple[Any, Any]:
+    """The entropy coefficient as the loss (float64) and the gradient (``out``'s float32)
+    use it: Python floats while the members share one, else (K,) and (K, 1, 1) arrays
+    (a float32 coefficient halved is the float32 of the float's half, so a member's
+    gradient is the one its run alone computes)."""
+    if coefs is None:
+        return cfg.entropy_coef, cfg.entropy_coef
+    if isinstance(coefs, float | int):
+        return float(coefs), float(coefs)
+    coefs = np.asarray(coefs, dtype=np.float64)
+    if np.all(coefs == coefs[0]):
+        return float(coefs[0]), float(coefs[0])
+    grad = coefs.astype(np.float32).reshape(-1, 1, 1)
+    xp = namespace(out)
+    if xp is np:
+        return coefs, grad
+    return xp.asarray(coefs, device=device_of(out)), xp.asarray(grad, device=device_of(out))
+
+
+def lwh_loss_grad(
+    out: np.ndarray, batch: Batch, cfg: LwHConfig, entropy_coef: float | np.ndarray | None = None
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The released code's loss over each member's batch and its gradient with respect to
     the network's output (sums over samples, no means).
 
@@ -136,10 +157,14 @@ def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.nda
     gradient is the policy gradient's with A replaced by ``r A`` where the unclipped term
     is the smaller, 0 elsewhere.
 
+    ``entropy_coef``: each member's coefficient, (K,) float64 (population-based training's);
+    None: ``cfg.entropy_coef`` for all. Member k's arithmetic is that of its run alone.
+
     Returns:
         d total / d out, (K, B, 1 + 2A); and the ``loss/...`` metrics, (K,) each.
     """
     xp = namespace(out)
+    coef, grad_coef = _entropy_coefs(cfg, entropy_coef, out)
     value, mu, var = split_heads(out)
     adv = batch.advantages[..., None]
     use_b, v, diff, logp = _log_prob(mu, var, batch, cfg)
@@ -160,7 +185,7 @@ def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.nda
         adv = np.where(unclipped, a64 * ratio, 0.0).astype(logp.dtype)[..., None]
         # As SB3 reports it: the share of samples whose ratio lies outside 1 +- eps.
         info["train/ppo_clip_fraction"] = (np.abs(ratio - 1.0) > eps).mean(-1)
-    policy_loss -= cfg.entropy_coef * sum64(entropy, (-2, -1))
+    policy_loss -= coef * sum64(entropy, (-2, -1))
     value_loss = 0.5 * sum64(err * err, -1)
 
     # Gradients: d logp / d m = diff / v; d logp / d v = 0.5 (diff^2 / v^2 - 1 / v).
@@ -174,7 +199,10 @@ def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.nda
         d_var = d_m * ratio * (mu_h - mu) / (var + var_h) + d_v * ratio * ratio
     else:
         d_mu, d_var = d_m, d_v
-    d_var = d_var - cfg.entropy_coef * 0.5 / var
+    if isinstance(grad_coef, float) or xp is np:
+        d_var = d_var - grad_coef * 0.5 / var
+    else:  # as torch computes ``float / tensor``: ``tensor.reciprocal() * float``
+        d_var = d_var - var.reciprocal() * (grad_coef * 0.5)
     d_out = heads_backward(out, cfg.value_coef * err, d_mu, d_var)
     info |= {
         "loss/policy": policy_loss,
@@ -186,7 +214,12 @@ def lwh_loss_grad(out: np.ndarray, batch: Batch, cfg: LwHConfig) -> tuple[np.nda
 
 # -------------------------------------------------------------------------- update
 def update(
-    net: ActorCritic, opt: FlatAdam, batch: Batch, cfg: LwHConfig, groups: int
+    net: ActorCritic,
+    opt: FlatAdam,
+    batch: Batch,
+    cfg: LwHConfig,
+    groups: int,
+    entropy_coef: float | np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """A3C's optimizer-step count: ``groups`` Adam steps on each member's batch of
     ``groups`` blocks of worker segments (``groups = J``: one step per 20-sample segment).
@@ -195,7 +228,8 @@ def update(
     ``sequential``: block g's gradient at the parameters step g - 1 left.
     ``a3c``: every block's gradient at the collecting parameters (one batched pass,
     per-block weight gradients as batched matrix products), applied one after another.
-    With one block the two are the same computation.
+    With one block the two are the same computation. ``entropy_coef``: each member's, as
+    :func:`lwh_loss_grad` takes it.
 
     Returns:
         The ``loss/...`` metrics, (K,) each: per-step sums, averaged over the steps.
@@ -203,7 +237,7 @@ def update(
     n = batch.obs.shape[1]
     if cfg.update == "a3c":
         cache: ForwardCache = net.forward_train(batch.obs)
-        d_out, info = lwh_loss_grad(cache.out, batch, cfg)
+        d_out, info = lwh_loss_grad(cache.out, batch, cfg, entropy_coef)
         for grad in net.backward(cache, d_out, groups):
             opt.step(grad)
         # Per-step sums, as the sequential update reports them.
@@ -215,16 +249,26 @@ def update(
         # so a member's arithmetic does not depend on the population around it.
         part = Batch(*(None if x is None else contiguous(x[:, lo:hi]) for x in batch))
         cache = net.forward_train(part.obs)
-        d_out, info = lwh_loss_grad(cache.out, part, cfg)
+        d_out, info = lwh_loss_grad(cache.out, part, cfg, entropy_coef)
         opt.step(net.backward(cache, d_out, 1)[0])
         infos.append(info)
     return _mean_over_steps(infos)
 
 
+def _sum_in_order(rows: list[np.ndarray]) -> np.ndarray:
+    """The elementwise sum of ``rows``, added one after another."""
+    total = np.array(rows[0])  # a copy, in its dtype
+    for row in rows[1:]:
+        total += row
+    return total
+
+
 def _mean_over_steps(infos: list[dict[str, Any]]) -> dict[str, np.ndarray]:
-    """Each metric's mean over the optimizer steps, (K,) host arrays."""
+    """Each metric's mean over the optimizer steps, (K,) host arrays. On numpy the steps
+    are summed one after another, so a member's means are its run alone's to the bit
+    (``np.mean`` over axis 0 sums (n, 1) pairwise but (n, K) in order)."""
     if namespace(infos[0]["loss/value"]) is np:
-        return {k: np.mean([i[k] for i in infos], axis=0) for k in infos[0]}
+        return {k: _sum_in_order([i[k] for i in infos]) / len(infos) for k in infos[0]}
     xp = namespace(infos[0]["loss/value"])
     return {k: to_numpy(xp.mean(xp.stack([i[k] for i in infos]), axis=0)) for k in infos[0]}
 
@@ -236,6 +280,7 @@ def ppo_update(
     cfg: LwHConfig,
     groups: int,
     rngs: list[np.random.Generator],
+    entropy_coef: float | np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """PPO (``policy_loss=ppo``): ``ppo_epochs`` passes over each member's rollout, each a
     fresh permutation (member k's from ``rngs[k]``) cut into ``groups`` minibatches, one
@@ -262,10 +307,10 @@ def ppo_update(
                 adv = (adv - adv.mean(-1, keepdims=True)) / (std + 1e-8)
                 part = part._replace(advantages=adv.astype(part.advantages.dtype))
             cache = net.forward_train(part.obs)
-            d_out, info = lwh_loss_grad(cache.out, part, cfg)
+            d_out, info = lwh_loss_grad(cache.out, part, cfg, entropy_coef)
             opt.step(net.backward(cache, d_out, 1)[0])
             infos.append(info)
-    return {k: np.mean([i[k] for i in infos], axis=0) for k in infos[0]}
+    return _mean_over_steps(infos)
 
 
 def _take(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
@@ -299,6 +344,7 @@ class LwHRunner(PopulationBase):
         self.opt = FlatAdam(self.net.flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm, size=self.net.num_params)
         self.steps = 0
         self.betas = np.array([c.beta for c in ctxs])
+        self.entropy_coefs = np.full(len(ctxs), float(cfg.entropy_coef))
         prior = ctx.make_prior() if cfg.use_prior else None
         var0 = [prior_std(c.sigma_h, c.sigma_is_variance) ** 2 if cfg.use_prior else 0.0 for c in ctxs]
         self.collector = Collector(
@@ -320,9 +366,9 @@ class LwHRunner(PopulationBase):
         batch = segment_major(rollout, self.cfg)
         if self.cfg.policy_loss == "ppo":
             rngs = [seed_stream(c.seed, 0x990, self.steps) for c in self.ctxs]
-            info = ppo_update(self.net, self.opt, batch, self.cfg, self.groups, rngs)
+            info = ppo_update(self.net, self.opt, batch, self.cfg, self.groups, rngs, self.entropy_coefs)
         else:
-            info = update(self.net, self.opt, batch, self.cfg, self.groups)
+            info = update(self.net, self.opt, batch, self.cfg, self.groups, self.entropy_coefs)
         info.update(extra)
         broken = ~self.net.finite() | self.collector.broken
         out = [{k: float(v[m]) for k, v in info.items()} for m in range(self.members)]
@@ -339,16 +385,19 @@ class LwHRunner(PopulationBase):
         """Go on without ``members`` (indices into the current members)."""
         keep = [m for m in range(self.members) if m not in set(members)]
         states = [self.opt.state_dict(m) for m in keep]
+        lrs = [self.opt.lrs[m] for m in keep]
         rows = keep if self.engine.is_numpy else self.engine.asarray(np.asarray(keep, dtype=np.int64))
         self.net = ActorCritic(self.net.obs_dim, self.net.act_dim, flat=contiguous(self.net.flat[rows]))
         self.opt = FlatAdam(
             self.net.flat, self.cfg.lr, self.cfg.amsgrad, self.cfg.max_grad_norm, size=self.net.num_params
         )
-        for m, state in enumerate(states):
+        for m, (state, lr) in enumerate(zip(states, lrs, strict=True)):
             self.opt.load_state_dict(state, m)
+            self.opt.set_lr(m, lr)
         self.collector.keep(keep)
         self.ctxs = [self.ctxs[m] for m in keep]
         self.betas = self.betas[keep]
+        self.entropy_coefs = self.entropy_coefs[keep]
 
     def log_metrics(self) -> list[dict[str, float]]:
         """Each member's episodes finished since the last call, and its prior's spread."""
@@ -372,12 +421,31 @@ class LwHRunner(PopulationBase):
         return to_numpy(self.net.forward(self.engine.asarray(obs, self.engine.xp.float32)).mu)
 
     def member_settings(self, k: int) -> dict[str, float]:
-        """Member k's settings that population-based training copies and perturbs."""
-        return {"sigma_h": float(self.ctxs[k].sigma_h), "beta": float(self.betas[k])}
+        """Member k's settings that population-based training copies and perturbs
+        (:data:`lwh.config.PBT_SETTINGS`)."""
+        return {
+            "sigma_h": float(self.ctxs[k].sigma_h),
+            "beta": float(self.betas[k]),
+            "lr": self.opt.lrs[k],
+            "entropy_coef": float(self.entropy_coefs[k]),
+        }
 
-    def set_member_settings(self, k: int, sigma_h: float | None = None, beta: float | None = None) -> None:
-        """Give member k another ``sigma_h`` (its prior's spread before decay) or ``beta``
-        (its decay rate) from now on."""
+    def set_member_settings(
+        self,
+        k: int,
+        sigma_h: float | None = None,
+        beta: float | None = None,
+        lr: float | None = None,
+        entropy_coef: float | None = None,
+    ) -> None:
+        """Give member k another ``sigma_h`` (its prior's spread before decay), ``beta`` (its
+        decay rate), ``lr`` (its Adam step) or ``entropy_coef`` from now on."""
+        if lr is not None:
+            self.opt.set_lr(k, lr)
+        if entropy_coef is not None:
+            if not entropy_coef >= 0:
+                raise ValueError(f"entropy_coef={entropy_coef!r} must be >= 0")
+            self.entropy_coefs[k] = float(entropy_coef)
         ctx = self.ctxs[k]
         if sigma_h is not None:
             ctx = dataclasses.replace(ctx, sigma_h=float(sigma_h))

@@ -8,8 +8,8 @@ The draws come from ``numpy.random.default_rng([pbt.seed, interval number])``, s
 population makes the same choices. Each copy is a member's lineage entry: the step, whom it
 copied (that member's run directory's name and MLflow run id), both scores and its new
 settings. The lineage is in its checkpoint, its run's tag ``pbt.lineage`` (JSON) and its
-log; every member's settings are logged at each interval as ``pbt/sigma_h`` and
-``pbt/beta``.
+log; every member's settings are logged at each interval as ``pbt/sigma_h``, ``pbt/beta``,
+``pbt/lr`` and ``pbt/entropy_coef``.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from lwh.config import PBT_SETTINGS
 from lwh.tracking.runlog import about
 from lwh.train.loop import Hook, LoopState
 
@@ -27,8 +28,6 @@ log = logging.getLogger(__name__)
 
 #: The tag that holds a member's lineage (JSON, the newest entries that fit 5000 characters).
 LINEAGE_TAG = "pbt.lineage"
-#: Bounds the perturbed settings keep.
-_LOWEST = {"sigma_h": 1e-6, "beta": 0.0}
 
 
 def truncation(values: Sequence[float], quantile: float, rng: np.random.Generator) -> list[tuple[int, int]]:
@@ -89,7 +88,7 @@ class Exploit(Hook):
             settings = runner.member_settings(winner)
             for key in self.perturb:
                 factor = self.factors[int(rng.integers(len(self.factors)))]
-                settings[key] = max(settings[key] * factor, _LOWEST[key])
+                settings[key] = max(settings[key] * factor, PBT_SETTINGS[key])
             runner.copy_member(winner, loser)
             runner.set_member_settings(loser, **settings)
             m, w = st.members[loser], st.members[winner]
