@@ -1,7 +1,8 @@
 """``python -m analysis tuning``: each Optuna study of the given experiments (their parent
 runs in MLflow; ``hydra/sweeper=optuna``), from its own storage: the optimisation history and
 the parameter importances (Optuna's own plots, matplotlib backend), and a table of the
-studies (trials by state, the best value and its settings) as Markdown and CSV."""
+studies (trials by state, the best value and its settings, and those as the overrides that
+retrain them) as Markdown and CSV."""
 
 from __future__ import annotations
 
@@ -62,6 +63,14 @@ def studies(uri: str, experiments: Sequence[str], storage: str | None = None) ->
     return sorted(found, key=lambda s: (s.experiment, s.name))
 
 
+def best_overrides(params: dict[str, Any]) -> str:
+    """A trial's settings as Hydra overrides (``algo.lambda_1=0.0056 ...``), at full
+    precision."""
+    return " ".join(
+        f"{key}={value!r}" if isinstance(value, float) else f"{key}={value}" for key, value in params.items()
+    )
+
+
 def _save(fig: Any, out: Path, stem: str, formats: Sequence[str]) -> list[Path]:
     files = []
     for fmt in formats:
@@ -120,6 +129,7 @@ def tuning(
                 "best_trial": best.number if best else None,
                 "best_value": best.value if best else None,
                 "best_params": json.dumps(best.params) if best else "",
+                "retrain_with": best_overrides(best.params) if best else "",
             }
         )
         if not complete:
@@ -145,5 +155,7 @@ def tuning(
             f"| {r['study']} | {r['objective']} | {r['complete']} | {r['pruned']} | {r['failed']} | "
             f"{r['best_trial'] if r['best_trial'] is not None else '-'} | {value} | `{r['best_params']}` |"
         )
+    md += ["", "The best settings as overrides, to retrain them (`+experiment=table1_tuned`):", ""]
+    md += [f"- {r['study']}: `{r['retrain_with']}`" for r in rows if r["retrain_with"]]
     (out / "tuning.md").write_text("\n".join(md) + "\n")
     return [*files, out / "tuning.csv", out / "tuning.md"]

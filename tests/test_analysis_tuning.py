@@ -26,3 +26,12 @@ def test_no_study_in_the_data_is_a_clear_error(tmp_path, capsys):
     table1 = ROOT / "docs" / "results" / "table1.zip"
     assert main(["tuning", "--from", str(table1), "--experiment", "table1", "--out", str(tmp_path)]) == 1
     assert "no Optuna study in table1" in capsys.readouterr().err
+
+
+def test_the_best_settings_are_written_as_the_overrides_that_retrain_them():
+    from analysis.tuning import best_overrides
+
+    params = {"algo.lambda_1": 0.0056279320474151686, "algo.n_step": 5, "algo.kind": "x"}
+    assert best_overrides(params) == "algo.lambda_1=0.0056279320474151686 algo.n_step=5 algo.kind=x"
+    published = (PUBLISHED / "tuning.md").read_text()
+    assert "- tune_pofd-61331d55a5c8: `algo.lambda_1=0.0056279320474151686 algo.disc_lr=0.0006074996073425694`" in published
