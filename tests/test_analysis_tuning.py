@@ -34,4 +34,5 @@ def test_the_best_settings_are_written_as_the_overrides_that_retrain_them():
     params = {"algo.lambda_1": 0.0056279320474151686, "algo.n_step": 5, "algo.kind": "x"}
     assert best_overrides(params) == "algo.lambda_1=0.0056279320474151686 algo.n_step=5 algo.kind=x"
     published = (PUBLISHED / "tuning.md").read_text()
-    assert "- tune_pofd-61331d55a5c8: `algo.lambda_1=0.0056279320474151686 algo.disc_lr=0.0006074996073425694`" in published
+    line = "algo.lambda_1=0.0056279320474151686 algo.disc_lr=0.0006074996073425694"
+    assert f"- tune_pofd-61331d55a5c8: `{line}`" in published
