@@ -85,8 +85,8 @@ def test_a_non_finite_member_ends_failed_and_the_others_go_on(tmp_path, monkeypa
     original = lwh_module.lwh_loss_grad
     calls = {"n": 0}
 
-    def poisoned(out, batch, cfg):
-        d_out, info = original(out, batch, cfg)
+    def poisoned(out, batch, cfg, entropy_coef=None):
+        d_out, info = original(out, batch, cfg, entropy_coef)
         calls["n"] += 1
         if calls["n"] == 40 and out.shape[0] == 3:  # member 1's gradient goes NaN mid-run
             d_out[1] = np.nan
@@ -232,8 +232,8 @@ def test_a_single_run_that_goes_non_finite_ends_failed(tmp_path, monkeypatch):
 
     original = lwh_module.lwh_loss_grad
 
-    def poisoned(out, batch, cfg):
-        d_out, info = original(out, batch, cfg)
+    def poisoned(out, batch, cfg, entropy_coef=None):
+        d_out, info = original(out, batch, cfg, entropy_coef)
         d_out[:] = np.nan
         return d_out, info
 
