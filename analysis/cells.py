@@ -146,6 +146,8 @@ def make_cells(ds: Dataset, finished_only: bool = False) -> list[Cell]:
     variants: dict[tuple, dict[str, str]] = {}
     records = ds.runs.to_dict("records")
     for i, row in enumerate(records):
+        if pd.isna(row["algo"]) or pd.isna(row["seed"]):
+            continue  # no training run: an Optuna study's parent run
         variant = _variant(by_run.get(row["run_id"], {}))
         key = (row["experiment"], *(_hashable(row[c]) for c in CELL_COLUMNS), tuple(sorted(variant.items())))
         groups.setdefault(key, []).append(i)

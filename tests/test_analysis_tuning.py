@@ -36,3 +36,14 @@ def test_the_best_settings_are_written_as_the_overrides_that_retrain_them():
     published = (PUBLISHED / "tuning.md").read_text()
     line = "algo.lambda_1=0.0056279320474151686 algo.disc_lr=0.0006074996073425694"
     assert f"- tune_pofd-61331d55a5c8: `{line}`" in published
+
+
+def test_a_study_parent_run_is_left_out_of_the_per_run_tables(tmp_path):
+    """The study's parent run (no algorithm, no seed) is no cell of Table I; each complete
+    trial's settings are a column of their own."""
+    code = main(
+        ["table1", "--from", str(PUBLISHED / "runs.zip"), "--experiment", "tune_pofd", "--out", str(tmp_path)]
+    )
+    assert code == 0
+    header = (tmp_path / "table1.md").read_text().split("\n| prior |")[1].split("\n")[0]
+    assert header.count("POfD, algo.disc_lr=") == 2 * 8  # 8 trials, each beside its paper column
