@@ -10,6 +10,7 @@ from mlflow.tracking import MlflowClient
 from test_population import MEMBERS, _jobs, assert_equal_to_runs_alone
 
 import lwh.tune.prune as prune
+from lwh.tracking.tags import Progress
 from lwh.train import train_population
 
 
@@ -57,6 +58,7 @@ def test_a_pruned_member_leaves_and_its_siblings_equal_their_runs_alone(tmp_path
     by_trial = {r.data.tags["lwh.trial"]: r for r in runs}
     assert by_trial["1"].info.status == "KILLED"
     assert by_trial["1"].data.tags["lwh.pruned"] == "pruned at step 1600 (test)"
+    assert Progress.parse(by_trial["1"].data.tags["lwh.progress"]).steps == 1600  # where it stopped
     assert {by_trial["0"].info.status, by_trial["2"].info.status} == {"FINISHED"}
     assert not (tmp_path / "m1" / "result.json").exists()
     # The siblings went on exactly as runs alone.

@@ -121,6 +121,9 @@ class Prune(Hook):
                 m.tracker.set_tags({PRUNED_TAG: why})
             except Exception as err:  # a tracking outage: the sweeper still sees it KILLED
                 log.warning("%s: could not tag it pruned (%s)", m.name, err, extra=about(m.run_dir))
+            # Its last heartbeat: the step it stopped at (experiments status shows it).
+            wall = time.perf_counter() - st.t_start
+            heartbeat(m, st.steps, (st.steps - m.start_steps) / max(wall, 1e-9), force=True)
             pruned.append(k)
         if pruned:
             remove_members(st, pruned)
