@@ -1,7 +1,8 @@
 """Tuned against untuned baselines, at equal env steps: for each algorithm and prior of the
 tuned runs (``+experiment=table1_tuned`` with a study's best settings), every seed's success
 rate at the evaluation at ``--at`` env steps (default: the tuned runs' budget), its best up
-to there, and the same of the untuned runs (``+experiment=table1``) at the same step, read
+to there and the step it first reached 0.9, and the same of the untuned runs
+(``+experiment=table1``) at the same step, read
 from their learning curves. Prints a Markdown table and each run's values.
 
     python benchmarks/tuned_vs_untuned.py --tuned sqlite:///mlflow.db \\
@@ -23,6 +24,14 @@ from analysis.export import read_export
 from analysis.load import Dataset, load
 
 METRIC = "eval/success_rate"
+#: The success rate whose first evaluation at or above it is reported (steps to learn).
+REACHED = 0.9
+
+
+def _first_at(curve: pd.DataFrame, level: float) -> int | None:
+    """The first evaluation's step whose value is at least ``level`` (None: none is)."""
+    hit = curve[curve["value"] >= level]
+    return int(hit["step"].iloc[0]) if not hit.empty else None
 
 
 def read(source: str, experiment: str) -> Dataset:
@@ -55,6 +64,7 @@ def at_step(ds: Dataset, at: int | None) -> tuple[pd.DataFrame, int]:
                 "seed": int(r["seed"]),
                 "success": float(upto["value"].iloc[-1]),
                 "best": float(upto["value"].max()),
+                "first": _first_at(upto, REACHED),
                 "step": int(upto["step"].iloc[-1]),
             }
         )
@@ -77,23 +87,25 @@ def main() -> int:
     print(f"at {at:,} env steps")
     print(
         "| algorithm | prior | tuned: success, mean | per seed | untuned: success, mean | per seed "
-        "| tuned best, mean | untuned best, mean |"
+        f"| tuned best, mean | untuned best, mean | tuned: first >= {REACHED} | untuned: first >= {REACHED} |"
     )
-    print("|---|---|---:|---|---:|---|---:|---:|")
+    print("|---|---|---:|---|---:|---|---:|---:|---|---|")
     for (algo, prior), t in tuned.groupby(["algo", "prior"]):
         u = untuned[(untuned["algo"] == algo) & (untuned["prior"] == prior)] if not untuned.empty else untuned
         t = t.sort_values("seed")
 
-        def cells(df: pd.DataFrame) -> tuple[str, str, str]:
+        def cells(df: pd.DataFrame) -> tuple[str, str, str, str]:
             if df.empty:
-                return "-", "-", "-"
+                return "-", "-", "-", "-"
             df = df.sort_values("seed")
             per_seed = ", ".join(f"{v:.2f}" for v in df["success"])
-            return f"{statistics.mean(df['success']):.3f}", per_seed, f"{statistics.mean(df['best']):.3f}"
+            first = ", ".join("never" if pd.isna(f) else f"{f / 1e6:.2f}M" for f in df["first"])
+            mean, best = statistics.mean(df["success"]), statistics.mean(df["best"])
+            return f"{mean:.3f}", per_seed, f"{best:.3f}", first
 
-        tm, ts, tb = cells(t)
-        um, us, ub = cells(u)
-        print(f"| {algo} | {prior} | {tm} | {ts} | {um} | {us} | {tb} | {ub} |")
+        tm, ts, tb, tf = cells(t)
+        um, us, ub, uf = cells(u)
+        print(f"| {algo} | {prior} | {tm} | {ts} | {um} | {us} | {tb} | {ub} | {tf} | {uf} |")
     return 0
 
 
