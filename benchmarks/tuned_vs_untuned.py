@@ -2,8 +2,8 @@
 tuned runs (``+experiment=table1_tuned`` with a study's best settings), every seed's success
 rate at the evaluation at ``--at`` env steps (default: the tuned runs' budget), its best up
 to there and the step it first reached 0.9, and the same of the untuned runs
-(``+experiment=table1``) at the same step, read
-from their learning curves. Prints a Markdown table and each run's values.
+(``+experiment=table1``) at the same step, read from their learning curves. Prints a
+Markdown table.
 
     python benchmarks/tuned_vs_untuned.py --tuned sqlite:///mlflow.db \\
         --untuned docs/results/table1.zip --at 14000000
