@@ -5,8 +5,8 @@ over the members and the mean per seed.
 
     python benchmarks/pbt_vs_fixed.py --tracking-uri sqlite:///mlflow.db --experiment pbt_lwh
 
-The variants are told apart by ``pbt.interval`` (0: the fixed schedule). Only FINISHED runs
-count; the others are listed.
+The variants are told apart by ``pbt.interval`` (0: the fixed schedule) and ``pbt.perturb``
+(the settings PBT perturbs). Only FINISHED runs count; the others are listed.
 """
 
 from __future__ import annotations
@@ -25,11 +25,9 @@ def main() -> int:
     args = p.parse_args()
     arms: dict[str, list] = defaultdict(list)
     for r in iter_runs(args.tracking_uri, [args.experiment]):
-        arm = (
-            "fixed"
-            if int(r.params.get("pbt.interval", "0")) == 0
-            else f"pbt (interval {r.params['pbt.interval']})"
-        )
+        perturb = r.params.get("pbt.perturb", "sigma_h,beta")
+        interval = int(r.params.get("pbt.interval", "0"))
+        arm = "fixed" if interval == 0 else f"pbt (interval {interval}, perturb {perturb})"
         if r.status != "FINISHED":
             print(f"not finished: {r.name} {r.status} ({arm})")
             continue
