@@ -117,7 +117,9 @@ def tuning(
             for s in (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL)
         }
         complete = count[TrialState.COMPLETE]
-        best = study.best_trial if complete else None
+        values = {t.value for t in trials if t.state == TrialState.COMPLETE}
+        # A study whose complete trials all scored alike has ranked nothing: no best to retrain.
+        best = study.best_trial if len(values) > 1 or complete == 1 else None
         rows.append(
             {
                 "experiment": rec.experiment,
@@ -128,6 +130,7 @@ def tuning(
                 "failed": count[TrialState.FAIL],
                 "best_trial": best.number if best else None,
                 "best_value": best.value if best else None,
+                "tied_value": values.pop() if complete > 1 and best is None else None,
                 "best_params": json.dumps(best.params) if best else "",
                 "retrain_with": best_overrides(best.params) if best else "",
             }
@@ -151,11 +154,19 @@ def tuning(
     ]
     for r in rows:
         value = f"{r['best_value']:.3f}" if r["best_value"] is not None else "-"
+        settings = f"`{r['best_params']}`" if r["best_params"] else "-"
         md.append(
             f"| {r['study']} | {r['objective']} | {r['complete']} | {r['pruned']} | {r['failed']} | "
-            f"{r['best_trial'] if r['best_trial'] is not None else '-'} | {value} | `{r['best_params']}` |"
+            f"{r['best_trial'] if r['best_trial'] is not None else '-'} | {value} | {settings} |"
         )
     md += ["", "The best settings as overrides, to retrain them (`+experiment=table1_tuned`):", ""]
-    md += [f"- {r['study']}: `{r['retrain_with']}`" for r in rows if r["retrain_with"]]
+    for r in rows:
+        if r["retrain_with"]:
+            md.append(f"- {r['study']}: `{r['retrain_with']}`")
+        elif r["tied_value"] is not None:
+            md.append(
+                f"- {r['study']}: none: its {r['complete']} complete trials all scored "
+                f"{r['tied_value']:.3f}, so it ranked no setting above another"
+            )
     (out / "tuning.md").write_text("\n".join(md) + "\n")
     return [*files, out / "tuning.csv", out / "tuning.md"]

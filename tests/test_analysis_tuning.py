@@ -47,3 +47,19 @@ def test_a_study_parent_run_is_left_out_of_the_per_run_tables(tmp_path):
     assert code == 0
     header = (tmp_path / "table1.md").read_text().split("\n| prior |")[1].split("\n")[0]
     assert header.count("POfD, algo.disc_lr=") == 2 * 8  # 8 trials, each beside its paper column
+
+
+def test_a_study_whose_trials_all_tied_names_no_best_to_retrain(tmp_path):
+    """The published DDPGfD study at 1.5e6 steps a trial: all 6 scored 0, so there is no
+    best trial and no overrides to retrain."""
+    published = ROOT / "docs" / "results" / "tune_ddpgfd_1m5"
+    code = main(
+        ["tuning", "--from", str(published / "runs.zip"), "--storage", f"sqlite:///{published / 'optuna.db'}",
+         "--out", str(tmp_path), "--format", "png"]
+    )  # fmt: skip
+    assert code == 0
+    text = (tmp_path / "tuning.md").read_text()
+    assert text == (published / "tuning.md").read_text()
+    assert "| 6 | 0 | 0 | - | - | - |" in text
+    assert "none: its 6 complete trials all scored 0.000" in text
+    assert not (tmp_path / "tune_ddpgfd-c5ff872ea539_importances.png").exists()
