@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import csv
 import io
-import shlex
 import zipfile
 from pathlib import Path
 
@@ -17,6 +16,7 @@ from hydra import compose, initialize_config_dir
 
 from lwh.config import flatten, register_configs
 from lwh.identity import run_key
+from lwh.tracking.tags import split_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 EXPORTS = sorted((ROOT / "docs" / "results").glob("*.zip"))
@@ -33,11 +33,10 @@ def _keyed_runs(path: Path) -> list[tuple[str, str, list[str]]]:
     for run_id, t in sorted(tags.items()):
         if "lwh.run_key" not in t:
             continue
-        # Tracking and sweep settings are outside the key: leave them out (their quoting is
-        # the shell's, not Hydra's).
+        # Tracking and sweep settings are outside the key: leave them out.
         overrides = [
             o
-            for o in shlex.split(t["hydra.overrides"])
+            for o in split_overrides(t["hydra.overrides"])
             if not o.split("=", 1)[0].lstrip("+~").startswith(("tracking.", "sweep."))
         ]
         out.append((run_id, t["lwh.run_key"], overrides))
@@ -47,10 +46,10 @@ def _keyed_runs(path: Path) -> list[tuple[str, str, list[str]]]:
 def test_the_exports_hold_keyed_runs():
     counts = {p.stem: len(_keyed_runs(p)) for p in EXPORTS}
     # The exports as published: Table I 21, Figs. 6-8 96 + 24 + 27, Fig. 8's reward-scale 9,
-    # the torch engine's learning check 2, PBT against the fixed schedule 16.
+    # the torch engine's learning check 2, PBT against the fixed schedule 24 (3 arms of 8).
     assert counts == {
         "engine_torch_learning": 2,
-        "pbt_lwh_3m": 16,
+        "pbt_lwh_3m": 24,
         "fig6": 96,
         "fig7": 24,
         "fig8": 27,
@@ -71,3 +70,17 @@ def test_every_exported_run_keeps_its_key(export, monkeypatch):
             if now != key:
                 changed.append(f"{run_id} ({' '.join(overrides)}): {key} -> {now}")
     assert not changed, "\n".join(changed)
+
+
+def test_the_overrides_tag_splits_back_into_hydras_overrides():
+    tag = (
+        "+experiment=pbt_lwh pbt.perturb='sigma_h,beta,lr' seed=1 "
+        "sweep.variant='pbt.perturb=\\'sigma_h,lr\\' seed=1' sweep.cell=\"a b\""
+    )
+    assert split_overrides(tag) == [
+        "+experiment=pbt_lwh",
+        "pbt.perturb='sigma_h,beta,lr'",
+        "seed=1",
+        "sweep.variant='pbt.perturb=\\'sigma_h,lr\\' seed=1'",
+        'sweep.cell="a b"',
+    ]

@@ -42,7 +42,7 @@ PROCESS_DIED = "its process died: "
 EARLIER_FAILURE_TAG = "lwh.earlier_failure"
 #: The run's place in its population, ``<k>/<n>``.
 POPULATION_TAG = "population"
-#: The job's Hydra overrides, space-separated.
+#: The job's Hydra overrides, space-separated (:func:`split_overrides` reads them back).
 OVERRIDES_TAG = "hydra.overrides"
 #: The commit of the code that trained it ("unknown" outside a git checkout).
 GIT_COMMIT_TAG = "git.commit"
@@ -176,3 +176,35 @@ def _number(value: Any, kind: type) -> Any:
     if kind is int:
         return int(value) if math.isfinite(value) else None
     return float(value)
+
+
+def split_overrides(text: str) -> list[str]:
+    """The overrides of an :data:`OVERRIDES_TAG`, each as Hydra's parser takes it: split at
+    the spaces outside quotes, the quotes kept; a backslash inside quotes escapes the next
+    character (Hydra's ``'a\\'b'``), which shell splitting does not allow."""
+    out: list[str] = []
+    cur: list[str] = []
+    quote = None
+    i = 0
+    while i < len(text):
+        ch = text[i]
+        if quote is not None:
+            cur.append(ch)
+            if ch == "\\" and i + 1 < len(text):
+                cur.append(text[i + 1])
+                i += 1
+            elif ch == quote:
+                quote = None
+        elif ch in "'\"":
+            quote = ch
+            cur.append(ch)
+        elif ch == " ":
+            if cur:
+                out.append("".join(cur))
+                cur = []
+        else:
+            cur.append(ch)
+        i += 1
+    if cur:
+        out.append("".join(cur))
+    return out
