@@ -46,7 +46,8 @@ def _keyed_runs(path: Path) -> list[tuple[str, str, list[str]]]:
 def test_the_exports_hold_keyed_runs():
     counts = {p.stem: len(_keyed_runs(p)) for p in EXPORTS}
     # The exports as published: Table I 21, Figs. 6-8 96 + 24 + 27, Fig. 8's reward-scale 9,
-    # the torch engine's learning check 2, PBT against the fixed schedule 24 (3 arms of 8).
+    # the torch engine's learning check 2, PBT against the fixed schedule 24 (3 arms of 8),
+    # Table I's tuned POfD 6.
     assert counts == {
         "engine_torch_learning": 2,
         "pbt_lwh_3m": 24,
@@ -56,6 +57,7 @@ def test_the_exports_hold_keyed_runs():
         "fig8_reward_scale": 9,
         "table1": 21,
         "table1_pop": 0,
+        "table1_tuned": 6,
     }
 
 
