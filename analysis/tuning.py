@@ -66,9 +66,7 @@ def studies(uri: str, experiments: Sequence[str], storage: str | None = None) ->
 def best_overrides(params: dict[str, Any]) -> str:
     """A trial's settings as Hydra overrides (``algo.lambda_1=0.0056 ...``), at full
     precision."""
-    return " ".join(
-        f"{key}={value!r}" if isinstance(value, float) else f"{key}={value}" for key, value in params.items()
-    )
+    return " ".join(f"{key}={value}" for key, value in params.items())  # str(float) is its repr
 
 
 def _save(fig: Any, out: Path, stem: str, formats: Sequence[str]) -> list[Path]:
@@ -130,7 +128,7 @@ def tuning(
                 "failed": count[TrialState.FAIL],
                 "best_trial": best.number if best else None,
                 "best_value": best.value if best else None,
-                "tied_value": values.pop() if complete > 1 and best is None else None,
+                "tied_value": next(iter(values)) if complete > 1 and best is None else None,
                 "best_params": json.dumps(best.params) if best else "",
                 "retrain_with": best_overrides(best.params) if best else "",
             }
@@ -142,7 +140,7 @@ def tuning(
             ax = ovm.plot_optimization_history(study)
             files += _save(ax.figure, out, f"{rec.name}_history", formats)
             plt.close(ax.figure)
-            if complete >= 2 and len({t.value for t in trials if t.state == TrialState.COMPLETE}) > 1:
+            if len(values) > 1:
                 ax = ovm.plot_param_importances(study)
                 files += _save(ax.figure, out, f"{rec.name}_importances", formats)
                 plt.close(ax.figure)

@@ -84,6 +84,12 @@ def remove_members(st: LoopState, ks: list[int]) -> None:
     st.progress.runs = len(st.members)
 
 
+def last_heartbeat(m: Member, st: LoopState) -> None:
+    """A member's heartbeat as it leaves the loop: its step and its rate since it started."""
+    wall = time.perf_counter() - st.t_start
+    heartbeat(m, st.steps, (st.steps - m.start_steps) / max(wall, 1e-9), force=True)
+
+
 class Prune(Hook):
     """After each evaluation, the members that are trials of a study with a pruner report
     it to their trials (``lwh.tune.prune``); a member its pruner stops ends KILLED, with the
@@ -121,9 +127,7 @@ class Prune(Hook):
                 m.tracker.set_tags({PRUNED_TAG: why})
             except Exception as err:  # a tracking outage: the sweeper still sees it KILLED
                 log.warning("%s: could not tag it pruned (%s)", m.name, err, extra=about(m.run_dir))
-            # Its last heartbeat: the step it stopped at (experiments status shows it).
-            wall = time.perf_counter() - st.t_start
-            heartbeat(m, st.steps, (st.steps - m.start_steps) / max(wall, 1e-9), force=True)
+            last_heartbeat(m, st)  # the step it stopped at, for experiments status
             pruned.append(k)
         if pruned:
             remove_members(st, pruned)
@@ -266,7 +270,7 @@ class Finish(Hook):
             100 * m.tracker.seconds / wall,
             extra=about(m.run_dir),
         )
-        heartbeat(m, st.steps, (st.steps - m.start_steps) / max(wall, 1e-9), force=True)
+        last_heartbeat(m, st)
         m.status, m.result = "FINISHED", final
 
 
