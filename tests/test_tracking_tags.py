@@ -40,6 +40,7 @@ def test_every_tag_keeps_its_string():
         "OUTAGES_TAG": "tracking.outages",
         "BUFFERED_MAX_TAG": "tracking.buffered_max",
         "DROPPED_POINTS_TAG": "tracking.dropped_points",
+        "UNRECORDED_TAG": "tracking.unrecorded",
         "STUDY_TAG": "lwh.study",
         "TRIAL_TAG": "lwh.trial",
         "STUDY_ROLE_TAG": "lwh.study_role",

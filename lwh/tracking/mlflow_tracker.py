@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import logging
+import random
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -42,6 +43,7 @@ from lwh.tracking.tags import (
     OUTAGES_TAG,
     RESUMED_TAG,
     RUN_DIR_TAG,
+    UNRECORDED_TAG,
 )
 
 log = logging.getLogger(__name__)
@@ -62,6 +64,10 @@ CLOSE_RETRY_DELAYS_S = (2.0, 5.0, 10.0)
 #: only in the run directory's spool (read back when the store answers again); a run with no
 #: run directory drops them, with an ERROR and the run's tag ``tracking.dropped_points``.
 MAX_BUFFERED_POINTS = 100_000
+#: An input dataset is offered to the store this many times, DATASET_BACKOFF_S x 2^k apart
+#: (jittered), before the run goes on without it (a WARNING and :data:`UNRECORDED_TAG`).
+DATASET_ATTEMPTS = 6
+DATASET_BACKOFF_S = 0.05
 
 
 @dataclass
@@ -227,11 +233,42 @@ class MlflowTracker:
 
     def log_dataset(self, name: str, digest: str, source: str, profile: dict[str, Any], context: str) -> None:
         """An MLflow input dataset (``Dataset`` with its digest, a local file as its source,
-        ``profile`` as JSON), tagged with its context (``mlflow.data.context``)."""
+        ``profile`` as JSON), tagged with its context (``mlflow.data.context``).
+
+        Bookkeeping, never a reason to stop training: runs that start together (a sweep's
+        processes) log the same dataset at once, and MLflow's get-or-create of its row is
+        not atomic, so the losers of that race get a UNIQUE-constraint error (``BAD_REQUEST``)
+        from the store. ``log_inputs`` is idempotent (an existing dataset and input are
+        reused), so any failure is tried again, :data:`DATASET_ATTEMPTS` times in all; then
+        the run goes on without the record, with a WARNING and :data:`UNRECORDED_TAG`.
+        """
         dataset = Dataset(name, digest, "local", json.dumps({"uri": source}), profile=json.dumps(profile))
-        tag = InputTag(MLFLOW_DATASET_CONTEXT, context)
-        retry_transient(self.client.log_inputs, self.run_id, datasets=[DatasetInput(dataset, tags=[tag])])
-        self._store.reached()
+        inputs = [DatasetInput(dataset, tags=[InputTag(MLFLOW_DATASET_CONTEXT, context)])]
+        for k in range(DATASET_ATTEMPTS):
+            try:
+                retry_transient(self.client.log_inputs, self.run_id, datasets=inputs)
+            except Exception as err:
+                if k + 1 < DATASET_ATTEMPTS:
+                    time.sleep(DATASET_BACKOFF_S * 2**k * random.uniform(0.5, 1.5))
+                    continue
+                self._unrecorded(f"dataset {name} ({digest})", err)
+                return
+            self._store.reached()
+            return
+
+    def _unrecorded(self, what: str, err: BaseException) -> None:
+        """Say that ``what`` could not be recorded (WARNING), and tag the run with it."""
+        log.warning(
+            "%s: %s not recorded in %s after %d tries (%s); the run goes on without it",
+            self.run_name,
+            what,
+            self.tracking_uri,
+            DATASET_ATTEMPTS,
+            _short(err),
+            extra=self._about,
+        )
+        earlier = self._pending_tags.get(UNRECORDED_TAG) or self.previous_tags.get(UNRECORDED_TAG)
+        self.set_tags({UNRECORDED_TAG: what if not earlier else f"{earlier}; {what}"})
 
     def log_metrics(self, metrics: dict[str, float], step: int) -> None:
         """Buffer metrics at ``step``; flush when the buffer is old or full."""

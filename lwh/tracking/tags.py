@@ -78,6 +78,9 @@ OUTAGES_TAG = "tracking.outages"
 BUFFERED_MAX_TAG = "tracking.buffered_max"
 #: Metric points dropped because the buffer was full.
 DROPPED_POINTS_TAG = "tracking.dropped_points"
+#: What the store could not be made to record after retries (an input dataset, say): the run
+#: trained on, with a WARNING; the value names each such record, ``; ``-separated.
+UNRECORDED_TAG = "tracking.unrecorded"
 
 # -- tuning (``hydra/sweeper=optuna``) -------------------------------------------------------
 
