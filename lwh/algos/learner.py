@@ -1,0 +1,296 @@
+"""The on-policy learner (LwH, A3C, PPO, POfD's policy) in autograd, for K members at once.
+
+A network module (``lwh.algos.network``), a loss function (``lwh.algos.losses``) and Adam:
+member k's gradient is ``torch.func.grad`` of its loss with respect to its parameters,
+``torch.func.vmap`` computes all K members' in one pass (and, for the ``a3c`` schedule,
+every worker segment's at the collecting parameters, in one more vmap over segments), and
+one fused Adam step (``lwh.algos.adam.FlatAdam``, each member at its own learning rate)
+updates every row of the ``(K, R)`` parameter buffer. Changing the network or the loss
+changes no gradient code.
+
+With ``compile`` the gradient of a step and the acting forward pass are ``torch.compile``
+graphs. The members' entropy coefficients are a (K,) tensor input, so population-based
+training changes them without recompiling; a population that loses members compiles once
+more, with the member count dynamic from then on.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.func import functional_call, grad, vmap
+
+from lwh.algos.adam import FlatAdam
+from lwh.algos.network import Heads, ParamLayout
+
+#: Batch fields, in the order ``lwh.algos.lwh.Batch`` holds them.
+FIELDS = ("obs", "actions", "prior_mu", "prior_var", "advantages", "returns", "old_logp")
+
+Tensors = dict[str, torch.Tensor]
+LossFn = Callable[..., tuple[torch.Tensor, dict[str, torch.Tensor]]]
+
+
+def as_tensor(x: Any, device: torch.device | str = "cpu") -> torch.Tensor:
+    """``x`` as a tensor on ``device``: a numpy array's memory is shared (no copy)."""
+    if isinstance(x, torch.Tensor):
+        return x.to(device)
+    return torch.from_numpy(np.ascontiguousarray(x)).to(device)
+
+
+def batch_dict(batch: Any, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+    """A ``lwh.algos.lwh.Batch`` (K, B, ...) as the losses' dict of tensors, absent fields left out."""
+    return {k: as_tensor(v, device) for k, v in zip(FIELDS, batch, strict=False) if v is not None}
+
+
+class AutogradLearner:
+    """K members' parameters of one network module, their Adam state, and the updates.
+
+    Args:
+        module: the network (one member's; its own parameter values are not used).
+        rows: the members' initial parameter rows, (K, R) float32 (``network.initial_rows``).
+        loss: ``f(heads, batch, entropy_coef) -> (total, metrics)`` for one member's batch
+            (:func:`lwh.algos.losses.lwh_loss` with the algorithm's settings bound).
+        lr, amsgrad, max_grad_norm: Adam's settings (``lr`` each member's to begin with).
+        compile: compile the gradient and the acting forward pass (eager otherwise).
+        device: where the parameters live.
+    """
+
+    def __init__(
+        self,
+        module: nn.Module,
+        rows: np.ndarray | torch.Tensor,
+        loss: LossFn,
+        lr: float,
+        amsgrad: bool = True,
+        max_grad_norm: float = 0.0,
+        compile: bool = False,
+        device: torch.device | str = "cpu",
+    ):
+        self.device = torch.device(device)
+        self.module = module.to(self.device)
+        self.layout = ParamLayout(module)
+        flat = as_tensor(rows, self.device).to(torch.float32)
+        if flat.ndim != 2 or flat.shape[1] != self.layout.width:
+            raise ValueError(f"rows must be (K, {self.layout.width}), got {tuple(flat.shape)}")
+        self.flat = flat.clone()
+        self.loss, self.compile = loss, compile
+        self.amsgrad, self.max_grad_norm = amsgrad, max_grad_norm
+        self.opt = FlatAdam(self.flat, lr, amsgrad, max_grad_norm, size=self.layout.size)
+        self._build()
+
+    def _build(self) -> None:
+        """The vmapped (and maybe compiled) functions, for the current parameter buffer."""
+        module, layout, loss = self.module, self.layout, self.loss
+        pad = layout.width - layout.size
+
+        def member_forward(params: dict[str, torch.Tensor], obs: torch.Tensor) -> Heads:
+            return functional_call(module, params, (obs,))
+
+        def member_loss(params: Tensors, batch: Tensors, coef: torch.Tensor) -> Any:
+            return loss(member_forward(params, batch["obs"]), batch, coef)
+
+        member_grad = grad(member_loss, has_aux=True)
+        members = vmap(member_grad)  # each member's gradient on its batch
+        segments = vmap(vmap(member_grad, in_dims=(None, 0, None)))  # each segment's, per member
+
+        def rows_of(grads: dict[str, torch.Tensor], lead: tuple[int, ...]) -> torch.Tensor:
+            parts = [grads[n].reshape(*lead, -1) for n in layout.names]
+            if pad:
+                parts.append(grads[layout.names[0]].new_zeros(*lead, pad))
+            return torch.cat(parts, -1)
+
+        def step_grads(flat: torch.Tensor, batch: dict[str, torch.Tensor], coef: torch.Tensor) -> Any:
+            grads, info = members(layout.unflatten(flat), batch, coef)
+            return rows_of(grads, (flat.shape[0],)), info
+
+        def segment_grads(flat: torch.Tensor, batch: dict[str, torch.Tensor], coef: torch.Tensor) -> Any:
+            grads, info = segments(layout.unflatten(flat), batch, coef)
+            return rows_of(grads, tuple(batch["obs"].shape[:2])), info
+
+        def act(flat: torch.Tensor, obs: torch.Tensor) -> Heads:
+            with torch.no_grad():
+                return vmap(member_forward)(layout.unflatten(flat), obs)
+
+        self._step_grads, self._segment_grads, self._act = step_grads, segment_grads, act
+        if self.compile:
+            self._step_grads = torch.compile(step_grads)
+            self._segment_grads = torch.compile(segment_grads)
+            self._act = torch.compile(act)
+
+    @property
+    def members(self) -> int:
+        """K."""
+        return self.flat.shape[0]
+
+    @property
+    def lrs(self) -> list[float]:
+        """Each member's learning rate."""
+        return self.opt.lrs
+
+    def set_lr(self, k: int, lr: float) -> None:
+        """Member k's learning rate from the next step on."""
+        self.opt.set_lr(k, lr)
+
+    # ------------------------------------------------------------------ acting
+    def forward(self, obs: Any) -> Heads:
+        """Every member's heads on its observations (K, B, D), no gradient: numpy arrays
+        for numpy observations (views of the tensors), tensors otherwise."""
+        out = self._act(self.flat, as_tensor(obs, self.device))
+        if isinstance(obs, np.ndarray):
+            return Heads(*(h.numpy() for h in out))
+        return out
+
+    # ------------------------------------------------------------------ updates
+    def grads(self, batch: Tensors, coef: torch.Tensor) -> tuple[torch.Tensor, Tensors]:
+        """Each member's gradient on its batch at the current parameters, (K, R), and the
+        loss's metrics, (K,) each."""
+        return self._step_grads(self.flat, batch, coef)
+
+    def update(
+        self, batch: dict[str, torch.Tensor], groups: int, schedule: str, t_max: int, entropy_coef: Any
+    ) -> dict[str, np.ndarray]:
+        """A3C's optimizer-step count: ``groups`` Adam steps on each member's batch of worker
+        segments (B = segments x ``t_max``), one block of segments each.
+
+        ``sequential``: block g's gradient at the parameters step g - 1 left; ``a3c``: every
+        block's gradient at the collecting parameters (one vmap over the blocks), applied
+        one after another. ``entropy_coef``: each member's, (K,).
+
+        Returns:
+            The metrics, (K,) host arrays: per-step sums, averaged over the steps.
+        """
+        coef = self._coefs(entropy_coef)
+        n = batch["obs"].shape[1]
+        if schedule == "a3c":
+            if n % groups:
+                raise ValueError(f"{groups} groups do not divide a batch of {n}")
+            blocks = {k: v.reshape(v.shape[0], groups, n // groups, *v.shape[2:]) for k, v in batch.items()}
+            grads, info = self._segment_grads(self.flat, blocks, coef)
+            for g in range(groups):
+                self.opt.step(grads[:, g].contiguous())
+            return {k: v.mean(1).cpu().numpy() for k, v in info.items()}
+        segments = n // t_max
+        infos = []
+        for lo, hi in itertools.pairwise(np.linspace(0, segments, groups + 1).astype(int) * t_max):
+            grads, info = self.grads({k: v[:, lo:hi].contiguous() for k, v in batch.items()}, coef)
+            self.opt.step(grads)
+            infos.append(info)
+        return mean_over_steps(infos)
+
+    def ppo_update(
+        self,
+        batch: dict[str, torch.Tensor],
+        groups: int,
+        epochs: int,
+        normalize: bool,
+        rngs: list[np.random.Generator],
+        entropy_coef: Any,
+        old_logp: Callable[[Heads, dict[str, torch.Tensor]], torch.Tensor],
+    ) -> dict[str, np.ndarray]:
+        """PPO: ``epochs`` passes over each member's rollout, each a fresh permutation
+        (member k's from ``rngs[k]``) cut into ``groups`` minibatches, one Adam step each;
+        pi_old is the collecting parameters' policy (``old_logp(heads, batch)``, float64)."""
+        coef = self._coefs(entropy_coef)
+        with torch.no_grad():
+            heads = self._act(self.flat, batch["obs"])
+            batch = {**batch, "old_logp": old_logp(heads, batch)}
+        n = batch["obs"].shape[1]
+        bounds = np.linspace(0, n, groups + 1).astype(int)
+        infos = []
+        for _ in range(epochs):
+            order = torch.from_numpy(np.stack([rng.permutation(n) for rng in rngs])).to(self.device)
+            for lo, hi in itertools.pairwise(bounds):
+                idx = order[:, lo:hi]
+                part = {k: _take(v, idx) for k, v in batch.items()}
+                if normalize:
+                    adv = part["advantages"].double()
+                    ones = torch.ones_like(adv[:, :1])
+                    std = adv.std(-1, keepdim=True, correction=0) if adv.shape[1] > 1 else ones
+                    adv = (adv - adv.mean(-1, keepdim=True)) / (std + 1e-8)
+                    part["advantages"] = adv.to(batch["advantages"].dtype)
+                grads, info = self.grads(part, coef)
+                self.opt.step(grads)
+                infos.append(info)
+        return mean_over_steps(infos)
+
+    def _coefs(self, entropy_coef: Any) -> torch.Tensor:
+        coef = np.asarray(entropy_coef, dtype=np.float32).reshape(self.members)
+        return torch.from_numpy(coef).to(self.device)
+
+    # ------------------------------------------------------------------ members
+    def finite(self) -> np.ndarray:
+        """(K,) whether each member's parameters are all finite (host booleans)."""
+        return torch.isfinite(self.flat[:, : self.layout.size]).all(dim=1).cpu().numpy()
+
+    def keep(self, members: list[int]) -> None:
+        """Go on with ``members`` only (indices, in order)."""
+        states = [self.opt.state_dict(m) for m in members]
+        lrs = [self.opt.lrs[m] for m in members]
+        idx = torch.as_tensor(members, dtype=torch.long, device=self.device)
+        self.flat = self.flat[idx].contiguous()
+        self.opt = FlatAdam(self.flat, lrs[0], self.amsgrad, self.max_grad_norm, size=self.layout.size)
+        for m, (state, lr) in enumerate(zip(states, lrs, strict=True)):
+            self.opt.load_state_dict(state, m)
+            self.opt.set_lr(m, lr)
+
+    def copy_member(self, src: int, dst: int) -> None:
+        """Member ``dst`` takes member ``src``'s parameters and Adam moments."""
+        self.load_member(dst, *self.member_state(src))
+
+    def member_state(self, k: int) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Member k's parameters (``{"params": {name: array}}``, numpy copies, by name) and
+        Adam state (CPU tensors): a single run's checkpoint entries."""
+        row = self.flat[k].detach().cpu().numpy()
+        params = {
+            name: np.array(row[o : o + math.prod(shape)].reshape(shape))
+            for name, shape, o in zip(self.layout.names, self.layout.shapes, self.layout.offsets, strict=True)
+        }
+        return {"params": params}, self.opt.state_dict(k)
+
+    def load_member(self, k: int, net_state: dict[str, Any], opt_state: dict[str, Any]) -> None:
+        """Load a :meth:`member_state` into member k in place.
+
+        Raises:
+            ValueError: a parameter missing or of another shape, naming it.
+        """
+        params = net_state.get("params")
+        if not isinstance(params, dict):
+            raise ValueError(
+                "this checkpoint holds no named parameters (it is not the autograd learner's); "
+                "resume it with the learner that wrote it (algo.learner) or train anew"
+            )
+        row = torch.zeros(self.layout.width, dtype=torch.float32)
+        for name, shape, o in zip(self.layout.names, self.layout.shapes, self.layout.offsets, strict=True):
+            if name not in params:
+                raise ValueError(f"checkpoint lacks the network parameter {name!r}")
+            value = torch.as_tensor(np.asarray(params[name], dtype=np.float32))
+            if tuple(value.shape) != shape:
+                raise ValueError(
+                    f"checkpoint parameter {name!r} has shape {tuple(value.shape)}, the network {shape}"
+                )
+            row[o : o + value.numel()] = value.reshape(-1)
+        self.flat[k] = row.to(self.device)
+        self.opt.load_state_dict(opt_state, k)
+
+
+def _take(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """Each member's rows ``idx[k]`` of ``x`` (K, n, ...), a contiguous (K, m, ...) copy."""
+    return torch.take_along_dim(x, idx.reshape(*idx.shape, *(1,) * (x.ndim - 2)), dim=1).contiguous()
+
+
+def mean_over_steps(infos: list[dict[str, torch.Tensor]]) -> dict[str, np.ndarray]:
+    """Each metric's mean over the optimizer steps, (K,) host arrays, the steps summed one
+    after another (so a member's means are its run alone's to the bit)."""
+    out = {}
+    for key in infos[0]:
+        total = infos[0][key].detach().clone()
+        for info in infos[1:]:
+            total += info[key].detach()
+        out[key] = (total / len(infos)).cpu().numpy()
+    return out
