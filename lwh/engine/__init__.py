@@ -20,13 +20,18 @@ import numpy as np
 ENGINES = ("numpy", "torch")
 
 
+_NUMPY_TYPES = (np.ndarray, np.generic)
+
+
 def namespace(*arrays: Any) -> Any:
     """The array namespace of ``arrays``: ``numpy`` for numpy arrays, else array_api_compat's."""
-    if all(isinstance(a, (np.ndarray, np.generic)) for a in arrays):
-        return np
-    import array_api_compat
+    # A loop, not all(...): this runs a dozen times a simulator step.
+    for a in arrays:
+        if not isinstance(a, _NUMPY_TYPES):
+            import array_api_compat
 
-    return array_api_compat.array_namespace(*arrays)
+            return array_api_compat.array_namespace(*arrays)
+    return np
 
 
 def is_numpy(x: Any) -> bool:
@@ -130,7 +135,7 @@ class Engine:
     def asarray(self, x: Any, dtype: Any = None) -> Any:
         """``x`` as an array of this engine (copied to its device where needed)."""
         if self.name == "numpy":
-            return np.asarray(to_numpy(x), dtype=dtype)
+            return np.asarray(x if isinstance(x, _NUMPY_TYPES) else to_numpy(x), dtype=dtype)
         import torch
 
         if isinstance(x, torch.Tensor):

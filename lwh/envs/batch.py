@@ -73,10 +73,10 @@ class NavBatch:
         self.goal_distance = e.zeros(n)
         self.steps = e.zeros(n, dtype=e.xp.int64)
         self.readings_m = e.full((n, params.ray_angles.size), params.scope_m)
-        self.rays = core.ray_table(params, self.position)
+        self.tables = core.tables(params, self.position)
         # The block of cells around each env's position, shared by the readings there and
         # the next move from there.
-        self.block = core.nearby_block(self.position, self.terrain, params)
+        self.block = core.nearby_block(self.position, self.terrain, params, self.tables)
         self.ready = e.zeros(n, dtype=e.xp.bool)
         self.track_trails = track_trails
         self.trails: list[list[tuple[float, float, float]]] = [[] for _ in range(n)]
@@ -87,8 +87,12 @@ class NavBatch:
         for i, s in enumerate(seeds):
             self.rngs[i] = np.random.default_rng(s)
 
-    def reset_envs(self, indices: np.ndarray, scenarios: Sequence[Scenario] | None = None) -> None:
-        """Start a new task in each env of ``indices``: the given scenarios, or random ones."""
+    def reset_envs(self, indices: np.ndarray, scenarios: Sequence[Scenario] | None = None) -> Any:
+        """Start a new task in each env of ``indices``: the given scenarios, or random ones.
+
+        Returns:
+            the first observations of these envs, (n, obs_dim) float32 arrays of the engine.
+        """
         indices = np.asarray(indices, dtype=np.int64).reshape(-1)
         if scenarios is not None:
             if len(scenarios) != indices.size:
@@ -112,16 +116,19 @@ class NavBatch:
                 rows.append((*start, *goal, heading, 0.0))
         if scenarios is None:
             self.terrain.set_procedural(indices, keys)
-        self._load(indices, np.array(rows, dtype=np.float64).reshape(-1, 6))
-        self._refresh_readings(indices)
+        return self._load(indices, np.array(rows, dtype=np.float64).reshape(-1, 6))
 
-    def _load(self, indices: np.ndarray, rows: np.ndarray) -> None:
-        """Place envs ``indices`` at their tasks: rows of (start x, y, goal x, y, heading, speed)."""
-        heading = np.array([math.fmod(h, core.TWO_PI) % core.TWO_PI for h in rows[:, 4]])
+    def _load(self, indices: np.ndarray, rows: np.ndarray) -> Any:
+        """Place envs ``indices`` at their tasks: rows of (start x, y, goal x, y, heading, speed);
+        returns their observations there."""
+        heading = np.array([math.fmod(h, core.TWO_PI) % core.TWO_PI for h in rows[:, 4].tolist()])
         start, goal, speed = rows[:, 0:2], rows[:, 2:4], rows[:, 5]
-        distance = np.array([math.hypot(g[0] - s[0], g[1] - s[1]) for s, g in zip(start, goal, strict=True)])
-        e = self.engine
+        distance = np.array([math.hypot(gx - sx, gy - sy) for sx, sy, gx, gy in rows[:, :4].tolist()])
+        e, p, tables = self.engine, self.params, self.tables
         idx = e.asarray(indices)
+        start, goal, heading, speed = (
+            e.asarray(v, dtype=e.xp.float64) for v in (start, goal, heading, speed)
+        )
         for name, value in (
             ("start", start),
             ("goal", goal),
@@ -130,23 +137,23 @@ class NavBatch:
             ("speed", speed),
             ("start_heading", heading),
             ("start_speed", speed),
-            ("goal_distance", distance),
+            ("goal_distance", e.asarray(distance, dtype=e.xp.float64)),
         ):
-            getattr(self, name)[idx] = e.asarray(value, dtype=e.xp.float64)
+            getattr(self, name)[idx] = value
         self.steps[idx] = 0
         self.ready[idx] = True
         if self.track_trails:
-            for i, s, v in zip(indices, start, speed, strict=True):
-                self.trails[int(i)] = [(float(s[0]), float(s[1]), float(v))]
-
-    def _refresh_readings(self, indices: np.ndarray) -> None:
-        idx = self.engine.asarray(indices)
-        pos, head = self.position[idx], self.heading[idx]
-        block = core.nearby_block(pos, self.terrain, self.params, env=idx)
-        self.block.x[idx] = block.x
-        self.block.y[idx] = block.y
-        self.block.obstacle[idx] = block.obstacle
-        self.readings_m[idx] = core.range_readings(pos, head, block, self.params, self.rays)
+            for i, (x, y, v) in zip(indices, rows[:, [0, 1, 5]].tolist(), strict=True):
+                self.trails[int(i)] = [(x, y, v)]
+        # The readings at the start, and the block the first move starts from.
+        block = core.nearby_block(start, self.terrain, p, tables, env=idx)
+        for mine, new in zip(self.block, block, strict=True):
+            mine[idx] = new
+        direction = core.heading_vector(heading)
+        readings_m = core.range_readings(direction, block, p, tables)
+        self.readings_m[idx] = readings_m
+        offset, dist = core.goal_offset(start, goal)
+        return core.observe(readings_m, offset, dist, direction, speed, p, tables)
 
     def scenario(self, i: int) -> Scenario:
         """The task env ``i`` is running, as it was at its reset."""
@@ -194,41 +201,39 @@ class NavBatch:
         self.terrain.load_keys(state["terrain_key"])
         for rng, rs in zip(self.rngs, state["rngs"], strict=True):
             rng.bit_generator.state = rs
-        self.block = core.nearby_block(self.position, self.terrain, self.params)
+        self.block = core.nearby_block(self.position, self.terrain, self.params, self.tables)
 
     # ------------------------------------------------------------------------ step
     def observation(self, indices: Any = slice(None)) -> Any:
         """Current observations of ``indices``, (n, obs_dim) float32 arrays of the engine."""
         if not isinstance(indices, slice):
             indices = self.engine.asarray(indices)
+        offset, dist = core.goal_offset(self.position[indices], self.goal[indices])
+        direction = core.heading_vector(self.heading[indices])
         return core.observe(
-            self.readings_m[indices],
-            self.position[indices],
-            self.goal[indices],
-            self.heading[indices],
-            self.speed[indices],
-            self.params,
+            self.readings_m[indices], offset, dist, direction, self.speed[indices], self.params, self.tables
         )
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Advance every env by one step (the caller checks ``actions``)."""
-        p = self.params
+        p, tables = self.params, self.tables
         xp = self.engine.xp
         act = xp.minimum(xp.maximum(actions, -1.0), 1.0)  # np.clip costs ~20 us a call
         mv = core.move(self.position, self.heading, self.speed, act, self.block, p)
-        self.block = core.nearby_block(mv.position, self.terrain, p)
-        readings_m = core.range_readings(mv.position, mv.heading, self.block, p, self.rays)
-        _, dist = core.goal_offset(mv.position, self.goal)
+        self.block = core.nearby_block(mv.position, self.terrain, p, tables)
+        readings_m = core.range_readings(mv.direction, self.block, p, tables)
+        offset, dist = core.goal_offset(mv.position, self.goal)
 
-        # Success wins over a crash on the same step (released code).
+        # Success wins over a crash on the same step (released code), both over lost.
         success = dist <= p.goal_radius_m
-        crash = mv.crashed & ~success
-        lost = (dist >= p.lost_distance_m) & ~success & ~crash
-        terminated = success | crash | lost
+        ended = success | mv.crashed
+        crash = ended ^ success  # crashed and not success
+        terminated = ended | (dist >= p.lost_distance_m)
+        lost = terminated ^ ended  # far and neither of the others
         self.steps = self.steps + 1
         truncated = (self.steps >= p.max_steps) & ~terminated
 
-        outcome = StepOutcome(success, crash, self.goal_distance - dist, readings_m / p.scope_m, act)
+        outcome = StepOutcome(success, crash, self.goal_distance - dist, readings_m, act)
         reward = self.reward_fn(outcome)
 
         self.position, self.heading, self.speed = mv.position, mv.heading, mv.speed
@@ -246,4 +251,5 @@ class NavBatch:
             "lost": lost,
             "time_limit": truncated,
         }
-        return StepResult(self.observation(), reward, terminated, truncated, info)
+        obs = core.observe(readings_m, offset, dist, mv.direction, mv.speed, p, tables)
+        return StepResult(obs, reward, terminated, truncated, info)

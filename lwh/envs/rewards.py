@@ -19,7 +19,7 @@ class StepOutcome(NamedTuple):
     success: Any  # (N,) bool
     crash: Any  # (N,) bool
     progress_m: Any  # (N,) metres moved toward the goal this step
-    readings: Any  # (N, R) normalised range readings after the move, in [0, 1]
+    readings_m: Any  # (N, R) range readings after the move, metres (in [0, scope_m])
     action: Any  # (N, 2) clipped action
 
 
@@ -39,14 +39,15 @@ def dense_reward(out: StepOutcome, scope_m: float = 100.0, as_printed: bool = Fa
     """Appendix E: ``b_d*r_d + b_o*r_o + b_s*r_sp + b_c*r_c``.
 
     ``r_d`` is the progress toward the goal in metres (eq. 36); ``r_o = min(min_i d_i - d_s, 0)``
-    over the 16 normalised readings; ``r_sp`` is eq. 8; ``r_c = -1`` a step. The paper prints
+    over the 16 readings normalised by ``scope_m``; ``r_sp`` is eq. 8; ``r_c = -1`` a step. The paper prints
     ``max(min_i d_i - d_s, 0)``, which rewards distance although the text calls it a penalty;
     ``as_printed=True`` (scheme ``dense_printed``) uses that form.
     """
     b_d, b_o, b_s, b_c = DENSE_WEIGHTS
     d_s = DENSE_SAFE_DISTANCE_M / scope_m
-    xp = namespace(out.readings)
-    gap = xp.min(out.readings, axis=1) - d_s
+    xp = namespace(out.readings_m)
+    # min_i (d_i / scope) = (min_i d_i) / scope exactly: division by a positive number keeps order.
+    gap = xp.min(out.readings_m, axis=1) / scope_m - d_s
     r_o = xp.clip(gap, min=0.0) if as_printed else xp.clip(gap, max=0.0)
     return b_d * out.progress_m + b_o * r_o + b_s * sparse_reward(out) - b_c
 

@@ -90,7 +90,7 @@ def _sample_point(rng: np.random.Generator, params: NavParams) -> tuple[float, f
     """A uniform point of a random task cell, farther than radius + clearance from its centre."""
     keep_out = params.radius_m + params.clearance_m
     period = params.period_m
-    ci, cj = (int(c) for c in rng.integers(0, params.num_cells, size=2))
+    ci, cj = rng.integers(0, params.num_cells, size=2).tolist()
     while True:
         fx, fy = rng.random(), rng.random()
         if math.hypot(fx - 0.5, fy - 0.5) * period > keep_out:

@@ -20,10 +20,12 @@ from lwh.engine import NUMPY, Engine, namespace
 from lwh.engine.hashing import splitmix64, unsigned_mod
 from lwh.envs.params import NavParams
 
+_U64_MAX = np.iinfo(np.uint64).max
+
 
 def draw_key(rng: np.random.Generator) -> np.uint64:
     """A uniform 64-bit task key."""
-    return rng.integers(0, np.iinfo(np.uint64).max, dtype=np.uint64, endpoint=True)
+    return rng.integers(0, _U64_MAX, dtype=np.uint64, endpoint=True)
 
 
 def as_signed_keys(keys: Any) -> np.ndarray:
@@ -91,23 +93,32 @@ class Terrain:
         self._explicit[i] = True
         self._any_explicit = True
 
-    def obstacle(self, env: Any, gi: Any, gj: Any) -> Any:
-        """Whether cell (gi, gj) of env ``env`` holds an obstacle (indices inside the grid).
+    def obstacle(self, gi: Any, gj: Any, env: Any = None) -> Any:
+        """Whether cell (gi, gj) of each env holds an obstacle.
+
+        The procedural answer extends past the grid's edge (the hash takes any index) and a
+        placed grid reads its nearest edge cell there: callers mask the cells outside.
 
         Args:
-            env: (n, 1, 1) env indices; gi, gj: grid indices broadcasting against it (int64
-                arrays of the engine).
+            gi, gj: (n, ., .) grid indices (int64 arrays of the engine), broadcasting together.
+            env: (n,) int64 which env each row is; all of them, in order, by default.
         """
         xp = namespace(gi)
-        cell = gi * self.params.grid_size + gj
-        z = unsigned_mod(splitmix64(self._key[env], cell), self._obstacle_by_level.shape[0])
+        size = self.params.grid_size
+        key = self._key if env is None else self._key[env]
+        z = unsigned_mod(splitmix64(key[:, None, None], gi * size + gj), self._obstacle_by_level.shape[0])
         result = self._obstacle_by_level[z]
         if self._any_explicit:
-            explicit = self._explicit[env]
+            if env is None:
+                env = xp.arange(gi.shape[0], dtype=xp.int64, device=self.engine.device)
+            env = env[:, None, None]
             shape = result.shape
-            env_b = xp.broadcast_to(env, shape)
-            grid = self._grid[env_b, xp.broadcast_to(gi, shape), xp.broadcast_to(gj, shape)]
-            result = xp.where(explicit, grid, result)
+            placed = self._grid[
+                xp.broadcast_to(env, shape),
+                xp.broadcast_to(xp.clip(gi, 0, size - 1), shape),
+                xp.broadcast_to(xp.clip(gj, 0, size - 1), shape),
+            ]
+            result = xp.where(self._explicit[env], placed, result)
         return result
 
     def heights(self, i: int) -> np.ndarray:

@@ -187,16 +187,14 @@ class UavNavVectorEnv(VectorEnv):
             if done.any():
                 info["final_obs"] = xp.asarray(obs, copy=True)
                 info["_final_obs"] = e.asarray(done)
-                idx = np.flatnonzero(done)
-                self.batch.reset_envs(idx)
-                obs[e.asarray(idx)] = self.batch.observation(idx)
+                idx = done.nonzero()[0]
+                obs[e.asarray(idx)] = self.batch.reset_envs(idx)
         elif self.autoreset_mode is AutoresetMode.NEXT_STEP:
             prev = self._needs_reset
             if prev.any():
-                idx = np.flatnonzero(prev)
-                self.batch.reset_envs(idx)
+                idx = prev.nonzero()[0]
                 rows = e.asarray(idx)
-                obs[rows] = self.batch.observation(idx)
+                obs[rows] = self.batch.reset_envs(idx)
                 reward[rows] = 0.0
                 terminated[rows] = False
                 truncated[rows] = False
