@@ -12,6 +12,14 @@ With ``compile`` the gradient of a step and the acting forward pass are ``torch.
 graphs. The members' entropy coefficients are a (K,) tensor input, so population-based
 training changes them without recompiling; a population that loses members compiles once
 more, with the member count dynamic from then on.
+
+A member's arithmetic is the same alone and in a population of any size, in eager mode bit
+for bit: every batched matrix product of K >= 2 members computes each member's product as
+it would alone in a batch of two, but torch's CPU ``bmm`` hands a batch of one to MKL's
+plain GEMM, which rounds differently from its batched GEMM. Eager mode therefore computes a
+population of one as a population of two whose second member is a copy of the first, and
+drops the copy's results. Compiled graphs are not padded (the single-run speed counts);
+there a run alone agrees with its member of a population within float32 rounding.
 """
 
 from __future__ import annotations
@@ -118,6 +126,10 @@ class AutogradLearner:
                 return vmap(member_forward)(layout.unflatten(flat), obs)
 
         self._step_grads, self._segment_grads, self._act = step_grads, segment_grads, act
+        if not self.compile:
+            self._step_grads = _padded(step_grads)
+            self._segment_grads = _padded(segment_grads)
+            self._act = _padded(act)
         if self.compile:
             self._step_grads = torch.compile(step_grads)
             self._segment_grads = torch.compile(segment_grads)
@@ -277,6 +289,19 @@ class AutogradLearner:
             row[o : o + value.numel()] = value.reshape(-1)
         self.flat[k] = row.to(self.device)
         self.opt.load_state_dict(opt_state, k)
+
+
+def _padded(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``fn(flat, *args)`` for (K, ...) inputs, a population of one computed as one of two
+    (see the module docstring): inputs doubled, results of the first member kept."""
+
+    def call(flat: torch.Tensor, *args: Any) -> Any:
+        if flat.shape[0] != 1:
+            return fn(flat, *args)
+        doubled = torch.utils._pytree.tree_map(lambda x: torch.cat([x, x]) if x.ndim else x, (flat, *args))
+        return torch.utils._pytree.tree_map(lambda x: x[:1], fn(*doubled))
+
+    return call
 
 
 def _take(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:

@@ -13,6 +13,7 @@ axis (after time).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
 from typing import Any, NamedTuple
@@ -29,7 +30,10 @@ from lwh.algos.actor_critic import (
     split_heads,
 )
 from lwh.algos.adam import FlatAdam
-from lwh.algos.lwh_config import LwHConfig, num_groups
+from lwh.algos.learner import AutogradLearner, LossFn, batch_dict
+from lwh.algos.losses import lwh_loss, policy_log_prob
+from lwh.algos.lwh_config import LwHConfig, hidden_widths, num_groups
+from lwh.algos.network import ActorCriticNet, ParamLayout, initial_rows
 from lwh.algos.onpolicy import Collector, Rollout, env_base_seed, gaussian_product
 from lwh.algos.registry import PopulationBase, check_population, seed_stream
 from lwh.engine import device_of, namespace, to_numpy
@@ -338,10 +342,25 @@ class LwHRunner(PopulationBase):
         self.num_envs = ctx.num_envs
         self.groups = num_groups(cfg, ctx.num_envs)
         self.engine = ctx.engine
-        self.net = ActorCritic(
-            ctx.obs_dim, ctx.act_dim, rngs=[seed_stream(c.seed, 0x1417) for c in ctxs], engine=self.engine
-        )
-        self.opt = FlatAdam(self.net.flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm, size=self.net.num_params)
+        self.obs_dim, self.act_dim = ctx.obs_dim, ctx.act_dim
+        rngs = [seed_stream(c.seed, 0x1417) for c in ctxs]
+        #: The autograd learner (``algo.learner=autograd``), else None and ``net``/``opt``
+        #: are the hand-derived learner's network and optimizer.
+        self.learner: AutogradLearner | None = None
+        if cfg.learner == "autograd":
+            module = ActorCriticNet(
+                ctx.obs_dim, ctx.act_dim, hidden_widths(cfg.hidden), cfg.activation, cfg.layer_norm
+            )
+            rows = initial_rows(module, ParamLayout(module), rngs)
+            self.learner = AutogradLearner(
+                module, rows, self.make_loss(), cfg.lr, cfg.amsgrad, cfg.max_grad_norm, cfg.compile,
+                device=self.engine.device,
+            )  # fmt: skip
+        else:
+            self.net = ActorCritic(ctx.obs_dim, ctx.act_dim, rngs=rngs, engine=self.engine)
+            self.opt = FlatAdam(
+                self.net.flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm, size=self.net.num_params
+            )
         self.steps = 0
         self.betas = np.array([c.beta for c in ctxs])
         self.entropy_coefs = np.full(len(ctxs), float(cfg.entropy_coef))
@@ -357,20 +376,57 @@ class LwHRunner(PopulationBase):
             [env_base_seed(c.seed) for c in ctxs],
         )
 
+    def make_loss(self) -> LossFn:
+        """The autograd learner's loss for one member, ``f(heads, batch, entropy_coef) ->
+        (total, metrics)`` (:func:`lwh.algos.losses.lwh_loss` with this config's settings):
+        a variant overrides this to change the learning rule, and writes no gradient."""
+        cfg = self.cfg
+        return functools.partial(
+            lwh_loss,
+            value_coef=cfg.value_coef,
+            behaviour=cfg.logprob == "behaviour",
+            ppo_clip=cfg.ppo_clip if cfg.policy_loss == "ppo" else None,
+        )
+
+    @property
+    def actor(self) -> Any:
+        """What acts: the network whose ``forward(obs)`` gives every member's heads."""
+        return self.learner if self.learner is not None else self.net
+
+    @property
+    def optimizer(self) -> FlatAdam:
+        """The members' Adam (each member's learning rate, its moments)."""
+        return self.learner.opt if self.learner is not None else self.opt
+
     def iterate(self) -> list[dict[str, float]]:
         """Collect one segment from every env, then update. A member whose update left
         non-finite weights reports non-finite losses (the loop then ends it FAILED)."""
-        rollout = self.collector.collect(self.net, self.cfg.t_max)
+        rollout = self.collector.collect(self.actor, self.cfg.t_max)
         self.steps += rollout.rewards.shape[0] * rollout.rewards.shape[2]
         rollout, extra = self.prepare(rollout)
         batch = segment_major(rollout, self.cfg)
-        if self.cfg.policy_loss == "ppo":
-            rngs = [seed_stream(c.seed, 0x990, self.steps) for c in self.ctxs]
-            info = ppo_update(self.net, self.opt, batch, self.cfg, self.groups, rngs, self.entropy_coefs)
+        cfg, learner = self.cfg, self.learner
+        rngs = [seed_stream(c.seed, 0x990, self.steps) for c in self.ctxs] if cfg.policy_loss == "ppo" else []
+        if learner is not None and cfg.policy_loss == "ppo":
+            behaviour = cfg.logprob == "behaviour"
+
+            def old_logp(heads: Any, b: dict[str, Any]) -> Any:
+                return policy_log_prob(heads, b, behaviour).double().sum(-1)
+
+            info = learner.ppo_update(
+                batch_dict(batch, learner.device), self.groups, cfg.ppo_epochs, cfg.ppo_normalize_advantages,
+                rngs, self.entropy_coefs, old_logp,
+            )  # fmt: skip
+        elif learner is not None:
+            data = batch_dict(batch, learner.device)
+            info = learner.update(data, self.groups, cfg.update, cfg.t_max, self.entropy_coefs)
+        elif cfg.policy_loss == "ppo":
+            info = ppo_update(self.net, self.opt, batch, cfg, self.groups, rngs, self.entropy_coefs)
         else:
-            info = update(self.net, self.opt, batch, self.cfg, self.groups, self.entropy_coefs)
+            info = update(self.net, self.opt, batch, cfg, self.groups, self.entropy_coefs)
         info.update(extra)
-        broken = ~self.net.finite() | self.collector.broken
+        finite = learner.finite() if learner is not None else self.net.finite()
+        broken = ~finite | self.collector.broken
         out = [{k: float(v[m]) for k, v in info.items()} for m in range(self.members)]
         for m in np.flatnonzero(broken):
             out[m] = {k: math.nan for k in out[m]}
@@ -384,16 +440,19 @@ class LwHRunner(PopulationBase):
     def remove(self, members: list[int]) -> None:
         """Go on without ``members`` (indices into the current members)."""
         keep = [m for m in range(self.members) if m not in set(members)]
-        states = [self.opt.state_dict(m) for m in keep]
-        lrs = [self.opt.lrs[m] for m in keep]
-        rows = keep if self.engine.is_numpy else self.engine.asarray(np.asarray(keep, dtype=np.int64))
-        self.net = ActorCritic(self.net.obs_dim, self.net.act_dim, flat=contiguous(self.net.flat[rows]))
-        self.opt = FlatAdam(
-            self.net.flat, self.cfg.lr, self.cfg.amsgrad, self.cfg.max_grad_norm, size=self.net.num_params
-        )
-        for m, (state, lr) in enumerate(zip(states, lrs, strict=True)):
-            self.opt.load_state_dict(state, m)
-            self.opt.set_lr(m, lr)
+        if self.learner is not None:
+            self.learner.keep(keep)
+        else:
+            states = [self.opt.state_dict(m) for m in keep]
+            lrs = [self.opt.lrs[m] for m in keep]
+            rows = keep if self.engine.is_numpy else self.engine.asarray(np.asarray(keep, dtype=np.int64))
+            self.net = ActorCritic(self.net.obs_dim, self.net.act_dim, flat=contiguous(self.net.flat[rows]))
+            self.opt = FlatAdam(
+                self.net.flat, self.cfg.lr, self.cfg.amsgrad, self.cfg.max_grad_norm, size=self.net.num_params
+            )
+            for m, (state, lr) in enumerate(zip(states, lrs, strict=True)):
+                self.opt.load_state_dict(state, m)
+                self.opt.set_lr(m, lr)
         self.collector.keep(keep)
         self.ctxs = [self.ctxs[m] for m in keep]
         self.betas = self.betas[keep]
@@ -417,8 +476,8 @@ class LwHRunner(PopulationBase):
     def _mean_actions(self, obs: np.ndarray) -> np.ndarray:
         """Every member's mean action on its observations (K, n, D), host arrays."""
         if self.engine.is_numpy:
-            return self.net.forward(obs).mu
-        return to_numpy(self.net.forward(self.engine.asarray(obs, self.engine.xp.float32)).mu)
+            return self.actor.forward(obs).mu
+        return to_numpy(self.actor.forward(self.engine.asarray(obs, self.engine.xp.float32)).mu)
 
     def member_settings(self, k: int) -> dict[str, float]:
         """Member k's settings that population-based training copies and perturbs
@@ -426,7 +485,7 @@ class LwHRunner(PopulationBase):
         return {
             "sigma_h": float(self.ctxs[k].sigma_h),
             "beta": float(self.betas[k]),
-            "lr": self.opt.lrs[k],
+            "lr": self.optimizer.lrs[k],
             "entropy_coef": float(self.entropy_coefs[k]),
         }
 
@@ -441,7 +500,7 @@ class LwHRunner(PopulationBase):
         """Give member k another ``sigma_h`` (its prior's spread before decay), ``beta`` (its
         decay rate), ``lr`` (its Adam step) or ``entropy_coef`` from now on."""
         if lr is not None:
-            self.opt.set_lr(k, lr)
+            self.optimizer.set_lr(k, lr)
         if entropy_coef is not None:
             if not entropy_coef >= 0:
                 raise ValueError(f"entropy_coef={entropy_coef!r} must be >= 0")
@@ -459,15 +518,22 @@ class LwHRunner(PopulationBase):
     def copy_member(self, src: int, dst: int) -> None:
         """Member ``dst`` takes member ``src``'s weights and optimizer state (its envs, noise
         and settings stay its own)."""
+        if self.learner is not None:
+            self.learner.copy_member(src, dst)
+            return
         self.net.load_state_dict(self.net.state_dict(src), dst)
         self.opt.load_state_dict(self.opt.state_dict(src), dst)
 
     def state_dict(self, k: int = 0) -> dict[str, Any]:
         """Member k's network, optimizer, collector (envs, noise, prior, episodes), step
         count and settings: exactly a single run's state."""
+        if self.learner is not None:
+            net, optimizer = self.learner.member_state(k)
+        else:
+            net, optimizer = self.net.state_dict(k), self.opt.state_dict(k)
         return {
-            "net": self.net.state_dict(k),
-            "optimizer": self.opt.state_dict(k),
+            "net": net,
+            "optimizer": optimizer,
             "collector": self.collector.state_dict(k),
             "global_steps": self.steps,
             "settings": self.member_settings(k),
@@ -481,6 +547,14 @@ class LwHRunner(PopulationBase):
         if len(steps) > 1:
             raise ValueError(f"members of a population must resume at one step, got {sorted(steps)}")
         for m, state in enumerate(states):
+            if self.learner is not None:
+                self.learner.load_member(m, state["net"], state["optimizer"])
+                continue
+            if "flat" not in state["net"]:
+                raise ValueError(
+                    "this checkpoint was written by the autograd learner; resume it with "
+                    "algo.learner=autograd (the learner that wrote it) or train anew"
+                )
             self.net.load_state_dict(state["net"], m)
             self.opt.load_state_dict(state["optimizer"], m)
         self.collector.load_state_dict([s["collector"] for s in states])

@@ -43,6 +43,17 @@ class LwHConfig:
         ppo_clip: PPO's clip range epsilon [0.2, Schulman et al.].
         ppo_normalize_advantages: PPO standardises each minibatch's advantages [true, as
             SB3 and the PPO baselines do].
+        learner: ``handwritten``: the hand-derived backward pass and loss gradient
+            (``lwh.algos.actor_critic``, ``lwh_loss_grad``); ``autograd``: the network as a
+            torch module and the loss as a function, gradients by ``torch.func``
+            (``lwh.algos.learner``). The same mathematics (``tests/test_learner_fixture.py``),
+            another computation: its runs are keyed apart.
+        compile: the autograd learner compiles its gradient and its acting forward pass
+            (``torch.compile``); false: eager (the tests).
+        hidden: the trunk's widths, comma-separated (autograd learner; Fig. 2's
+            ``256,256,128,128``).
+        activation: the trunk's activation (autograd learner; ``lwh.algos.network.ACTIVATIONS``).
+        layer_norm: LayerNorm after each trunk layer, before its activation (autograd learner).
         reward_scale: every reward the learner learns from (POfD's bonus included) is
             multiplied by this before the advantages and value targets. Logged returns stay
             in the task's units; ``loss/value`` and ``loss/policy`` are in the scaled ones.
@@ -74,6 +85,11 @@ class LwHConfig:
     ppo_clip: float = neutral(0.2)
     ppo_normalize_advantages: bool = neutral(True)
     reward_scale: float = neutral(1.0)
+    learner: str = neutral("handwritten")
+    compile: bool = neutral(True)
+    hidden: str = neutral("256,256,128,128")
+    activation: str = neutral("leaky_relu")
+    layer_norm: bool = neutral(False)
 
     def __post_init__(self) -> None:
         choices = {
@@ -83,6 +99,7 @@ class LwHConfig:
             "decay_clock": ("worker", "global"),
             "logprob": ("behaviour", "learned"),
             "policy_loss": ("a2c", "ppo"),
+            "learner": ("handwritten", "autograd"),
         }
         for key, allowed in choices.items():
             if getattr(self, key) not in allowed:
@@ -102,6 +119,40 @@ class LwHConfig:
             raise ValueError(f"algo.ppo_clip={self.ppo_clip!r} must lie in (0, 1)")
         if not (self.reward_scale > 0.0 and math.isfinite(self.reward_scale)):
             raise ValueError(f"algo.reward_scale={self.reward_scale!r} must be a finite number > 0")
+        widths = hidden_widths(self.hidden)
+        if self.learner == "handwritten":
+            network = {
+                "hidden": (widths, hidden_widths("256,256,128,128")),
+                "activation": (self.activation, "leaky_relu"),
+                "layer_norm": (self.layer_norm, False),
+            }
+            for key, (value, fig2) in network.items():
+                if value != fig2:
+                    raise ValueError(
+                        f"algo.{key}={getattr(self, key)!r} needs algo.learner=autograd; the hand-derived "
+                        "learner has Fig. 2's network only"
+                    )
+        from lwh.algos.network import ACTIVATIONS  # torch: only where a config is checked
+
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(
+                f"algo.activation={self.activation!r} is not allowed; choose one of {sorted(ACTIVATIONS)}"
+            )
+
+
+def hidden_widths(text: str) -> tuple[int, ...]:
+    """``algo.hidden``'s widths: comma-separated integers >= 1.
+
+    Raises:
+        ValueError: anything else, naming the value.
+    """
+    try:
+        widths = tuple(int(w) for w in str(text).split(","))
+    except ValueError:
+        widths = ()
+    if not widths or any(w < 1 for w in widths):
+        raise ValueError(f"algo.hidden={text!r} must be comma-separated widths >= 1, e.g. '256,256,128,128'")
+    return widths
 
 
 def check(cfg: LwHConfig, ctx: RunContext) -> None:

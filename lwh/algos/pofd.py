@@ -183,7 +183,7 @@ class POfDRunner(LwHRunner):
         self._bonus = self._bonus[keep]
         self._last = {k: v[keep] for k, v in self._last.items()}
         self.disc = Discriminator(
-            self.cfg, self.net.obs_dim, self.net.act_dim, [np.random.default_rng(0) for _ in keep]
+            self.cfg, self.obs_dim, self.act_dim, [np.random.default_rng(0) for _ in keep]
         )  # type: ignore[arg-type]
         for m, state in enumerate(disc):
             self._load_disc(state, m)
