@@ -109,7 +109,7 @@ def test_a_checkpoint_of_one_learner_is_refused_by_the_other_with_what_to_do():
 
 
 def test_a_trunk_of_other_widths_with_layer_norm_trains():
-    cfg = LwHConfig(**EAGER, hidden="64,32", activation="tanh", layer_norm=True)
+    cfg = LwHConfig(**EAGER, hidden="64-32", activation="tanh", layer_norm=True)
     r = LwHRunner(cfg, [_ctx()])
     kinds = [type(m) for m in r.learner.module.trunk]
     assert kinds == [nn.Linear, nn.LayerNorm, nn.Tanh, nn.Linear, nn.LayerNorm, nn.Tanh]
@@ -124,10 +124,10 @@ def test_a_trunk_of_other_widths_with_layer_norm_trains():
     ("overrides", "message"),
     [
         ({"learner": "jax"}, "algo.learner='jax' is not allowed; choose one of ['autograd', 'handwritten']"),
-        ({**EAGER, "hidden": "64,0"}, "algo.hidden='64,0' must be comma-separated widths >= 1"),
-        ({**EAGER, "hidden": "wide"}, "algo.hidden='wide' must be comma-separated widths >= 1"),
+        ({**EAGER, "hidden": "64-0"}, "algo.hidden='64-0' must be widths >= 1 joined by '-'"),
+        ({**EAGER, "hidden": "wide"}, "algo.hidden='wide' must be widths >= 1 joined by '-'"),
         ({**EAGER, "activation": "swish"}, "algo.activation='swish' is not allowed; choose one of"),
-        ({"hidden": "64,64"}, "algo.hidden='64,64' needs algo.learner=autograd"),
+        ({"hidden": "64-64"}, "algo.hidden='64-64' needs algo.learner=autograd"),
         ({"layer_norm": True}, "algo.layer_norm=True needs algo.learner=autograd"),
     ],
 )

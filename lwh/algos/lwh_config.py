@@ -50,8 +50,8 @@ class LwHConfig:
             another computation: its runs are keyed apart.
         compile: the autograd learner compiles its gradient and its acting forward pass
             (``torch.compile``); false: eager (the tests).
-        hidden: the trunk's widths, comma-separated (autograd learner; Fig. 2's
-            ``256,256,128,128``).
+        hidden: the trunk's widths, joined by ``-`` (autograd learner; Fig. 2's
+            ``256-256-128-128``; a comma would make a Hydra sweep).
         activation: the trunk's activation (autograd learner; ``lwh.algos.network.ACTIVATIONS``).
         layer_norm: LayerNorm after each trunk layer, before its activation (autograd learner).
         reward_scale: every reward the learner learns from (POfD's bonus included) is
@@ -87,7 +87,7 @@ class LwHConfig:
     reward_scale: float = neutral(1.0)
     learner: str = neutral("handwritten")
     compile: bool = neutral(True)
-    hidden: str = neutral("256,256,128,128")
+    hidden: str = neutral("256-256-128-128")
     activation: str = neutral("leaky_relu")
     layer_norm: bool = neutral(False)
 
@@ -122,7 +122,7 @@ class LwHConfig:
         widths = hidden_widths(self.hidden)
         if self.learner == "handwritten":
             network = {
-                "hidden": (widths, hidden_widths("256,256,128,128")),
+                "hidden": (widths, hidden_widths("256-256-128-128")),
                 "activation": (self.activation, "leaky_relu"),
                 "layer_norm": (self.layer_norm, False),
             }
@@ -141,17 +141,17 @@ class LwHConfig:
 
 
 def hidden_widths(text: str) -> tuple[int, ...]:
-    """``algo.hidden``'s widths: comma-separated integers >= 1.
+    """``algo.hidden``'s widths: integers >= 1 joined by ``-``.
 
     Raises:
         ValueError: anything else, naming the value.
     """
     try:
-        widths = tuple(int(w) for w in str(text).split(","))
+        widths = tuple(int(w) for w in str(text).split("-"))
     except ValueError:
         widths = ()
     if not widths or any(w < 1 for w in widths):
-        raise ValueError(f"algo.hidden={text!r} must be comma-separated widths >= 1, e.g. '256,256,128,128'")
+        raise ValueError(f"algo.hidden={text!r} must be widths >= 1 joined by '-', e.g. '256-256-128-128'")
     return widths
 
 
