@@ -24,8 +24,11 @@ there a run alone agrees with its member of a population within float32 rounding
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import itertools
 import math
+import sys
 from collections.abc import Callable
 from typing import Any
 
@@ -56,6 +59,29 @@ def batch_dict(batch: Any, device: torch.device | str = "cpu") -> dict[str, torc
     return {k: as_tensor(v, device) for k, v in zip(FIELDS, batch, strict=False) if v is not None}
 
 
+#: glibc's ``mallopt`` parameters.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+
+
+@functools.cache
+def keep_freed_memory() -> bool:
+    """Have glibc keep freed blocks of up to 1 GiB for reuse instead of unmapping them
+    (``mallopt``: mmap and trim thresholds 1 GiB), once per process; False where that is not
+    glibc's to set. Autograd allocates its gradients anew at every step (a population's
+    per-segment weight gradients are tens of MB); glibc serves blocks over its mmap threshold
+    with fresh pages and returns them on free, so every step paid its page faults again:
+    with ``algo.update=a3c`` at K = 8, half of the update's time (109 of 123 ms here; 46 of
+    60 ms with freed memory kept). The hand-derived learner avoided it by reusing buffers."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return False
+    size = 1 << 30
+    return bool(libc.mallopt(_M_MMAP_THRESHOLD, size)) and bool(libc.mallopt(_M_TRIM_THRESHOLD, size))
+
+
 class AutogradLearner:
     """K members' parameters of one network module, their Adam state, and the updates.
 
@@ -80,6 +106,7 @@ class AutogradLearner:
         compile: bool = False,
         device: torch.device | str = "cpu",
     ):
+        keep_freed_memory()
         self.device = torch.device(device)
         self.module = module.to(self.device)
         self.layout = ParamLayout(module)
@@ -126,6 +153,7 @@ class AutogradLearner:
                 return vmap(member_forward)(layout.unflatten(flat), obs)
 
         self._step_grads, self._segment_grads, self._act = step_grads, segment_grads, act
+        self._act_eager = _padded(act)
         if not self.compile:
             self._step_grads = _padded(step_grads)
             self._segment_grads = _padded(segment_grads)
@@ -150,10 +178,13 @@ class AutogradLearner:
         self.opt.set_lr(k, lr)
 
     # ------------------------------------------------------------------ acting
-    def forward(self, obs: Any) -> Heads:
+    def forward(self, obs: Any, compiled: bool = True) -> Heads:
         """Every member's heads on its observations (K, B, D), no gradient: numpy arrays
-        for numpy observations (views of the tensors), tensors otherwise."""
-        out = self._act(self.flat, as_tensor(obs, self.device))
+        for numpy observations (views of the tensors), tensors otherwise. ``compiled=False``
+        runs eager whatever ``compile`` says (the evaluation: its batch sizes are not the
+        collection's, and a graph compiled for each would cost more than it saves)."""
+        act = self._act if compiled else self._act_eager
+        out = act(self.flat, as_tensor(obs, self.device))
         if isinstance(obs, np.ndarray):
             return Heads(*(h.numpy() for h in out))
         return out

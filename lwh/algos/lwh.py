@@ -475,9 +475,12 @@ class LwHRunner(PopulationBase):
 
     def _mean_actions(self, obs: np.ndarray) -> np.ndarray:
         """Every member's mean action on its observations (K, n, D), host arrays."""
+        if self.learner is not None:
+            obs = obs if self.engine.is_numpy else self.engine.asarray(obs, self.engine.xp.float32)
+            return to_numpy(self.learner.forward(obs, compiled=False).mu)
         if self.engine.is_numpy:
-            return self.actor.forward(obs).mu
-        return to_numpy(self.actor.forward(self.engine.asarray(obs, self.engine.xp.float32)).mu)
+            return self.net.forward(obs).mu
+        return to_numpy(self.net.forward(self.engine.asarray(obs, self.engine.xp.float32)).mu)
 
     def member_settings(self, k: int) -> dict[str, float]:
         """Member k's settings that population-based training copies and perturbs
