@@ -9,7 +9,8 @@ Sections:
 
 1. the simulator alone: env steps/s at ``--sim-envs`` (random actions; what
    ``benchmarks/env_throughput.py`` measures), per engine;
-2. population training: for each engine and each K of ``--members``, a real ``run.py -m``
+2. population training: for each engine, each learner of ``--learners`` (the hand-derived
+   one and the autograd one, compiled: CUDA graphs on a GPU) and each K of ``--members``, a real ``run.py -m``
    multirun of K seeds of LwH + Naive-Pri as one population in one process (evaluation at
    half the budget and at the end, 100 tasks each; MLflow into a temporary sqlite store),
    ``--steps`` env steps per member; the figure is all members' steps over the training
@@ -26,6 +27,7 @@ skipped and said so; the default budget keeps the whole command under 8 minutes.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import subprocess
@@ -63,9 +65,9 @@ def label(engine: Engine) -> str:
     return "numpy" if engine.is_numpy else f"torch {engine.device}"
 
 
-def population(engine: Engine, members: int, steps: int, work: Path) -> dict:
-    """One multirun of ``members`` seeds as one population; its figures."""
-    name = f"{engine.name}-{engine.device.replace(':', '')}-k{members}"
+def population(engine: Engine, members: int, steps: int, work: Path, learner: str = "handwritten") -> dict:
+    """One multirun of ``members`` seeds as one population on ``learner``; its figures."""
+    name = f"{engine.name}-{engine.device.replace(':', '')}-k{members}-{learner}"
     sweep = work / name
     args = [
         sys.executable, str(ROOT / "run.py"), "-m", "algo=lwh", "prior=naive",
@@ -74,7 +76,7 @@ def population(engine: Engine, members: int, steps: int, work: Path) -> dict:
         f"train.total_steps={steps}", f"eval.every={max(steps // 2, 1)}", "eval.trajectories=0",
         "hydra.launcher.processes=1", f"hydra.launcher.max_members={members}",
         f"hydra.sweep.dir={sweep}", f"tracking.tracking_uri=sqlite:///{work / 'mlflow.db'}",
-        f"tracking.experiment={name}",
+        f"tracking.experiment={name}", f"algo.learner={learner}",
     ]  # fmt: skip
     t0 = time.perf_counter()
     with open(work / f"{name}.log", "w") as log:
@@ -123,6 +125,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200_000 if gpu else 60_000, help="env steps per member")
     parser.add_argument("--sim-envs", default="1536,16384")
     parser.add_argument("--sim-seconds", type=float, default=3.0)
+    parser.add_argument(
+        "--learners", default="handwritten,autograd", help="algo.learner values, each a row per K"
+    )
     parser.add_argument("--budget-s", type=float, default=360.0, help="training rows' time, all engines")
     args = parser.parse_args()
     engines = [parse_engine(e) for e in args.engines]
@@ -151,30 +156,33 @@ def main() -> None:
         f"{args.steps:,} env steps per member, evaluation (100 tasks) at half and at the end, "
         f"MLflow (sqlite). Estimated device memory per member: {per_member:.1f} MiB.\n"
     )
-    print("| engine | K | env steps/s (all members) | loop | eval | tracking | host peak | device peak |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    print(
+        "| engine | learner | K | env steps/s (all members) | loop | eval | tracking | host peak "
+        "| device peak |"
+    )
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     deadline = time.perf_counter() + args.budget_s
     best: dict[str, tuple[int, float]] = {}
     with tempfile.TemporaryDirectory(prefix="lwh-gpu-population-") as tmp:
         work = Path(tmp)
-        for engine in engines:
+        for engine, learner in itertools.product(engines, args.learners.split(",")):
             rate = None
             for k in sizes:
                 left = deadline - time.perf_counter()
                 projected = None if rate is None else k * args.steps / rate + 15.0
                 if projected is not None and projected > left:
                     print(
-                        f"| {label(engine)} | {k} | skipped: ~{projected:,.0f} s projected, "
+                        f"| {label(engine)} | {learner} | {k} | skipped: ~{projected:,.0f} s projected, "
                         f"{left:,.0f} s left | | | | | |"
                     )
                     continue
-                out = population(engine, k, args.steps, work)
+                out = population(engine, k, args.steps, work, learner)
                 rate = out["rate"]
-                best[label(engine)] = (k, rate)
+                best[f"{label(engine)}, {learner}"] = (k, rate)
                 device = "" if out["device_mib"] is None else f"{out['device_mib']:,.0f} MiB"
                 print(
-                    f"| {label(engine)} | {k} | {rate:,.0f} | {out['loop_s']:.0f} s | {out['eval']:.1%} | "
-                    f"{out['tracking']:.1%} | {out['rss_mib']:,.0f} MiB | {device} |",
+                    f"| {label(engine)} | {learner} | {k} | {rate:,.0f} | {out['loop_s']:.0f} s | "
+                    f"{out['eval']:.1%} | {out['tracking']:.1%} | {out['rss_mib']:,.0f} MiB | {device} |",
                     flush=True,
                 )
 

@@ -170,3 +170,20 @@ def test_the_compiled_learner_equals_the_eager_one_and_pbt_changes_recompile_not
     for _ in range(3):
         compiled.iterate()
     assert counters["stats"]["unique_graphs"] <= 2  # the new member count: each graph once
+
+
+@pytest.mark.skipif(
+    not torch.cuda.is_available(), reason="no CUDA device here: the CUDA-graph capture runs on a GPU"
+)
+def test_on_cuda_the_compiled_learner_captures_cuda_graphs_and_equals_eager():
+    engine = Engine("torch", "cuda")
+    members = _members(engine)[:2]
+    compiled = LwHRunner(LwHConfig(learner="autograd", compile=True), members)
+    eager = LwHRunner(LwHConfig(**EAGER), members)
+    for _ in range(3):
+        compiled.iterate()
+    eager.load_state_dict([compiled.state_dict(k) for k in range(2)])
+    compiled.iterate(), eager.iterate()
+    diff = (compiled.learner.flat - eager.learner.flat).abs().max() / eager.learner.flat.abs().max()
+    assert float(diff) < 1e-5
+    assert compiled.learner.flat.device.type == "cuda"

@@ -159,9 +159,11 @@ class AutogradLearner:
             self._segment_grads = _padded(segment_grads)
             self._act = _padded(act)
         if self.compile:
-            self._step_grads = torch.compile(step_grads)
-            self._segment_grads = torch.compile(segment_grads)
-            self._act = torch.compile(act)
+            # On CUDA the graphs are captured as CUDA graphs (replayed with one launch).
+            mode = "reduce-overhead" if self.device.type == "cuda" else None
+            self._step_grads = torch.compile(step_grads, mode=mode)
+            self._segment_grads = torch.compile(segment_grads, mode=mode)
+            self._act = torch.compile(act, mode=mode)
 
     @property
     def members(self) -> int:
