@@ -152,8 +152,13 @@ class AutogradLearner:
             with torch.no_grad():
                 return vmap(member_forward)(layout.unflatten(flat), obs)
 
+        def act_each(flat: torch.Tensor, obs: torch.Tensor) -> Heads:
+            with torch.no_grad():
+                heads = [member_forward(layout.unflatten(row), o) for row, o in zip(flat, obs, strict=True)]
+            return Heads(*(torch.stack(h) for h in zip(*heads, strict=True)))
+
         self._step_grads, self._segment_grads, self._act = step_grads, segment_grads, act
-        self._act_eager = _padded(act)
+        self._act_each = act_each
         if not self.compile:
             self._step_grads = _padded(step_grads)
             self._segment_grads = _padded(segment_grads)
@@ -180,12 +185,14 @@ class AutogradLearner:
         self.opt.set_lr(k, lr)
 
     # ------------------------------------------------------------------ acting
-    def forward(self, obs: Any, compiled: bool = True) -> Heads:
+    def forward(self, obs: Any, each: bool = False) -> Heads:
         """Every member's heads on its observations (K, B, D), no gradient: numpy arrays
-        for numpy observations (views of the tensors), tensors otherwise. ``compiled=False``
-        runs eager whatever ``compile`` says (the evaluation: its batch sizes are not the
-        collection's, and a graph compiled for each would cost more than it saves)."""
-        act = self._act if compiled else self._act_eager
+        for numpy observations (views of the tensors), tensors otherwise. ``each``: member
+        by member, eager, each a plain matrix product a layer (the evaluation: its batch
+        sizes are not the collection's, a graph compiled for each would cost more than it
+        saves, eager vmap's batched linear layers are slow at large batches, and a member
+        alone and in a population then act on its tasks with the same arithmetic)."""
+        act = self._act_each if each else self._act
         out = act(self.flat, as_tensor(obs, self.device))
         if isinstance(obs, np.ndarray):
             return Heads(*(h.numpy() for h in out))

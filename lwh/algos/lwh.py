@@ -477,7 +477,7 @@ class LwHRunner(PopulationBase):
         """Every member's mean action on its observations (K, n, D), host arrays."""
         if self.learner is not None:
             obs = obs if self.engine.is_numpy else self.engine.asarray(obs, self.engine.xp.float32)
-            return to_numpy(self.learner.forward(obs, compiled=False).mu)
+            return to_numpy(self.learner.forward(obs, each=True).mu)
         if self.engine.is_numpy:
             return self.net.forward(obs).mu
         return to_numpy(self.net.forward(self.engine.asarray(obs, self.engine.xp.float32)).mu)
