@@ -41,12 +41,28 @@ def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     )
 
 
-def test_the_kl_penalty_pulls_the_policy_to_the_prior():
+@pytest.fixture
+def kl_plugin():
+    """``import lwh_kl`` (it registers algo=lwh_kl), unregistered again afterwards: later tests
+    in this process ship the registry and Hydra's config store to worker processes, where
+    lwh_kl is not importable."""
+    from hydra.core.config_store import ConfigStore
+
+    from lwh.algos import ALGOS
+
     sys.path.insert(0, str(PLUGINS))
     try:
-        from lwh_kl import KLConfig, KLRunner
+        import lwh_kl
     finally:
         sys.path.remove(str(PLUGINS))
+    yield lwh_kl
+    ALGOS.pop("lwh_kl", None)
+    ConfigStore.instance().repo.get("algo", {}).pop("lwh_kl_schema.yaml", None)
+    sys.modules.pop("lwh_kl", None)
+
+
+def test_the_kl_penalty_pulls_the_policy_to_the_prior(kl_plugin):
+    KLConfig, KLRunner = kl_plugin.KLConfig, kl_plugin.KLRunner
     ctx = RunContext(make_params("paper"), "sparse", "naive", 0.4, False, NaiveLegs(), 5e-5, 4, 0)
     kl = {}
     for coef in (0.0, 1.0):

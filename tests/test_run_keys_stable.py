@@ -46,9 +46,10 @@ def _keyed_runs(path: Path) -> list[tuple[str, str, list[str]]]:
 def test_the_exports_hold_keyed_runs():
     counts = {p.stem: len(_keyed_runs(p)) for p in EXPORTS}
     # The exports as published: Table I 21, Figs. 6-8 96 + 24 + 27, Fig. 8's reward-scale 9,
-    # the torch engine's learning check 2, PBT against the fixed schedule 24 (3 arms of 8),
-    # Table I's tuned POfD 6.
+    # the torch engine's learning check 2, the autograd learner's 2, PBT against the fixed
+    # schedule 24 (3 arms of 8), Table I's tuned POfD 6.
     assert counts == {
+        "autograd_learning": 2,
         "engine_torch_learning": 2,
         "pbt_lwh_3m": 24,
         "fig6": 96,
