@@ -147,9 +147,9 @@ def test_the_torch_engine_runs_the_autograd_learner_on_its_tensors():
     assert isinstance(act, np.ndarray) and act.shape == (3, 2)
 
 
-@pytest.mark.e2e  # compiles three graphs (about a minute on 2 cores)
+@pytest.mark.e2e  # compiles the update and acting graphs (about a minute on 2 cores)
 def test_the_compiled_learner_equals_the_eager_one_and_pbt_changes_recompile_nothing():
-    from torch._dynamo.utils import counters
+    from lwh.algos.graphs import DirectGraph
 
     members = _members()[:2]
     compiled = LwHRunner(LwHConfig(learner="autograd", compile=True), members)
@@ -161,15 +161,26 @@ def test_the_compiled_learner_equals_the_eager_one_and_pbt_changes_recompile_not
     compiled.iterate(), eager.iterate()
     diff = (compiled.learner.flat - eager.learner.flat).abs().max() / eager.learner.flat.abs().max()
     assert float(diff) < 1e-6
-    counters.clear()
+    graphs = [g for g in vars(compiled.learner).values() if isinstance(g, DirectGraph)]
+    assert graphs and all(g.fallbacks == 0 for g in graphs)  # every graph traced, none through Dynamo
+
+    def compiled_count() -> int:
+        return sum(len(g.graphs) for g in graphs)
+
+    before = compiled_count()
+    assert before >= 2  # at least the update and the acting pass
     compiled.set_member_settings(0, lr=2e-4, entropy_coef=0.02, sigma_h=0.2, beta=1e-4)
     for _ in range(3):
         compiled.iterate()
-    assert counters["stats"]["unique_graphs"] == 0  # nothing compiled again
+    assert compiled_count() == before  # the settings are inputs: nothing compiled again
     compiled.remove([0])
     for _ in range(3):
         compiled.iterate()
-    assert counters["stats"]["unique_graphs"] <= 2  # the new member count: each graph once
+    grown = compiled_count()
+    assert before < grown <= 2 * before  # the new member count: each graph once
+    for _ in range(2):
+        compiled.iterate()
+    assert compiled_count() == grown
 
 
 @pytest.mark.skipif(

@@ -105,9 +105,10 @@ def test_the_autograd_learner_equals_the_recorded_hand_derived_one(case):
         for key in ("exp_avg", "exp_avg_sq", "max_exp_avg_sq"):
             state[key].copy_(torch.from_numpy(conv(f[p + f"start_{key}"][u])))
         seen: list[np.ndarray] = []
+        learner.on_grads = lambda grad, seen=seen: seen.append(grad.detach().numpy().copy())
         step = learner.opt.step
 
-        def recording(grad, step=step, seen=seen):
+        def recording(grad, step=step, seen=seen):  # PPO's steps: the optimizer's
             seen.append(grad.detach().numpy().copy())
             step(grad)
 

@@ -170,3 +170,44 @@ class FlatAdam:
                     f"optimizer state {key!r} has shape {tuple(saved.shape)}, expected {tuple(target.shape)}"
                 )
             target.copy_(saved)
+
+
+def adam_rows(
+    param: torch.Tensor,
+    grad: torch.Tensor,
+    exp_avg: torch.Tensor,
+    exp_avg_sq: torch.Tensor,
+    max_exp_avg_sq: torch.Tensor,
+    step: torch.Tensor,
+    lr: torch.Tensor,
+    amsgrad: bool = True,
+    max_grad_norm: float = 0.0,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One Adam step of K members' (K, P) rows as a pure function, for graphs that fuse it
+    with the gradient: the arithmetic of torch's fused kernel (moments in float32, the
+    step's bias corrections and step size in float64), each member at its own learning rate.
+
+    Args:
+        step: the step's number (counting it), a 0-dim tensor.
+        lr: each member's learning rate, (K,).
+        max_grad_norm: clip each member's gradient to this L2 norm first (0: no clipping).
+
+    Returns:
+        The new parameters, first and second moments and running maximum of the second
+        (``max_exp_avg_sq`` unchanged without ``amsgrad``).
+    """
+    if max_grad_norm > 0:
+        norm = torch.linalg.vector_norm(grad, dim=1, keepdim=True)
+        grad = grad * torch.where(norm > max_grad_norm, max_grad_norm / (norm + 1e-6), 1.0)
+    exp_avg = exp_avg + (grad - exp_avg) * (1 - BETA1)
+    exp_avg_sq = exp_avg_sq * BETA2 + grad * grad * (1 - BETA2)
+    t = step.to(torch.float64)
+    step_size = (lr.to(torch.float64) / (1 - BETA1**t)).to(param.dtype)[:, None]
+    bias_sqrt = torch.sqrt(1 - BETA2**t).to(param.dtype)
+    if amsgrad:
+        max_exp_avg_sq = torch.maximum(max_exp_avg_sq, exp_avg_sq)
+        second = max_exp_avg_sq
+    else:
+        second = exp_avg_sq
+    param = param - step_size * exp_avg / (second.sqrt() / bias_sqrt + EPS)
+    return param, exp_avg, exp_avg_sq, max_exp_avg_sq

@@ -8,10 +8,12 @@ one fused Adam step (``lwh.algos.adam.FlatAdam``, each member at its own learnin
 updates every row of the ``(K, R)`` parameter buffer. Changing the network or the loss
 changes no gradient code.
 
-With ``compile`` the gradient of a step and the acting forward pass are ``torch.compile``
-graphs. The members' entropy coefficients are a (K,) tensor input, so population-based
-training changes them without recompiling; a population that loses members compiles once
-more, with the member count dynamic from then on.
+With ``compile`` an update (the gradient of every step and its Adam step, fused into one
+graph) and the acting forward pass are compiled graphs: on the CPU traced once per input
+shape and called directly (``lwh.algos.graphs.DirectGraph``), on CUDA ``torch.compile``'s
+CUDA graphs. The members' learning rates and entropy coefficients are (K,) tensor inputs,
+so population-based training changes them without recompiling; a population that loses
+members compiles each graph once more, for its new member count.
 
 A member's arithmetic is the same alone and in a population of any size, in eager mode bit
 for bit: every batched matrix product of K >= 2 members computes each member's product as
@@ -37,7 +39,8 @@ import torch
 from torch import nn
 from torch.func import functional_call, grad, vmap
 
-from lwh.algos.adam import FlatAdam
+from lwh.algos.adam import FlatAdam, adam_rows
+from lwh.algos.graphs import DirectGraph
 from lwh.algos.network import Heads, ParamLayout
 
 #: Batch fields, in the order ``lwh.algos.lwh.Batch`` holds them.
@@ -117,6 +120,10 @@ class AutogradLearner:
         self.loss, self.compile = loss, compile
         self.amsgrad, self.max_grad_norm = amsgrad, max_grad_norm
         self.opt = FlatAdam(self.flat, lr, amsgrad, max_grad_norm, size=self.layout.size)
+        #: The loss's metric names, in the order the gradient functions return them.
+        self._metric_keys: list[str] = []
+        #: Called with every Adam step's gradient rows (K, R) where set (what a test records).
+        self.on_grads: Callable[[torch.Tensor], None] | None = None
         self._build()
 
     def _build(self) -> None:
@@ -140,35 +147,72 @@ class AutogradLearner:
                 parts.append(grads[layout.names[0]].new_zeros(*lead, pad))
             return torch.cat(parts, -1)
 
-        def step_grads(flat: torch.Tensor, batch: dict[str, torch.Tensor], coef: torch.Tensor) -> Any:
-            grads, info = members(layout.unflatten(flat), batch, coef)
-            return rows_of(grads, (flat.shape[0],)), info
+        keys = self._metric_keys
 
-        def segment_grads(flat: torch.Tensor, batch: dict[str, torch.Tensor], coef: torch.Tensor) -> Any:
-            grads, info = segments(layout.unflatten(flat), batch, coef)
-            return rows_of(grads, tuple(batch["obs"].shape[:2])), info
+        def step_grads(
+            flat: torch.Tensor, coef: torch.Tensor, names: tuple[str, ...], *fields: torch.Tensor
+        ) -> Any:
+            grads, info = members(layout.unflatten(flat), dict(zip(names, fields, strict=True)), coef)
+            keys[:] = info
+            return (rows_of(grads, (flat.shape[0],)), *info.values())
 
-        def act(flat: torch.Tensor, obs: torch.Tensor) -> Heads:
+        def segment_grads(
+            flat: torch.Tensor, coef: torch.Tensor, names: tuple[str, ...], *fields: torch.Tensor
+        ) -> Any:
+            grads, info = segments(layout.unflatten(flat), dict(zip(names, fields, strict=True)), coef)
+            keys[:] = info
+            # One (K, R) block of rows a segment: what each Adam step reads, contiguous.
+            blocks = [
+                rows_of({n: g[:, s] for n, g in grads.items()}, (flat.shape[0],))
+                for s in range(fields[0].shape[1])
+            ]
+            return (*blocks, *info.values())
+
+        adam = functools.partial(adam_rows, amsgrad=self.amsgrad, max_grad_norm=self.max_grad_norm)
+        moments = 3 if self.amsgrad else 2
+
+        def step_update(
+            flat: torch.Tensor, m: torch.Tensor, v: torch.Tensor, vmax: torch.Tensor, step: torch.Tensor,
+            lr: torch.Tensor, coef: torch.Tensor, names: tuple[str, ...], *fields: torch.Tensor,
+        ) -> Any:  # fmt: skip
+            """One Adam step on each member's batch: the new parameters and moments, the
+            gradient rows and the metrics."""
+            rows, *info = step_grads(flat, coef, names, *fields)
+            state = adam(flat, rows, m, v, vmax, step + 1, lr)
+            return (*state[: 1 + moments], rows, *info)
+
+        def segment_update(
+            flat: torch.Tensor, m: torch.Tensor, v: torch.Tensor, vmax: torch.Tensor, step: torch.Tensor,
+            lr: torch.Tensor, coef: torch.Tensor, names: tuple[str, ...], *fields: torch.Tensor,
+        ) -> Any:  # fmt: skip
+            """Every segment's gradient at the collecting parameters, then one Adam step a
+            segment in order: the new parameters and moments, each segment's gradient rows
+            and the metrics (per member and segment)."""
+            (*out,) = segment_grads(flat, coef, names, *fields)
+            blocks = out[: fields[0].shape[1]]
+            state = (flat, m, v, vmax)
+            for g, rows in enumerate(blocks):
+                state = adam(state[0], rows, *state[1:], step + (g + 1), lr)
+            return (*state[: 1 + moments], *out)
+
+        def act(flat: torch.Tensor, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
             with torch.no_grad():
-                return vmap(member_forward)(layout.unflatten(flat), obs)
+                return tuple(vmap(member_forward)(layout.unflatten(flat), obs))
 
-        def act_each(flat: torch.Tensor, obs: torch.Tensor) -> Heads:
+        def act_each(flat: torch.Tensor, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
             with torch.no_grad():
                 heads = [member_forward(layout.unflatten(row), o) for row, o in zip(flat, obs, strict=True)]
-            return Heads(*(torch.stack(h) for h in zip(*heads, strict=True)))
+            return tuple(torch.stack(h) for h in zip(*heads, strict=True))
 
-        self._step_grads, self._segment_grads, self._act = step_grads, segment_grads, act
         self._act_each = act_each
         if not self.compile:
-            self._step_grads = _padded(step_grads)
-            self._segment_grads = _padded(segment_grads)
-            self._act = _padded(act)
-        if self.compile:
-            # On CUDA the graphs are captured as CUDA graphs (replayed with one launch).
-            mode = "reduce-overhead" if self.device.type == "cuda" else None
-            self._step_grads = torch.compile(step_grads, mode=mode)
-            self._segment_grads = torch.compile(segment_grads, mode=mode)
-            self._act = torch.compile(act, mode=mode)
+            wrap: Callable[[Callable[..., Any]], Callable[..., Any]] = _padded
+        elif self.device.type == "cpu":
+            wrap = DirectGraph
+        else:  # on CUDA the graphs are captured as CUDA graphs (replayed with one launch)
+            wrap = functools.partial(torch.compile, mode="reduce-overhead")
+        self._step_grads, self._act = wrap(step_grads), wrap(act)
+        self._step_update, self._segment_update = wrap(step_update), wrap(segment_update)
 
     @property
     def members(self) -> int:
@@ -196,13 +240,14 @@ class AutogradLearner:
         out = act(self.flat, as_tensor(obs, self.device))
         if isinstance(obs, np.ndarray):
             return Heads(*(h.numpy() for h in out))
-        return out
+        return Heads(*out)
 
     # ------------------------------------------------------------------ updates
     def grads(self, batch: Tensors, coef: torch.Tensor) -> tuple[torch.Tensor, Tensors]:
         """Each member's gradient on its batch at the current parameters, (K, R), and the
         loss's metrics, (K,) each."""
-        return self._step_grads(self.flat, batch, coef)
+        grads, *info = self._step_grads(self.flat, coef, tuple(batch), *batch.values())
+        return grads, dict(zip(self._metric_keys, info, strict=True))
 
     def update(
         self, batch: dict[str, torch.Tensor], groups: int, schedule: str, t_max: int, entropy_coef: Any
@@ -223,17 +268,42 @@ class AutogradLearner:
             if n % groups:
                 raise ValueError(f"{groups} groups do not divide a batch of {n}")
             blocks = {k: v.reshape(v.shape[0], groups, n // groups, *v.shape[2:]) for k, v in batch.items()}
-            grads, info = self._segment_grads(self.flat, blocks, coef)
-            for g in range(groups):
-                self.opt.step(grads[:, g].contiguous())
-            return {k: v.mean(1).cpu().numpy() for k, v in info.items()}
+            rest = self._adam_step(self._segment_update, groups, blocks, coef)
+            for grads in rest[:groups]:
+                self._observe(grads)
+            return {k: v.mean(1).cpu().numpy() for k, v in zip(self._metric_keys, rest[groups:], strict=True)}
         segments = n // t_max
         infos = []
         for lo, hi in itertools.pairwise(np.linspace(0, segments, groups + 1).astype(int) * t_max):
-            grads, info = self.grads({k: v[:, lo:hi].contiguous() for k, v in batch.items()}, coef)
-            self.opt.step(grads)
-            infos.append(info)
+            grads, *info = self._adam_step(
+                self._step_update, 1, {k: v[:, lo:hi] for k, v in batch.items()}, coef
+            )
+            self._observe(grads)
+            infos.append(dict(zip(self._metric_keys, info, strict=True)))
         return mean_over_steps(infos)
+
+    def _adam_step(
+        self, fn: Callable[..., Any], steps: int, batch: Tensors, coef: torch.Tensor
+    ) -> list[torch.Tensor]:
+        """Call an update graph (``steps`` Adam steps) on ``batch``, take its parameters and
+        moments; the rest of its outputs."""
+        s, opt = self.opt.state, self.opt
+        lr = torch.tensor(opt.lrs, dtype=torch.float64, device=self.device)
+        out = fn(
+            self.flat, s["exp_avg"], s["exp_avg_sq"], s["max_exp_avg_sq"], s["step"], lr, coef, tuple(batch),
+            *batch.values(),
+        )  # fmt: skip
+        moments = ("exp_avg", "exp_avg_sq", "max_exp_avg_sq")[: 3 if self.amsgrad else 2]
+        self.flat = opt.param = out[0]
+        for i, key in enumerate(moments, 1):
+            s[key] = out[i]
+        s["step"] += steps
+        return list(out[1 + len(moments) :])
+
+    def _observe(self, grads: torch.Tensor) -> None:
+        """Hand one step's gradient rows (K, R) to :attr:`on_grads`, where set."""
+        if self.on_grads is not None:
+            self.on_grads(grads)
 
     def ppo_update(
         self,
@@ -250,7 +320,7 @@ class AutogradLearner:
         pi_old is the collecting parameters' policy (``old_logp(heads, batch)``, float64)."""
         coef = self._coefs(entropy_coef)
         with torch.no_grad():
-            heads = self._act(self.flat, batch["obs"])
+            heads = Heads(*self._act(self.flat, batch["obs"]))
             batch = {**batch, "old_logp": old_logp(heads, batch)}
         n = batch["obs"].shape[1]
         bounds = np.linspace(0, n, groups + 1).astype(int)
@@ -278,7 +348,10 @@ class AutogradLearner:
     # ------------------------------------------------------------------ members
     def finite(self) -> np.ndarray:
         """(K,) whether each member's parameters are all finite (host booleans)."""
-        return torch.isfinite(self.flat[:, : self.layout.size]).all(dim=1).cpu().numpy()
+        params = self.flat[:, : self.layout.size]
+        if params.device.type == "cpu":  # numpy's: one pass (torch's isfinite(...).all() is 18x slower)
+            return np.isfinite(params.numpy()).all(axis=1)
+        return torch.isfinite(params).all(dim=1).cpu().numpy()
 
     def keep(self, members: list[int]) -> None:
         """Go on with ``members`` only (indices, in order)."""
@@ -338,8 +411,8 @@ def _padded(fn: Callable[..., Any]) -> Callable[..., Any]:
     def call(flat: torch.Tensor, *args: Any) -> Any:
         if flat.shape[0] != 1:
             return fn(flat, *args)
-        doubled = torch.utils._pytree.tree_map(lambda x: torch.cat([x, x]) if x.ndim else x, (flat, *args))
-        return torch.utils._pytree.tree_map(lambda x: x[:1], fn(*doubled))
+        doubled = [torch.cat([x, x]) if isinstance(x, torch.Tensor) and x.ndim else x for x in (flat, *args)]
+        return tuple(x[:1] for x in fn(*doubled))
 
     return call
 
