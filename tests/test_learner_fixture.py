@@ -106,13 +106,6 @@ def test_the_autograd_learner_equals_the_recorded_hand_derived_one(case):
             state[key].copy_(torch.from_numpy(conv(f[p + f"start_{key}"][u])))
         seen: list[np.ndarray] = []
         learner.on_grads = lambda grad, seen=seen: seen.append(grad.detach().numpy().copy())
-        step = learner.opt.step
-
-        def recording(grad, step=step, seen=seen):  # PPO's steps: the optimizer's
-            seen.append(grad.detach().numpy().copy())
-            step(grad)
-
-        learner.opt.step = recording
         batch = batch_dict(tuple(f.get(p + f"in_{x}", [None] * updates)[u] for x in fields))
         if cfg.policy_loss == "ppo":
             orders = f[p + "orders"][u]  # (epochs, K, n)

@@ -39,7 +39,7 @@ import torch
 from torch import nn
 from torch.func import functional_call, grad, vmap
 
-from lwh.algos.adam import FlatAdam, adam_rows
+from lwh.algos.adam import FlatAdam
 from lwh.algos.graphs import DirectGraph
 from lwh.algos.network import Heads, ParamLayout
 
@@ -168,33 +168,6 @@ class AutogradLearner:
             ]
             return (*blocks, *info.values())
 
-        adam = functools.partial(adam_rows, amsgrad=self.amsgrad, max_grad_norm=self.max_grad_norm)
-        moments = 3 if self.amsgrad else 2
-
-        def step_update(
-            flat: torch.Tensor, m: torch.Tensor, v: torch.Tensor, vmax: torch.Tensor, step: torch.Tensor,
-            lr: torch.Tensor, coef: torch.Tensor, names: tuple[str, ...], *fields: torch.Tensor,
-        ) -> Any:  # fmt: skip
-            """One Adam step on each member's batch: the new parameters and moments, the
-            gradient rows and the metrics."""
-            rows, *info = step_grads(flat, coef, names, *fields)
-            state = adam(flat, rows, m, v, vmax, step + 1, lr)
-            return (*state[: 1 + moments], rows, *info)
-
-        def segment_update(
-            flat: torch.Tensor, m: torch.Tensor, v: torch.Tensor, vmax: torch.Tensor, step: torch.Tensor,
-            lr: torch.Tensor, coef: torch.Tensor, names: tuple[str, ...], *fields: torch.Tensor,
-        ) -> Any:  # fmt: skip
-            """Every segment's gradient at the collecting parameters, then one Adam step a
-            segment in order: the new parameters and moments, each segment's gradient rows
-            and the metrics (per member and segment)."""
-            (*out,) = segment_grads(flat, coef, names, *fields)
-            blocks = out[: fields[0].shape[1]]
-            state = (flat, m, v, vmax)
-            for g, rows in enumerate(blocks):
-                state = adam(state[0], rows, *state[1:], step + (g + 1), lr)
-            return (*state[: 1 + moments], *out)
-
         def act(flat: torch.Tensor, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
             with torch.no_grad():
                 return tuple(vmap(member_forward)(layout.unflatten(flat), obs))
@@ -211,8 +184,7 @@ class AutogradLearner:
             wrap = DirectGraph
         else:  # on CUDA the graphs are captured as CUDA graphs (replayed with one launch)
             wrap = functools.partial(torch.compile, mode="reduce-overhead")
-        self._step_grads, self._act = wrap(step_grads), wrap(act)
-        self._step_update, self._segment_update = wrap(step_update), wrap(segment_update)
+        self._step_grads, self._segment_grads, self._act = wrap(step_grads), wrap(segment_grads), wrap(act)
 
     @property
     def members(self) -> int:
@@ -268,42 +240,23 @@ class AutogradLearner:
             if n % groups:
                 raise ValueError(f"{groups} groups do not divide a batch of {n}")
             blocks = {k: v.reshape(v.shape[0], groups, n // groups, *v.shape[2:]) for k, v in batch.items()}
-            rest = self._adam_step(self._segment_update, groups, blocks, coef)
-            for grads in rest[:groups]:
-                self._observe(grads)
-            return {k: v.mean(1).cpu().numpy() for k, v in zip(self._metric_keys, rest[groups:], strict=True)}
+            out = self._segment_grads(self.flat, coef, tuple(blocks), *blocks.values())
+            for grads in out[:groups]:
+                self._step(grads)
+            return {k: v.mean(1).cpu().numpy() for k, v in zip(self._metric_keys, out[groups:], strict=True)}
         segments = n // t_max
         infos = []
         for lo, hi in itertools.pairwise(np.linspace(0, segments, groups + 1).astype(int) * t_max):
-            grads, *info = self._adam_step(
-                self._step_update, 1, {k: v[:, lo:hi] for k, v in batch.items()}, coef
-            )
-            self._observe(grads)
-            infos.append(dict(zip(self._metric_keys, info, strict=True)))
+            grads, info = self.grads({k: v[:, lo:hi].contiguous() for k, v in batch.items()}, coef)
+            self._step(grads)
+            infos.append(info)
         return mean_over_steps(infos)
 
-    def _adam_step(
-        self, fn: Callable[..., Any], steps: int, batch: Tensors, coef: torch.Tensor
-    ) -> list[torch.Tensor]:
-        """Call an update graph (``steps`` Adam steps) on ``batch``, take its parameters and
-        moments; the rest of its outputs."""
-        s, opt = self.opt.state, self.opt
-        lr = torch.tensor(opt.lrs, dtype=torch.float64, device=self.device)
-        out = fn(
-            self.flat, s["exp_avg"], s["exp_avg_sq"], s["max_exp_avg_sq"], s["step"], lr, coef, tuple(batch),
-            *batch.values(),
-        )  # fmt: skip
-        moments = ("exp_avg", "exp_avg_sq", "max_exp_avg_sq")[: 3 if self.amsgrad else 2]
-        self.flat = opt.param = out[0]
-        for i, key in enumerate(moments, 1):
-            s[key] = out[i]
-        s["step"] += steps
-        return list(out[1 + len(moments) :])
-
-    def _observe(self, grads: torch.Tensor) -> None:
-        """Hand one step's gradient rows (K, R) to :attr:`on_grads`, where set."""
+    def _step(self, grads: torch.Tensor) -> None:
+        """One Adam step on the gradient rows (K, R); :attr:`on_grads` sees them first."""
         if self.on_grads is not None:
             self.on_grads(grads)
+        self.opt.step(grads)
 
     def ppo_update(
         self,
@@ -337,7 +290,7 @@ class AutogradLearner:
                     adv = (adv - adv.mean(-1, keepdim=True)) / (std + 1e-8)
                     part["advantages"] = adv.to(batch["advantages"].dtype)
                 grads, info = self.grads(part, coef)
-                self.opt.step(grads)
+                self._step(grads)
                 infos.append(info)
         return mean_over_steps(infos)
 
