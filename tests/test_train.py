@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from budget import tiny
 from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
@@ -238,10 +239,12 @@ def test_finished_run_is_not_resumed_twice(tmp_path):
         )
 
 
-def test_async_runner_trains_and_checkpoints(tmp_path):
+@pytest.mark.parametrize("learner", ["handwritten", "autograd"])
+def test_async_runner_trains_and_checkpoints(tmp_path, learner):
     cfg = make_cfg(
-        "algo.runner=async", *tiny(num_envs=2, steps=600, log_every=200, checkpoint_every=400, eval_every=400,
-                                   trajectories=0, max_steps=50), "tracking=none",
+        "algo.runner=async", f"algo.learner={learner}",
+        *tiny(num_envs=2, steps=600, log_every=200, checkpoint_every=400, eval_every=400, trajectories=0,
+              max_steps=50), "tracking=none",
     )  # fmt: skip
     result = train(cfg, run_dir=tmp_path / "run", launch_dir=tmp_path)
     assert 0.0 <= result["eval/success_rate"] <= 1.0
@@ -249,11 +252,31 @@ def test_async_runner_trains_and_checkpoints(tmp_path):
     assert state["global_steps"] >= 600
     assert float(state["optimizer"]["step"]) > 0  # the shared Adam stepped
     # ... on the shared weights: they moved away from the initial ones.
-    from lwh.algos.actor_critic import ActorCritic
     from lwh.algos.registry import seed_stream
 
-    initial = ActorCritic(22, rng=seed_stream(0, 0x1417)).params[0]
-    assert np.abs(state["net"]["flat"] - initial).max() > 1e-6
+    if learner == "handwritten":
+        from lwh.algos.actor_critic import ActorCritic
+
+        initial = ActorCritic(22, rng=seed_stream(0, 0x1417)).params[0]
+        assert np.abs(state["net"]["flat"] - initial).max() > 1e-6
+    else:  # the autograd learner's module, its parameters by name
+        from lwh.algos.network import ActorCriticNet, ParamLayout, initial_rows
+
+        module = ActorCriticNet(22)
+        layout = ParamLayout(module)
+        rows = initial_rows(module, layout, [seed_stream(0, 0x1417)])
+        initial = layout.unflatten(torch.from_numpy(rows[0]))
+        assert sorted(state["net"]["params"]) == sorted(layout.names)
+        moved = max(np.abs(state["net"]["params"][n] - initial[n].numpy()).max() for n in layout.names)
+        assert moved > 1e-6
+    # A checkpoint resumes only with the learner that wrote it, and says so.
+    other = "handwritten" if learner == "autograd" else "autograd"
+    resume = make_cfg(
+        "algo.runner=async", f"algo.learner={other}", "tracking=none",
+        *tiny(num_envs=2, steps=1200, trajectories=0, max_steps=50), f"train.resume_from={tmp_path / 'run'}",
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="learner"):
+        train(resume, launch_dir=tmp_path)
 
 
 def test_resume_with_naive_prior_continues_exactly(tmp_path):

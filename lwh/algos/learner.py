@@ -96,6 +96,11 @@ class AutogradLearner:
         lr, amsgrad, max_grad_norm: Adam's settings (``lr`` each member's to begin with).
         compile: compile the gradient and the acting forward pass (eager otherwise).
         device: where the parameters live.
+        exact_alone: in eager mode, compute a population of one as one of two, so that a
+            run alone is its member of a population to the bit (the module docstring);
+            False: as one (an async worker's, which no population shares).
+        shared: parameters and Adam moments in shared memory (the async runner's, which its
+            worker processes step).
     """
 
     def __init__(
@@ -108,18 +113,21 @@ class AutogradLearner:
         max_grad_norm: float = 0.0,
         compile: bool = False,
         device: torch.device | str = "cpu",
+        exact_alone: bool = True,
+        shared: bool = False,
     ):
         keep_freed_memory()
+        self.exact_alone = exact_alone
         self.device = torch.device(device)
         self.module = module.to(self.device)
         self.layout = ParamLayout(module)
         flat = as_tensor(rows, self.device).to(torch.float32)
         if flat.ndim != 2 or flat.shape[1] != self.layout.width:
             raise ValueError(f"rows must be (K, {self.layout.width}), got {tuple(flat.shape)}")
-        self.flat = flat.clone()
+        self.flat = flat.clone().share_memory_() if shared else flat.clone()
         self.loss, self.compile = loss, compile
         self.amsgrad, self.max_grad_norm = amsgrad, max_grad_norm
-        self.opt = FlatAdam(self.flat, lr, amsgrad, max_grad_norm, size=self.layout.size)
+        self.opt = FlatAdam(self.flat, lr, amsgrad, max_grad_norm, shared=shared, size=self.layout.size)
         #: The loss's metric names, in the order the gradient functions return them.
         self._metric_keys: list[str] = []
         #: Called with every Adam step's gradient rows (K, R) where set (what a test records).
@@ -179,7 +187,7 @@ class AutogradLearner:
 
         self._act_each = act_each
         if not self.compile:
-            wrap: Callable[[Callable[..., Any]], Callable[..., Any]] = _padded
+            wrap: Callable[[Callable[..., Any]], Callable[..., Any]] = _padded if self.exact_alone else _plain
         elif self.device.type == "cpu":
             wrap = DirectGraph
         else:  # on CUDA the graphs are captured as CUDA graphs (replayed with one launch)
@@ -234,7 +242,7 @@ class AutogradLearner:
         Returns:
             The metrics, (K,) host arrays: per-step sums, averaged over the steps.
         """
-        coef = self._coefs(entropy_coef)
+        coef = self.coefs(entropy_coef)
         n = batch["obs"].shape[1]
         if schedule == "a3c":
             if n % groups:
@@ -271,7 +279,7 @@ class AutogradLearner:
         """PPO: ``epochs`` passes over each member's rollout, each a fresh permutation
         (member k's from ``rngs[k]``) cut into ``groups`` minibatches, one Adam step each;
         pi_old is the collecting parameters' policy (``old_logp(heads, batch)``, float64)."""
-        coef = self._coefs(entropy_coef)
+        coef = self.coefs(entropy_coef)
         with torch.no_grad():
             heads = Heads(*self._act(self.flat, batch["obs"]))
             batch = {**batch, "old_logp": old_logp(heads, batch)}
@@ -294,7 +302,8 @@ class AutogradLearner:
                 infos.append(info)
         return mean_over_steps(infos)
 
-    def _coefs(self, entropy_coef: Any) -> torch.Tensor:
+    def coefs(self, entropy_coef: Any) -> torch.Tensor:
+        """Each member's entropy coefficient, a (K,) tensor on the parameters' device."""
         coef = np.asarray(entropy_coef, dtype=np.float32).reshape(self.members)
         return torch.from_numpy(coef).to(self.device)
 
@@ -368,6 +377,11 @@ def _padded(fn: Callable[..., Any]) -> Callable[..., Any]:
         return tuple(x[:1] for x in fn(*doubled))
 
     return call
+
+
+def _plain(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``fn`` itself (eager, no padding)."""
+    return fn
 
 
 def _take(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:

@@ -323,6 +323,22 @@ def _take(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
 
 
 # -------------------------------------------------------------------------- runner
+def network(cfg: LwHConfig, ctx: RunContext) -> ActorCriticNet:
+    """The autograd learner's network for this config and task (Fig. 2 by default)."""
+    return ActorCriticNet(ctx.obs_dim, ctx.act_dim, hidden_widths(cfg.hidden), cfg.activation, cfg.layer_norm)
+
+
+def loss_of(cfg: LwHConfig) -> LossFn:
+    """One member's loss, ``f(heads, batch, entropy_coef) -> (total, metrics)``:
+    :func:`lwh.algos.losses.lwh_loss` with this config's settings."""
+    return functools.partial(
+        lwh_loss,
+        value_coef=cfg.value_coef,
+        behaviour=cfg.logprob == "behaviour",
+        ppo_clip=cfg.ppo_clip if cfg.policy_loss == "ppo" else None,
+    )
+
+
 class LwHRunner(PopulationBase):
     """Synchronous runner of a population of K runs: each member's J envs in one vector env
     of K x J envs, batched acting, A3C's step count, one fused optimizer step for all.
@@ -348,9 +364,7 @@ class LwHRunner(PopulationBase):
         #: are the hand-derived learner's network and optimizer.
         self.learner: AutogradLearner | None = None
         if cfg.learner == "autograd":
-            module = ActorCriticNet(
-                ctx.obs_dim, ctx.act_dim, hidden_widths(cfg.hidden), cfg.activation, cfg.layer_norm
-            )
+            module = network(cfg, ctx)
             rows = initial_rows(module, ParamLayout(module), rngs)
             self.learner = AutogradLearner(
                 module, rows, self.make_loss(), cfg.lr, cfg.amsgrad, cfg.max_grad_norm, cfg.compile,
@@ -378,15 +392,9 @@ class LwHRunner(PopulationBase):
 
     def make_loss(self) -> LossFn:
         """The autograd learner's loss for one member, ``f(heads, batch, entropy_coef) ->
-        (total, metrics)`` (:func:`lwh.algos.losses.lwh_loss` with this config's settings):
-        a variant overrides this to change the learning rule, and writes no gradient."""
-        cfg = self.cfg
-        return functools.partial(
-            lwh_loss,
-            value_coef=cfg.value_coef,
-            behaviour=cfg.logprob == "behaviour",
-            ppo_clip=cfg.ppo_clip if cfg.policy_loss == "ppo" else None,
-        )
+        (total, metrics)`` (:func:`loss_of` this config): a variant overrides this to change
+        the learning rule, and writes no gradient."""
+        return loss_of(self.cfg)
 
     @property
     def actor(self) -> Any:

@@ -4,10 +4,12 @@ memory. Each worker copies the shared weights, collects up to t_max steps (its s
 with its episode), computes its gradient at the weights it collected with, and applies it
 to the shared parameters with the shared Adam (Hogwild-style, as the released code).
 
-Collection, loss and gradient are the synchronous runner's (``onpolicy.Collector``,
-``lwh.lwh_loss_grad``, ``ActorCritic.backward``). Runs are not bit-reproducible (the
-interleaving of workers is up to the OS); a resumed run restores the parameters, the
-optimizer and the step counter, and restarts the workers' envs.
+Collection, network, loss and gradient are the synchronous runner's: ``onpolicy.Collector``,
+and with ``algo.learner=autograd`` the network module and loss function of
+``lwh.algos.learner`` (eager, each worker's gradient ``torch.func.grad`` of its segment's
+loss), with ``handwritten`` ``lwh.lwh_loss_grad`` and ``ActorCritic.backward``. Runs are
+not bit-reproducible (the interleaving of workers is up to the OS); a resumed run restores
+the parameters, the optimizer and the step counter, and restarts the workers' envs.
 """
 
 from __future__ import annotations
@@ -24,7 +26,17 @@ from threadpoolctl import threadpool_limits
 
 from lwh.algos.actor_critic import ActorCritic
 from lwh.algos.adam import FlatAdam
-from lwh.algos.lwh import LwHConfig, decayed_prior_std, lwh_loss_grad, prior_variance_scale, segment_major
+from lwh.algos.learner import AutogradLearner, batch_dict
+from lwh.algos.lwh import (
+    LwHConfig,
+    decayed_prior_std,
+    loss_of,
+    lwh_loss_grad,
+    network,
+    prior_variance_scale,
+    segment_major,
+)
+from lwh.algos.network import ParamLayout, initial_rows
 from lwh.algos.onpolicy import Collector, env_base_seed
 from lwh.algos.registry import seed_stream
 from lwh.priors import prior_std
@@ -50,7 +62,12 @@ def _worker(
     parent = os.getppid()
     shared = shared_flat.numpy()
     opt = FlatAdam(shared_flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm, state=shared_state)
-    local = ActorCritic(ctx.obs_dim, ctx.act_dim, rng=np.random.default_rng(0))
+    autograd = cfg.learner == "autograd"
+    if autograd:
+        local: Any = _learner(cfg, ctx, shared_flat.clone())
+        coef = local.coefs(cfg.entropy_coef)
+    else:
+        local = ActorCritic(ctx.obs_dim, ctx.act_dim, rng=np.random.default_rng(0))
     prior = ctx.make_prior() if cfg.use_prior else None
     var0 = prior_std(ctx.sigma_h, ctx.sigma_is_variance) ** 2 if cfg.use_prior else 0.0
     collector = Collector(
@@ -65,14 +82,18 @@ def _worker(
     )
     window = collector.windows[0]
     while not stop.is_set() and os.getppid() == parent:  # a parent killed with -9 leaves no stop
-        np.copyto(local.flat, shared)  # pull the shared weights
+        np.copyto(local.flat.numpy() if autograd else local.flat, shared)  # pull the shared weights
         rollout = collector.collect(local, cfg.t_max, stop_at_episode_end=True)
         with counter.get_lock():  # only increments take the lock
             counter.get_obj().value += rollout.rewards.size
         batch = segment_major(rollout, cfg)
-        cache = local.forward_train(batch.obs)
-        d_out, info = lwh_loss_grad(cache.out, batch, cfg)
-        opt.step(local.backward(cache, d_out, 1)[0])  # the local gradient, on the shared weights
+        if autograd:
+            grad, info = local.grads(batch_dict(batch), coef)
+        else:
+            cache = local.forward_train(batch.obs)
+            d_out, info = lwh_loss_grad(cache.out, batch, cfg)
+            grad = local.backward(cache, d_out, 1)[0]
+        opt.step(grad)  # the local gradient, on the shared weights
         reports.put(("loss", {k: float(v[0]) for k, v in info.items()}))
         if window.returns:
             reports.put(("episodes", window.returns, window.successes))
@@ -81,18 +102,34 @@ def _worker(
         reports.cancel_join_thread()  # nobody will read them: exit without flushing
 
 
+def _learner(cfg: LwHConfig, ctx: RunContext, rows: Any, shared: bool = False) -> AutogradLearner:
+    """One member's autograd learner on ``rows`` (1, R), eager and unpadded."""
+    return AutogradLearner(
+        network(cfg, ctx), rows, loss_of(cfg), cfg.lr, cfg.amsgrad, cfg.max_grad_norm,
+        exact_alone=False, shared=shared,
+    )  # fmt: skip
+
+
 class AsyncLwHRunner:
     """J asynchronous A3C workers of one run (a :class:`~lwh.algos.registry.SoloRunner`;
     ``Lockstep`` makes the population interface of it)."""
 
     def __init__(self, cfg: LwHConfig, ctx: RunContext):
         self.cfg, self.ctx = cfg, ctx
-        init = ActorCritic(ctx.obs_dim, ctx.act_dim, rng=seed_stream(ctx.seed, 0x1417))
-        self.shared_flat = torch.from_numpy(init.flat.copy()).share_memory_()
-        self.net = ActorCritic(ctx.obs_dim, ctx.act_dim, flat=self.shared_flat.numpy())
-        self.opt = FlatAdam(
-            self.shared_flat, cfg.lr, cfg.amsgrad, cfg.max_grad_norm, shared=True, size=self.net.num_params
-        )
+        rng = seed_stream(ctx.seed, 0x1417)
+        #: The autograd learner on the shared parameters (``algo.learner=autograd``), else
+        #: None and ``net`` is the hand-derived network on them.
+        self.learner: AutogradLearner | None = None
+        if cfg.learner == "autograd":
+            module = network(cfg, ctx)
+            self.learner = _learner(cfg, ctx, initial_rows(module, ParamLayout(module), [rng]), shared=True)
+            self.shared_flat, self.opt = self.learner.flat, self.learner.opt
+        else:
+            init = ActorCritic(ctx.obs_dim, ctx.act_dim, rng=rng)
+            self.shared_flat = torch.from_numpy(init.flat.copy()).share_memory_()
+            self.net = ActorCritic(ctx.obs_dim, ctx.act_dim, flat=self.shared_flat.numpy())
+            adam = (cfg.lr, cfg.amsgrad, cfg.max_grad_norm)
+            self.opt = FlatAdam(self.shared_flat, *adam, shared=True, size=self.net.num_params)
         self._ctx = mp.get_context("spawn")
         self._counter = self._ctx.Value("q", 0)
         self._stop = self._ctx.Event()
@@ -168,6 +205,9 @@ class AsyncLwHRunner:
 
     def eval_policy(self) -> BatchPolicy:
         """The mean action of a snapshot of the shared weights (workers go on updating them)."""
+        if self.learner is not None:
+            frozen = _learner(self.cfg, self.ctx, self.shared_flat.clone())
+            return lambda obs, start: frozen.forward(obs[None]).mu[0]
         snapshot = ActorCritic(self.ctx.obs_dim, self.ctx.act_dim, flat=self.net.flat.copy())
         return lambda obs, start: snapshot.forward(obs[None]).mu[0]
 
@@ -198,14 +238,23 @@ class AsyncLwHRunner:
 
     def state_dict(self) -> dict[str, Any]:
         """Parameters, optimizer and step counter (workers' envs restart on resume)."""
-        return {
-            "net": self.net.state_dict(),
-            "optimizer": self.opt.state_dict(),
-            "global_steps": self.global_steps,
-        }
+        if self.learner is not None:
+            net, optimizer = self.learner.member_state(0)
+        else:
+            net, optimizer = self.net.state_dict(), self.opt.state_dict()
+        return {"net": net, "optimizer": optimizer, "global_steps": self.global_steps}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore a :meth:`state_dict` snapshot before the workers start."""
-        self.net.load_state_dict(state["net"])
-        self.opt.load_state_dict(state["optimizer"])
+        """Restore a :meth:`state_dict` snapshot before the workers start (in place: the
+        workers share these tensors)."""
+        if self.learner is not None:
+            self.learner.load_member(0, state["net"], state["optimizer"])
+        else:
+            if "flat" not in state["net"]:
+                raise ValueError(
+                    "this checkpoint was written by the autograd learner; resume it with "
+                    "algo.learner=autograd (the learner that wrote it) or train anew"
+                )
+            self.net.load_state_dict(state["net"])
+            self.opt.load_state_dict(state["optimizer"])
         self._counter.value = int(state["global_steps"])
