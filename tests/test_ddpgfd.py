@@ -42,17 +42,19 @@ def _batch(rng: np.random.Generator, K: int = 1, B: int = 32, demo: bool = False
 
 
 def _modules(net, k: int = 0) -> nn.Sequential:
-    """A torch nn.Sequential with member k's weights of a BatchedMLP."""
+    """A torch nn.Sequential of its own (Linear, ReLU, ..., Tanh) with member k's weights of
+    a StackedMLP."""
+    state = net.member_state(k)
     layers: list[nn.Module] = []
-    n = len(net.params) // 2
-    for i in range(n):
-        W, b = net.params[2 * i].detach()[k], net.params[2 * i + 1].detach()[k]
-        lin = nn.Linear(W.shape[0], W.shape[1])
+    names = [n[: -len(".weight")] for n in state if n.endswith(".weight")]
+    for i, name in enumerate(names):
+        W, b = torch.from_numpy(state[f"{name}.weight"]), torch.from_numpy(state[f"{name}.bias"])
+        lin = nn.Linear(W.shape[1], W.shape[0])
         with torch.no_grad():
-            lin.weight.copy_(W.T)
+            lin.weight.copy_(W)
             lin.bias.copy_(b)
         layers.append(lin)
-        if i < n - 1:
+        if i < len(names) - 1:
             layers.append(nn.ReLU())
     if net.out == "tanh":
         layers.append(nn.Tanh())
@@ -64,10 +66,7 @@ def _flat(module: nn.Module) -> np.ndarray:
 
 
 def _flat_member(net, k: int = 0) -> np.ndarray:
-    out = []
-    for i in range(0, len(net.params), 2):
-        out += [net.params[i].detach()[k].T.numpy().ravel(), net.params[i + 1].detach()[k].numpy().ravel()]
-    return np.concatenate(out)
+    return np.concatenate([v.ravel() for v in net.member_state(k).values()])
 
 
 def test_no_demos_one_step_no_regularisation_is_exactly_plain_ddpg():
@@ -199,9 +198,7 @@ def test_each_member_follows_its_run_alone_and_a_resumed_run_continues_exactly()
         got = np.array([o[k].get("loss/critic_1step", 0.0) for o in pop_out])
         want = np.array([o.get("loss/critic_1step", 0.0) for o in out])
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7, err_msg=f"member {k}")
-        np.testing.assert_allclose(
-            pop.nets.actor.member_state(k)[0], alone.nets.actor.member_state(0)[0], atol=1e-5
-        )
+        np.testing.assert_allclose(_flat_member(pop.nets.actor, k), _flat_member(alone.nets.actor), atol=1e-5)
     # Resume member 1 alone from its state, and the population from all three.
     states = [pop.state_dict(k) for k in range(3)]
     after = [pop.iterate() for _ in range(20)]

@@ -11,7 +11,7 @@ pre-training on the demonstrations. No behaviour-cloning loss (the paper's eq. 1
 none). Truncations bootstrap from the episode's final observation; true terminals never do.
 
 A population of K runs (members differ in seed, sigma_h and beta) keeps K networks in
-:class:`~lwh.algos.batched_mlp.BatchedMLP` rows, K replay memories on a leading axis and
+:class:`~lwh.algos.network.StackedMLP` rows, K replay memories on a leading axis and
 one vector env of K x J envs: each update is one batched pass for all members.
 """
 
@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from lwh.algos.batched_mlp import BatchedMLP, adam_load_member, adam_member_state
 from lwh.algos.demo_source import check_digest, load_run_demos
+from lwh.algos.network import StackedMLP, adam_load_member, adam_member_state
 from lwh.algos.onpolicy import EpisodeWindow, env_base_seed, env_rows, load_env_rows
 from lwh.algos.registry import PopulationBase, Runner, check_population, seed_stream
 from lwh.algos.replay import PrioritizedReplay, Sample
@@ -162,15 +162,15 @@ class Nets:
 
     def __init__(self, cfg: DDPGfDConfig, obs_dim: int, act_dim: int, rngs: list[np.random.Generator]):
         self.cfg = cfg
-        self.actor = BatchedMLP([obs_dim, *cfg.hidden, act_dim], rngs, out="tanh", last_init=3e-3)
-        self.critic = BatchedMLP([obs_dim + act_dim, *cfg.hidden, 1], rngs, last_init=3e-3)
+        self.actor = StackedMLP([obs_dim, *cfg.hidden, act_dim], rngs, out="tanh", last_init=3e-3)
+        self.critic = StackedMLP([obs_dim + act_dim, *cfg.hidden, 1], rngs, last_init=3e-3)
         self.actor_target, self.critic_target = self.actor.copy(), self.critic.copy()
         self.actor_opt = torch.optim.Adam(self.actor.params, lr=cfg.actor_lr, weight_decay=cfg.l2, fused=True)
         self.critic_opt = torch.optim.Adam(
             self.critic.params, lr=cfg.critic_lr, weight_decay=cfg.l2, fused=True
         )
 
-    def q(self, critic: BatchedMLP, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def q(self, critic: StackedMLP, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Q(s, a), (K, B)."""
         return critic(torch.cat([obs, action], dim=-1))[..., 0]
 
@@ -186,16 +186,16 @@ class Nets:
             "critic": self.critic.member_state(k),
             "actor_target": self.actor_target.member_state(k),
             "critic_target": self.critic_target.member_state(k),
-            "actor_opt": adam_member_state(self.actor_opt, self.actor.params, k),
-            "critic_opt": adam_member_state(self.critic_opt, self.critic.params, k),
+            "actor_opt": adam_member_state(self.actor_opt, self.actor, k),
+            "critic_opt": adam_member_state(self.critic_opt, self.critic, k),
         }
 
     def load_state_dict(self, state: dict[str, Any], k: int) -> None:
         """Load :meth:`state_dict` into member k."""
         for key in ("actor", "critic", "actor_target", "critic_target"):
             getattr(self, key).load_member(state[key], k)
-        adam_load_member(self.actor_opt, self.actor.params, state["actor_opt"], k)
-        adam_load_member(self.critic_opt, self.critic.params, state["critic_opt"], k)
+        adam_load_member(self.actor_opt, self.actor, state["actor_opt"], k)
+        adam_load_member(self.critic_opt, self.critic, state["critic_opt"], k)
 
 
 def ddpgfd_update(nets: Nets, batch: Sample, cfg: DDPGfDConfig) -> tuple[dict[str, np.ndarray], np.ndarray]:
@@ -228,7 +228,9 @@ def ddpgfd_update(nets: Nets, batch: Sample, cfg: DDPGfDConfig) -> tuple[dict[st
     actor_loss = -q_pi.mean(dim=1)
     grads = torch.autograd.grad(actor_loss.sum(), [*nets.actor.params, mu])
     for p, g in zip(nets.actor.params, grads[:-1], strict=True):
-        p.grad = g
+        # In the parameter's own layout: autograd returns a weight's gradient transposed
+        # (the forward multiplies by W.T), and the fused Adam kernel reads memory as laid out.
+        p.grad = g.contiguous()
     nets.actor_opt.step()
     with torch.no_grad():
         grad_a = grads[-1] * -B  # d Q(s, mu(s)) / d a, per sample

@@ -41,7 +41,7 @@ from torch.func import functional_call, grad, vmap
 
 from lwh.algos.adam import FlatAdam
 from lwh.algos.graphs import DirectGraph
-from lwh.algos.network import Heads, ParamLayout
+from lwh.algos.network import Heads, ParamLayout, row_of
 
 #: Batch fields, in the order ``lwh.algos.lwh.Batch`` holds them.
 FIELDS = ("obs", "actions", "prior_mu", "prior_var", "advantages", "returns", "old_logp")
@@ -352,16 +352,7 @@ class AutogradLearner:
                 "this checkpoint holds no named parameters (it is not the autograd learner's); "
                 "resume it with the learner that wrote it (algo.learner) or train anew"
             )
-        row = torch.zeros(self.layout.width, dtype=torch.float32)
-        for name, shape, o in zip(self.layout.names, self.layout.shapes, self.layout.offsets, strict=True):
-            if name not in params:
-                raise ValueError(f"checkpoint lacks the network parameter {name!r}")
-            value = torch.as_tensor(np.asarray(params[name], dtype=np.float32))
-            if tuple(value.shape) != shape:
-                raise ValueError(
-                    f"checkpoint parameter {name!r} has shape {tuple(value.shape)}, the network {shape}"
-                )
-            row[o : o + value.numel()] = value.reshape(-1)
+        row = row_of(self.layout, params)
         self.flat[k] = row.to(self.device)
         self.opt.load_state_dict(opt_state, k)
 

@@ -156,15 +156,19 @@ class ParamLayout:
         return out
 
 
-def initial_rows(module: nn.Module, layout: ParamLayout, rngs: list[np.random.Generator]) -> np.ndarray:
+def initial_rows(
+    module: nn.Module, layout: ParamLayout, rngs: list[np.random.Generator], last_init: float | None = None
+) -> np.ndarray:
     """``(K, R)`` initial rows, member k's drawn from ``rngs[k]``: torch ``nn.Linear``'s
     initialisation (weights and biases uniform in +-1/sqrt(fan_in)), each linear layer's
     weight drawn as an (in, out) array, then its bias, in module order; other parameters
     (LayerNorm's) keep the module's own initial values. Fig. 2's network so starts where
-    the hand-derived learner's did for the same seed."""
+    the hand-derived learner's did for the same seed. ``last_init``: the last linear
+    layer's bound instead (DDPG's 3e-3, Lillicrap et al. 2016)."""
     rows = np.zeros((len(rngs), layout.width), dtype=np.float32)
     own = {name: p.detach().cpu().numpy() for name, p in module.named_parameters()}
-    linear = {f"{name}.weight" for name, m in module.named_modules() if isinstance(m, nn.Linear)}
+    linears = [f"{name}.weight" for name, m in module.named_modules() if isinstance(m, nn.Linear)]
+    linear = set(linears)
     index = {name: i for i, name in enumerate(layout.names)}
     for k, rng in enumerate(rngs):
         for name in layout.names:
@@ -172,7 +176,8 @@ def initial_rows(module: nn.Module, layout: ParamLayout, rngs: list[np.random.Ge
             o, shape = layout.offsets[i], layout.shapes[i]
             if name in linear:
                 n_out, n_in = shape
-                bound = 1.0 / np.sqrt(n_in)
+                last = last_init is not None and name == linears[-1]
+                bound = last_init if last else 1.0 / np.sqrt(n_in)
                 rows[k, o : o + n_in * n_out] = rng.uniform(-bound, bound, (n_in, n_out)).T.ravel()
                 bias = name[: -len("weight")] + "bias"
                 if bias in index:
@@ -183,6 +188,173 @@ def initial_rows(module: nn.Module, layout: ParamLayout, rngs: list[np.random.Ge
             else:
                 rows[k, o : o + math.prod(shape)] = own[name].ravel()
     return rows
+
+
+#: Output squashings of :class:`StackedMLP` by name.
+OUTPUTS: dict[str, Callable[[], nn.Module]] = {"linear": nn.Identity, "tanh": nn.Tanh, "sigmoid": nn.Sigmoid}
+
+
+class StackedMLP:
+    """K members' copies of one MLP (:func:`mlp`, then an output squashing): each of the
+    module's parameters stacked over the members, a ``(K, *shape)`` leaf tensor (what
+    ``torch.func.stack_module_state`` makes), that autograd and a ``torch.optim`` optimizer
+    treat as one parameter each. A population's forward pass runs the module's layers in
+    order, each linear layer one batched matrix product of the K members' weights (what
+    ``vmap`` of ``functional_call`` computes, without eager vmap's per-call cost, which
+    doubled DDPGfD's update at its batches of 64); an optimizer step is elementwise, so
+    member k's arithmetic is its own. The off-policy learners' networks (DDPGfD's actor and
+    critic, POfD's discriminator); :class:`ParamLayout` names each member's parameters.
+
+    Args:
+        sizes: widths from input to output.
+        rngs: one generator per member (K = len(rngs)); initialisation :func:`initial_rows`.
+        out: the output squashing, a key of :data:`OUTPUTS`.
+        last_init: the last layer's initial bound (:func:`initial_rows`).
+        activation: between layers (:data:`ACTIVATIONS`).
+    """
+
+    def __init__(
+        self,
+        sizes: Sequence[int],
+        rngs: list[np.random.Generator],
+        out: str = "linear",
+        last_init: float | None = None,
+        activation: str = "relu",
+    ):
+        if out not in OUTPUTS:
+            raise ValueError(f"out={out!r} is not allowed; choose one of {sorted(OUTPUTS)}")
+        self.sizes, self.out, self.members = [int(n) for n in sizes], out, len(rngs)
+        self.module = nn.Sequential(*mlp(self.sizes, activation, last_activation=False), OUTPUTS[out]())
+        self.layout = ParamLayout(self.module)
+        rows = torch.from_numpy(initial_rows(self.module, self.layout, rngs, last_init))
+        #: Each parameter of the module, (K, *shape), by name: leaves that require grad.
+        self.named = {n: v.clone().requires_grad_() for n, v in self.layout.unflatten(rows).items()}
+
+    @property
+    def params(self) -> list[torch.Tensor]:
+        """What an optimizer steps: the stacked parameters, in module order."""
+        return list(self.named.values())
+
+    def __call__(self, x: torch.Tensor, member: int | None = None) -> torch.Tensor:
+        """Outputs of (K, B, in) inputs: (K, B, out); with ``member``, that member's network
+        alone on (1, B, in)."""
+        params = self.named if member is None else {n: p[member : member + 1] for n, p in self.named.items()}
+        for name, layer in self.module.named_children():
+            if isinstance(layer, nn.Linear):  # x @ W.T + b, every member in one call
+                weight, bias = params[f"{name}.weight"], params[f"{name}.bias"]
+                x = torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+            else:  # an activation: elementwise, no parameters
+                x = layer(x)
+        return x
+
+    def copy(self) -> StackedMLP:
+        """A detached copy (a target network)."""
+        other = object.__new__(StackedMLP)
+        other.sizes, other.out, other.members = list(self.sizes), self.out, self.members
+        other.module, other.layout = self.module, self.layout
+        other.named = {n: p.detach().clone() for n, p in self.named.items()}
+        return other
+
+    def member_state(self, k: int) -> dict[str, np.ndarray]:
+        """Member k's parameters by name (numpy copies)."""
+        return {n: p.detach()[k].numpy().copy() for n, p in self.named.items()}
+
+    def load_member(self, state: dict[str, Any] | list[Any], k: int) -> None:
+        """Load :meth:`member_state` into member k in place; a list (each linear layer's
+        weight as (in, out), then its bias: what earlier checkpoints hold) is mapped.
+
+        Raises:
+            ValueError: a parameter missing, or of another shape, naming it.
+        """
+        if isinstance(state, list | tuple):
+            state = linear_layers(self.layout, state)
+        row = self.layout.unflatten(row_of(self.layout, state))
+        with torch.no_grad():
+            for n, p in self.named.items():
+                p[k] = row[n]
+
+    def finite(self) -> np.ndarray:
+        """(K,) whether each member's weights are all finite."""
+        ok = np.ones(self.members, dtype=bool)
+        for p in self.named.values():
+            ok &= np.isfinite(p.detach().reshape(self.members, -1).numpy()).all(axis=1)
+        return ok
+
+
+def adam_member_state(opt: torch.optim.Adam, net: StackedMLP, k: int) -> dict[str, Any]:
+    """Member k's Adam moments of ``net`` by parameter name, and the shared step count."""
+    out: dict[str, Any] = {"step": 0.0, "exp_avg": {}, "exp_avg_sq": {}}
+    for name, p in net.named.items():
+        st = opt.state.get(p, {})
+        if st:
+            out["step"] = float(st["step"])
+        for key in ("exp_avg", "exp_avg_sq"):
+            out[key][name] = st[key][k].numpy().copy() if st else np.zeros(p.shape[1:], np.float32)
+    return out
+
+
+def adam_load_member(opt: torch.optim.Adam, net: StackedMLP, state: dict[str, Any], k: int) -> None:
+    """Restore :func:`adam_member_state` into member k (every member brings the same step);
+    an earlier checkpoint's per-layer moments (``{"step", "moments": [...]}``, each layer's
+    weight (in, out)) are mapped.
+
+    Raises:
+        ValueError: a moment missing, or of another shape, naming it.
+    """
+    if "moments" in state:  # per layer: a dict of each moment, or None where Adam had not stepped
+        layers = state["moments"]
+        if all(m is None for m in layers):
+            return
+        state = {"step": state["step"]} | {
+            key: linear_layers(net.layout, [m[key] for m in layers]) for key in ("exp_avg", "exp_avg_sq")
+        }
+    moments = {key: net.layout.unflatten(row_of(net.layout, state[key])) for key in ("exp_avg", "exp_avg_sq")}
+    for name, p in net.named.items():
+        st = opt.state[p]
+        if not st:
+            for key in ("exp_avg", "exp_avg_sq"):
+                st[key] = torch.zeros_like(p).detach()
+        st["step"] = torch.tensor(float(state["step"]))
+        for key in ("exp_avg", "exp_avg_sq"):
+            st[key][k] = moments[key][name]
+
+
+def row_of(layout: ParamLayout, params: dict[str, Any]) -> torch.Tensor:
+    """One member's row (R,) from its parameters by name (a checkpoint's).
+
+    Raises:
+        ValueError: a parameter missing, or of another shape, naming it.
+    """
+    row = torch.zeros(layout.width, dtype=torch.float32)
+    for name, shape, o in zip(layout.names, layout.shapes, layout.offsets, strict=True):
+        if name not in params:
+            raise ValueError(f"checkpoint lacks the network parameter {name!r}")
+        value = torch.as_tensor(np.asarray(params[name], dtype=np.float32))
+        if tuple(value.shape) != shape:
+            raise ValueError(
+                f"checkpoint parameter {name!r} has shape {tuple(value.shape)}, the network {shape}"
+            )
+        row[o : o + value.numel()] = value.reshape(-1)
+    return row
+
+
+def linear_layers(layout: ParamLayout, tensors: Sequence[Any]) -> dict[str, np.ndarray]:
+    """An MLP's parameters by name from its layers' tensors in order, each layer's weight as
+    an (in, out) array (``x @ W``) and then its bias: ``nn.Linear``'s (out, in) weights.
+
+    Raises:
+        ValueError: not one tensor for each parameter, or a weight of another shape.
+    """
+    if len(tensors) != len(layout.names):
+        raise ValueError(f"got {len(tensors)} tensors for a network of {len(layout.names)}")
+    out = {}
+    for name, shape, t in zip(layout.names, layout.shapes, tensors, strict=True):
+        a = np.asarray(t, dtype=np.float32)
+        a = a.T if name.endswith("weight") and a.ndim == 2 else a
+        if a.shape != shape:
+            raise ValueError(f"tensor {name!r} of shape {a.shape} for one of {shape}")
+        out[name] = np.ascontiguousarray(a)
+    return out
 
 
 def member_call(module: nn.Module, layout: ParamLayout) -> Callable[..., Any]:

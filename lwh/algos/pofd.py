@@ -21,10 +21,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from lwh.algos.batched_mlp import BatchedMLP, adam_load_member, adam_member_state
 from lwh.algos.demo_source import check_digest, load_run_demos
 from lwh.algos.lwh import LwHConfig, LwHRunner
 from lwh.algos.lwh_config import check as lwh_check
+from lwh.algos.network import StackedMLP, adam_load_member, adam_member_state
 from lwh.algos.onpolicy import Rollout
 from lwh.algos.registry import Runner, seed_stream
 from lwh.runs.context import RunContext
@@ -93,7 +93,7 @@ class Discriminator:
     """D_nu(s, a) of K members, a sigmoid MLP on (observation, clipped action)."""
 
     def __init__(self, cfg: POfDConfig, obs_dim: int, act_dim: int, rngs: list[np.random.Generator]):
-        self.net = BatchedMLP([obs_dim + act_dim, *cfg.disc_hidden, 1], rngs)  # logits
+        self.net = StackedMLP([obs_dim + act_dim, *cfg.disc_hidden, 1], rngs)  # logits
         self.opt = torch.optim.Adam(self.net.params, lr=cfg.disc_lr, fused=True)
 
     def logits(self, obs: np.ndarray, action: np.ndarray) -> torch.Tensor:
@@ -203,7 +203,7 @@ class POfDRunner(LwHRunner):
     def _disc_state(self, k: int) -> dict[str, Any]:
         return {
             "net": self.disc.net.member_state(k),
-            "opt": adam_member_state(self.disc.opt, self.disc.net.params, k),
+            "opt": adam_member_state(self.disc.opt, self.disc.net, k),
             "demo_rng": self.demo_rngs[k].bit_generator.state,
             "demo_digest": self.demos[k].digest,
         }
@@ -211,7 +211,7 @@ class POfDRunner(LwHRunner):
     def _load_disc(self, state: dict[str, Any], k: int) -> None:
         check_digest(state["demo_digest"], self.demos[k])
         self.disc.net.load_member(state["net"], k)
-        adam_load_member(self.disc.opt, self.disc.net.params, state["opt"], k)
+        adam_load_member(self.disc.opt, self.disc.net, state["opt"], k)
         self.demo_rngs[k].bit_generator.state = state["demo_rng"]
 
     def state_dict(self, k: int = 0) -> dict[str, Any]:
