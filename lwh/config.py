@@ -302,11 +302,16 @@ def validate(cfg: DictConfig) -> Settings:
     except ValueError as err:
         raise ConfigError(str(err)) from None
     _check_pbt(run, a.name)
-    if spec.check is not None:
+    # The algorithm's own checks, and its runner's learning rule (a network that does not fit
+    # the task, a loss that is not a scalar), where its factory has one.
+    rule = getattr(spec.make, "check_learning_rule", None)
+    for check in (spec.check, rule):
+        if check is None:
+            continue
         try:
-            spec.check(settings.algo, settings.context)
+            check(settings.algo, settings.context)
         except ValueError as err:
-            raise ConfigError(str(err)) from None
+            raise ConfigError(f"algo={a.name}: {err}" if check is rule else str(err)) from None
     return settings
 
 

@@ -198,3 +198,26 @@ def test_on_cuda_the_compiled_learner_captures_cuda_graphs_and_equals_eager():
     diff = (compiled.learner.flat - eager.learner.flat).abs().max() / eager.learner.flat.abs().max()
     assert float(diff) < 1e-5
     assert compiled.learner.flat.device.type == "cuda"
+
+
+@pytest.mark.parametrize(
+    ("loss", "needle"),
+    [
+        (lambda heads, batch, c: heads.value, r"the loss must return \(total, metrics dict\), got Tensor"),
+        (lambda heads, batch, c: (heads.value, {}), r"total must be a scalar \(a 0-dim tensor\), got \(3,\)"),
+        (lambda heads, batch, c: (batch["returns"].sum(), {}), "does not depend on the network's parameters"),
+        (
+            lambda heads, batch, c: (heads.value.sum(), {"loss/v": heads.value.detach()}),
+            r"metric 'loss/v' must be a scalar \(a 0-dim tensor\), got \(3,\)",
+        ),
+    ],
+)
+def test_a_loss_that_is_not_a_scalar_is_refused_naming_what_is_wrong(loss, needle):
+    from lwh.algos.learner import check_loss
+    from lwh.algos.network import ActorCriticNet
+
+    with pytest.raises(ValueError, match=needle):
+        check_loss(ActorCriticNet(22, 2, (8,)), loss, 22, 2)
+    with pytest.raises(ValueError, match="first layer takes 21 inputs, the observation has 22"):
+        check_loss(ActorCriticNet(21, 2, (8,)), loss, 22, 2)
+    LwHRunner.check_learning_rule(LwHConfig(**EAGER), _ctx())  # LwH's own passes

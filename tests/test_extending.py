@@ -22,7 +22,7 @@ from lwh.runs.context import RunContext
 ROOT = Path(__file__).resolve().parents[1]
 PLUGINS = Path(__file__).resolve().parent / "plugins"
 LAUNCH = (
-    "import runpy, sys; sys.path.insert(0, {plugins!r}); import lwh_kl; "
+    "import runpy, sys; sys.path.insert(0, {plugins!r}); import lwh_kl, lwh_broken; "
     "sys.argv = ['run.py'] + sys.argv[1:]; runpy.run_path({run!r}, run_name='__main__')"
 )
 
@@ -114,6 +114,14 @@ def test_both_examples_train_through_run_py_into_mlflow(tmp_path):
         (
             ["algo=lwh", "algo.learner=autograd", "algo.activation=swish"],
             "algo.activation='swish' is not allowed",
+        ),
+        (
+            ["algo=lwh_sumless", "prior=naive"],
+            "algo=lwh_sumless: the loss's total must be a scalar (a 0-dim tensor), got (",
+        ),
+        (
+            ["algo=lwh_narrow", "prior=naive"],
+            "algo=lwh_narrow: the network's first layer takes 23 inputs, the observation has 22",
         ),
     ],
 )

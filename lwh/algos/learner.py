@@ -62,6 +62,43 @@ def batch_dict(batch: Any, device: torch.device | str = "cpu") -> dict[str, torc
     return {k: as_tensor(v, device) for k, v in zip(FIELDS, batch, strict=False) if v is not None}
 
 
+def check_loss(module: nn.Module, loss: LossFn, obs_dim: int, act_dim: int) -> None:
+    """Refuse, before anything is written, a network that does not take the observation and
+    a loss that does not return a scalar total and scalar metrics: the loss is run once,
+    eager, on a batch of 3 placeholder samples of one member.
+
+    Raises:
+        ValueError: naming what is wrong (the network's input width, the total's shape, a
+            metric's name and shape, a total that does not depend on the parameters).
+    """
+    from lwh.algos.network import check_observation
+
+    check_observation(module, obs_dim)
+    n = 3
+    batch = {
+        "obs": torch.zeros(n, obs_dim), "actions": torch.zeros(n, act_dim),
+        "prior_mu": torch.zeros(n, act_dim), "prior_var": torch.ones(n, act_dim),
+        "advantages": torch.zeros(n), "returns": torch.zeros(n),
+        "old_logp": torch.zeros(n, dtype=torch.float64),
+    }  # fmt: skip
+    out = loss(module(batch["obs"]), batch, torch.tensor(0.01))
+    if not (isinstance(out, tuple) and len(out) == 2 and isinstance(out[1], dict)):
+        raise ValueError(f"the loss must return (total, metrics dict), got {type(out).__name__}")
+    total, info = out
+    if not isinstance(total, torch.Tensor) or total.ndim != 0:
+        shape = tuple(total.shape) if isinstance(total, torch.Tensor) else type(total).__name__
+        raise ValueError(
+            f"the loss's total must be a scalar (a 0-dim tensor), got {shape}: "
+            "sum or average it over the batch"
+        )
+    if not total.requires_grad:
+        raise ValueError("the loss's total does not depend on the network's parameters")
+    for key, value in info.items():
+        if not isinstance(value, torch.Tensor) or value.ndim != 0:
+            shape = tuple(value.shape) if isinstance(value, torch.Tensor) else type(value).__name__
+            raise ValueError(f"the loss's metric {key!r} must be a scalar (a 0-dim tensor), got {shape}")
+
+
 #: glibc's ``mallopt`` parameters.
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 

@@ -19,6 +19,7 @@ import math
 from typing import Any, NamedTuple
 
 import numpy as np
+from torch import nn
 
 from lwh.algos.actor_critic import (
     ActorCritic,
@@ -30,7 +31,7 @@ from lwh.algos.actor_critic import (
     split_heads,
 )
 from lwh.algos.adam import FlatAdam
-from lwh.algos.learner import AutogradLearner, LossFn, batch_dict
+from lwh.algos.learner import AutogradLearner, LossFn, batch_dict, check_loss
 from lwh.algos.losses import lwh_loss, policy_log_prob
 from lwh.algos.lwh_config import LwHConfig, hidden_widths, num_groups
 from lwh.algos.network import ActorCriticNet, ParamLayout, initial_rows
@@ -364,7 +365,7 @@ class LwHRunner(PopulationBase):
         #: are the hand-derived learner's network and optimizer.
         self.learner: AutogradLearner | None = None
         if cfg.learner == "autograd":
-            module = network(cfg, ctx)
+            module = self.make_network()
             rows = initial_rows(module, ParamLayout(module), rngs)
             self.learner = AutogradLearner(
                 module, rows, self.make_loss(), cfg.lr, cfg.amsgrad, cfg.max_grad_norm, cfg.compile,
@@ -390,11 +391,28 @@ class LwHRunner(PopulationBase):
             [env_base_seed(c.seed) for c in ctxs],
         )
 
+    def make_network(self) -> nn.Module:
+        """The autograd learner's network, one member's module (:func:`network`: Fig. 2, or
+        the widths and activation of the config): a variant overrides this to change it.
+        Reads ``self.cfg`` and ``self.ctxs`` only."""
+        return network(self.cfg, self.ctxs[0])
+
     def make_loss(self) -> LossFn:
         """The autograd learner's loss for one member, ``f(heads, batch, entropy_coef) ->
         (total, metrics)`` (:func:`loss_of` this config): a variant overrides this to change
-        the learning rule, and writes no gradient."""
+        the learning rule, and writes no gradient. Reads ``self.cfg`` only."""
         return loss_of(self.cfg)
+
+    @classmethod
+    def check_learning_rule(cls, cfg: LwHConfig, ctx: RunContext) -> None:
+        """Refuse (ValueError, before anything is written) a network of :meth:`make_network`
+        that does not take the task's observation, or a loss of :meth:`make_loss` whose
+        total or metrics are not scalars (:func:`lwh.algos.learner.check_loss`)."""
+        if cfg.learner != "autograd":
+            return
+        probe = cls.__new__(cls)  # the two factories read the config and the task only
+        probe.cfg, probe.ctxs = cfg, [ctx]
+        check_loss(probe.make_network(), probe.make_loss(), ctx.obs_dim, ctx.act_dim)
 
     @property
     def actor(self) -> Any:

@@ -18,3 +18,8 @@ def make_runner(cfg: LwHConfig, ctxs: list[RunContext]) -> Runner:
     if cfg.runner == "async":
         return Lockstep([AsyncLwHRunner(cfg, ctx) for ctx in ctxs])
     return LwHRunner(cfg, ctxs)
+
+
+#: What ``lwh.config.validate`` calls on a factory before anything is written: the runner
+#: class's (a registered runner class, a plugin's, has its own by inheritance).
+make_runner.check_learning_rule = LwHRunner.check_learning_rule  # type: ignore[attr-defined]
