@@ -228,3 +228,7 @@ class POfDRunner(LwHRunner):
 def make_runner(cfg: POfDConfig, ctxs: list[RunContext]) -> Runner:
     """The population runner."""
     return POfDRunner(cfg, ctxs)
+
+
+#: Its learning rule checked before anything is written (``lwh.config.validate``).
+make_runner.check_learning_rule = POfDRunner.check_learning_rule  # type: ignore[attr-defined]
