@@ -181,6 +181,15 @@ def test_the_compiled_learner_equals_the_eager_one_and_pbt_changes_recompile_not
     for _ in range(2):
         compiled.iterate()
     assert compiled_count() == grown
+    # The evaluation's pass is one member's graph, the same for each member and alone: bit for bit.
+    pair = LwHRunner(LwHConfig(learner="autograd", compile=True), members)
+    alone = LwHRunner(LwHConfig(learner="autograd", compile=True), members[1:])
+    alone.learner.flat = pair.learner.flat[1:].clone()
+    obs = np.random.default_rng(0).random((2, 100, pair.obs_dim), dtype=np.float32)
+    together = pair.learner.forward(obs, each=True)
+    by_itself = alone.learner.forward(obs[1:], each=True)
+    for a, b in zip(together, by_itself, strict=True):
+        np.testing.assert_array_equal(a[1], b[0])
 
 
 @pytest.mark.skipif(

@@ -217,12 +217,19 @@ class AutogradLearner:
             with torch.no_grad():
                 return tuple(vmap(member_forward)(layout.unflatten(flat), obs))
 
-        def act_each(flat: torch.Tensor, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        def member_act(row: torch.Tensor, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
             with torch.no_grad():
-                heads = [member_forward(layout.unflatten(row), o) for row, o in zip(flat, obs, strict=True)]
+                return tuple(member_forward(layout.unflatten(row), obs))
+
+        # One member's forward pass, the same graph for every member (the evaluation's): a
+        # member alone and in a population act on its tasks with the same arithmetic.
+        one = DirectGraph(member_act) if self.compile and self.device.type == "cpu" else member_act
+
+        def act_each(flat: torch.Tensor, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+            heads = [one(row, o) for row, o in zip(flat, obs, strict=True)]
             return tuple(torch.stack(h) for h in zip(*heads, strict=True))
 
-        self._act_each = act_each
+        self._act_each, self._member_act = act_each, one
         if not self.compile:
             wrap: Callable[[Callable[..., Any]], Callable[..., Any]] = _padded if self.exact_alone else _plain
         elif self.device.type == "cpu":
@@ -249,10 +256,10 @@ class AutogradLearner:
     def forward(self, obs: Any, each: bool = False) -> Heads:
         """Every member's heads on its observations (K, B, D), no gradient: numpy arrays
         for numpy observations (views of the tensors), tensors otherwise. ``each``: member
-        by member, eager, each a plain matrix product a layer (the evaluation: its batch
-        sizes are not the collection's, a graph compiled for each would cost more than it
-        saves, eager vmap's batched linear layers are slow at large batches, and a member
-        alone and in a population then act on its tasks with the same arithmetic)."""
+        by member, each a plain matrix product a layer, compiled on the CPU as one graph of
+        one member's pass that every member calls (the evaluation: a member alone and in a
+        population then act on its tasks with the same arithmetic; eager vmap's batched
+        linear layers are slow at its batches of 100)."""
         act = self._act_each if each else self._act
         out = act(self.flat, as_tensor(obs, self.device))
         if isinstance(obs, np.ndarray):
