@@ -13,7 +13,7 @@ TORCH_SPEC ?= torch==2.13.0
 # module-scoped fixture on one worker (conftest.py).
 TEST_WORKERS ?= 2
 
-.PHONY: setup test test-all coverage lint format demo bench clean
+.PHONY: setup test test-all coverage lint format docs demo bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -44,6 +44,10 @@ lint: setup
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
+# The user's guide (mkdocs.yml): into site/; strict, so a broken link or API reference fails.
+docs: setup
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
+
 format: setup
 	$(VENV)/bin/ruff format .
 	$(VENV)/bin/ruff check --fix .
@@ -58,4 +62,4 @@ bench: setup
 	$(PY) benchmarks/env_throughput.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) .pytest_cache .ruff_cache site
