@@ -21,7 +21,7 @@ from typing import Any
 
 import torch
 
-from lwh.algos import lwh as lwh_module
+from lwh.algos import lwh as lwh_module  # the runner calls the hand-derived update by this name
 from lwh.algos.lwh import LwHConfig, LwHRunner
 from lwh.envs import make_params
 from lwh.priors import NaiveLegs

@@ -94,7 +94,8 @@ def simulator_seconds_per_step(num_envs: int = 256, seconds: float = 2.0) -> flo
 
 def breakdown(seconds: float = 2.0) -> list[tuple[str, float]]:
     """Milliseconds of each piece of a synchronous iteration (J = 16, t_max = 20), in process."""
-    from lwh.algos.lwh import LwHConfig, LwHRunner, lwh_loss_grad, segment_major, update
+    from lwh.algos.handwritten import lwh_loss_grad, update
+    from lwh.algos.lwh import LwHConfig, LwHRunner, segment_major
     from lwh.envs import make_params
     from lwh.priors import NaiveLegs
     from lwh.runs.context import RunContext

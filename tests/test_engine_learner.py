@@ -22,7 +22,8 @@ import torch
 
 from lwh.algos.actor_critic import ActorCritic, ForwardCache
 from lwh.algos.adam import FlatAdam
-from lwh.algos.lwh import LwHConfig, LwHRunner, lwh_loss_grad, segment_major, update
+from lwh.algos.handwritten import lwh_loss_grad, update
+from lwh.algos.lwh import LwHConfig, LwHRunner, segment_major
 from lwh.engine import Engine, to_numpy
 from lwh.envs import make_params
 from lwh.priors import NaiveLegs

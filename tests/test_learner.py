@@ -12,15 +12,8 @@ from reference_lwh import flat_grad, torch_forward, torch_loss, torch_params
 
 from lwh.algos.actor_critic import ActorCritic
 from lwh.algos.adam import FlatAdam
-from lwh.algos.lwh import (
-    Batch,
-    LwHConfig,
-    lwh_loss_grad,
-    ppo_update,
-    prior_variance_scale,
-    segment_major,
-    update,
-)
+from lwh.algos.handwritten import lwh_loss_grad, ppo_update, update
+from lwh.algos.lwh import Batch, LwHConfig, prior_variance_scale, segment_major
 from lwh.algos.onpolicy import Rollout, gae, gaussian_product
 
 

@@ -80,7 +80,7 @@ def _client(tmp_path: Path) -> MlflowClient:
 
 
 def test_a_non_finite_member_ends_failed_and_the_others_go_on(tmp_path, monkeypatch):
-    import lwh.algos.lwh as lwh_module
+    import lwh.algos.handwritten as lwh_module
 
     original = lwh_module.lwh_loss_grad
     calls = {"n": 0}
@@ -228,7 +228,7 @@ def test_a_member_whose_actions_overflow_is_flagged_and_the_others_are_unaffecte
 
 
 def test_a_single_run_that_goes_non_finite_ends_failed(tmp_path, monkeypatch):
-    import lwh.algos.lwh as lwh_module
+    import lwh.algos.handwritten as lwh_module
 
     original = lwh_module.lwh_loss_grad
 

@@ -15,7 +15,8 @@ from test_learner import _batch
 from lwh.algos import ALGOS
 from lwh.algos.actor_critic import ActorCritic
 from lwh.algos.adam import FlatAdam
-from lwh.algos.lwh import LwHConfig, LwHRunner, log_prob, lwh_loss_grad, ppo_update, update
+from lwh.algos.handwritten import log_prob, lwh_loss_grad, ppo_update, update
+from lwh.algos.lwh import LwHConfig, LwHRunner
 from lwh.algos.lwh_config import check
 from lwh.envs import make_params
 from lwh.priors import NaiveLegs

@@ -7,7 +7,7 @@ to the shared parameters with the shared Adam (Hogwild-style, as the released co
 Collection, network, loss and gradient are the synchronous runner's: ``onpolicy.Collector``,
 and with ``algo.learner=autograd`` the network module and loss function of
 ``lwh.algos.learner`` (eager, each worker's gradient ``torch.func.grad`` of its segment's
-loss), with ``handwritten`` ``lwh.lwh_loss_grad`` and ``ActorCritic.backward``. Runs are
+loss), with ``handwritten`` ``lwh.algos.handwritten.lwh_loss_grad`` and ``ActorCritic.backward``. Runs are
 not bit-reproducible (the interleaving of workers is up to the OS); a resumed run restores
 the parameters, the optimizer and the step counter, and restarts the workers' envs.
 """
@@ -26,16 +26,9 @@ from threadpoolctl import threadpool_limits
 
 from lwh.algos.actor_critic import ActorCritic
 from lwh.algos.adam import FlatAdam
+from lwh.algos.handwritten import lwh_loss_grad
 from lwh.algos.learner import AutogradLearner, batch_dict
-from lwh.algos.lwh import (
-    LwHConfig,
-    decayed_prior_std,
-    loss_of,
-    lwh_loss_grad,
-    network,
-    prior_variance_scale,
-    segment_major,
-)
+from lwh.algos.lwh import LwHConfig, decayed_prior_std, loss_of, network, prior_variance_scale, segment_major
 from lwh.algos.network import ParamLayout, initial_rows
 from lwh.algos.onpolicy import Collector, env_base_seed
 from lwh.algos.registry import seed_stream

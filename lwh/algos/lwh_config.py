@@ -44,7 +44,7 @@ class LwHConfig:
         ppo_normalize_advantages: PPO standardises each minibatch's advantages [true, as
             SB3 and the PPO baselines do].
         learner: ``handwritten``: the hand-derived backward pass and loss gradient
-            (``lwh.algos.actor_critic``, ``lwh_loss_grad``); ``autograd``: the network as a
+            (``lwh.algos.actor_critic``, ``lwh.algos.handwritten``); ``autograd``: the network as a
             torch module and the loss as a function, gradients by ``torch.func``
             (``lwh.algos.learner``). The same mathematics (``tests/test_learner_fixture.py``),
             another computation: its runs are keyed apart.
