@@ -3,9 +3,8 @@
 # (96 runs, 1.4e7 env steps each), MLflow experiment `fig6`.
 #   python run.py -m +experiment=fig6
 #   python -m experiments status fig6
-# Cost here (AMD EPYC, 2 cores): about 7.5 h, estimated: 1.34e9 env steps at the 49,986
-#   env-steps/s that 2 populations of 8 LwH runs measured here (docs/benchmarks.md); the
-#   launcher trains this grid as 6 populations of 16, two at a time.
+# Size: 1.34e9 env steps, trained as 6 populations of 16 (docs/benchmarks.md has the rate of
+# populations); `python -m experiments status fig6` gives the ETA while it trains.
 hydra:
   sweeper:
     grids:

@@ -3,10 +3,9 @@
 # 1.4e7 env steps each), MLflow experiment `fig7`.
 #   python run.py -m +experiment=fig7
 #   python -m experiments status fig7
-# Cost here (AMD EPYC, 2 cores): about 1.9 h, estimated: 3.36e8 env steps at the 49,986
-#   env-steps/s that 2 populations of 8 LwH runs measured here (docs/benchmarks.md). The tiny
-#   check `python run.py -m +experiment=fig7 seed=0 train.total_steps=2000 eval.every=2000
-#   eval.episodes=3` (8 runs) took 82 s beside other training.
+# Size: 3.36e8 env steps; `python -m experiments status fig7` gives the ETA while it trains.
+# A tiny check of the grid: `python run.py -m +experiment=fig7 seed=0 train.total_steps=2000
+#   eval.every=2000 eval.episodes=3` (8 runs).
 beta: 0.0
 hydra:
   sweeper:

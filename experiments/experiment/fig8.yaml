@@ -4,9 +4,7 @@
 # strong") and A3C, 3 seeds each (27 runs, 1.4e7 env steps each), MLflow experiment `fig8`.
 #   python run.py -m +experiment=fig8
 #   python -m experiments status fig8
-# Cost here (AMD EPYC, 2 cores): about 2.2 h, estimated: 3.78e8 env steps at the ~50,000
-#   env-steps/s of LwH populations here (docs/benchmarks.md; A3C's 3 runs took 19 min as 2
-#   populations in Table I).
+# Size: 3.78e8 env steps; `python -m experiments status fig8` gives the ETA while it trains.
 defaults:
   - override /reward: dense
 hydra:

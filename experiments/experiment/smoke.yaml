@@ -2,7 +2,7 @@
 # Every algorithm end to end at a tiny budget (4,000 env steps, small demonstration sets, one
 # seed), MLflow experiment `smoke`: a quick check of an install or a change.
 #   python run.py -m +experiment=smoke
-# Cost here (AMD EPYC, 2 cores): 3.1 min (6 runs, 6 processes on 2 cores, beside other training).
+# Size: 6 runs of 4,000 env steps (a few minutes, most of it start-up and demonstrations).
 train:
   total_steps: 4000
   num_envs: 4

@@ -4,10 +4,8 @@
 #   python run.py -m +experiment=table1                      # the whole table
 #   python run.py -m +experiment=table1 algo=lwh seed=0      # a part of it
 #   python -m experiments status table1                      # where it stands
-# Cost here (AMD EPYC, 2 cores): about 5 h, from its parts as measured here: LwH's 6 runs
-#   37 min (2 populations of 3, one per core), A3C's 3 runs 19 min, POfD's 6 runs 1.9 h (beside other
-#   runs; POfD steps at 98% of LwH's rate), DDPGfD's 6 runs about 3.2 h (2 populations of 3,
-#   ~3,600 env-steps/s each on a core of its own): 2.94e8 env steps in all.
+# Size: 2.94e8 env steps; DDPGfD's runs step several times slower than the others (docs/benchmarks.md).
+# `python -m experiments status table1` gives the ETA from the runs' own progress.
 hydra:
   sweeper:
     grids:

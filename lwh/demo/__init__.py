@@ -1,10 +1,9 @@
 """``python -m lwh.demo`` (``make demo``): a few minutes of LwH that end with a learned policy.
 
-Trains LwH with SenAvo-Pri for 3e6 env steps with the paper's settings otherwise (3.0 min on
-an AMD EPYC family 25 core, final success 0.92; 10.8 min on an AMD EPYC family 23 core, the
-slowest machine kind seen, final success 0.96), evaluates it on the 100 evaluation tasks, and
-prints the final success rate, the run directory with its trajectory plots, and the command
-that opens the runs in MLflow's UI. It starts by saying its budget and expected duration; the
+Trains LwH with SenAvo-Pri for 3e6 env steps with the paper's settings otherwise, evaluates
+it on the 100 evaluation tasks, and prints the final success rate, the run directory with its
+trajectory plots, and the command that opens the runs in MLflow's UI. Its expected duration
+is measured once (``MEASURED_MINUTES``) and scaled to the budget asked for. It starts by saying its budget and expected duration; the
 training progress line below it gives the ETA (redrawn on a terminal, every 10 s in a pipe).
 """
 
