@@ -129,13 +129,14 @@ def empty_store(path: Path, cache_dir: Path | None = None) -> Path:
     """An empty MLflow sqlite store at ``path``, copied from ``cache_dir`` when a store of this
     MLflow version is there (else made by MlflowClient and cached)."""
     import mlflow
-    from mlflow.tracking import MlflowClient
+
+    from lwh.tracking.store import open_store
 
     cached = None if cache_dir is None else Path(cache_dir) / f"empty-mlflow-{mlflow.__version__}.db"
     if cached is not None and cached.is_file():
         shutil.copyfile(cached, path)
         return path
-    MlflowClient(f"sqlite:///{path.resolve()}").search_experiments()
+    open_store(f"sqlite:///{path.resolve()}").search_experiments()
     if cached is not None:
         cached.parent.mkdir(parents=True, exist_ok=True)
         tmp = cached.with_suffix(f".{uuid.uuid4().hex}.tmp")
@@ -171,9 +172,10 @@ def write_client(uri: str, runs: Sequence[SynthRun], artifact_root: Path) -> lis
     """Write ``runs`` through MlflowClient (create_run, log_batch, log_artifact,
     set_terminated). Returns their run ids."""
     from mlflow.entities import Metric, Param, RunTag
-    from mlflow.tracking import MlflowClient
 
-    client = MlflowClient(uri)
+    from lwh.tracking.store import open_store
+
+    client = open_store(uri)
     exp_ids = _experiments(client, [r.experiment for r in runs], artifact_root)
     ids = []
     for r in runs:
@@ -207,10 +209,10 @@ def write_client(uri: str, runs: Sequence[SynthRun], artifact_root: Path) -> lis
 def write_sql(path: Path, runs: Sequence[SynthRun], artifact_root: Path) -> list[str]:
     """Write ``runs`` straight into an existing store's tables (``lwh.tracking.bulk``;
     experiments through the client). Fast: a 100-run store in about a second."""
-    from mlflow.tracking import MlflowClient
+    from lwh.tracking.store import open_store
 
     exp_ids = _experiments(
-        MlflowClient(f"sqlite:///{path.resolve()}"), [r.experiment for r in runs], artifact_root
+        open_store(f"sqlite:///{path.resolve()}"), [r.experiment for r in runs], artifact_root
     )
     records = []
     for r in runs:

@@ -101,9 +101,8 @@ def _create_experiment(client: Any, uri: str, name: str) -> Any:
 def main(argv: Sequence[str]) -> int:
     """``adopt <preset> [overrides ...] [--from EXPERIMENT ...] [--from-export FILE ...]
     [--tracking-uri URI] [--dry-run]``."""
-    from mlflow.tracking import MlflowClient
-
     from hydra_plugins.lwh_grid_sweeper.grid_sweeper import hydra_parser
+    from lwh.tracking.store import open_store
 
     parser = argparse.ArgumentParser(prog="python -m experiments adopt", description=__doc__.splitlines()[0])
     parser.add_argument("preset")
@@ -141,7 +140,7 @@ def main(argv: Sequence[str]) -> int:
         uri = resolve_tracking_uri(args.tracking_uri, Path.cwd(), "--tracking-uri")
     except CredentialsInUriError as err:
         raise SystemExit(f"error: {err}") from None
-    client = MlflowClient(tracking_uri=uri)  # creates an sqlite store that is not there yet
+    client = open_store(uri)  # creates an sqlite store that is not there yet
     names = list_experiments(uri)
     for source in args.sources:
         if source == preset.experiment:

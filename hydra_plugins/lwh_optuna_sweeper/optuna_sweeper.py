@@ -361,12 +361,10 @@ class StudyRun:
         preset: str | None,
         params: dict[str, str],
     ):
-        from mlflow.tracking import MlflowClient
-
-        from lwh.tracking.mlflow_tracker import experiment_id
+        from lwh.tracking.store import experiment_id, open_store
         from lwh.tracking.tags import STUDY_ROLE_TAG, STUDY_TAG, SWEEP_TAG
 
-        self.client = MlflowClient(uri)
+        self.client = open_store(uri)
         exp = experiment_id(self.client, experiment, artifact_root)
         found = self.client.search_runs(
             [exp], filter_string=f"tags.`{STUDY_TAG}` = '{name}' and tags.`{STUDY_ROLE_TAG}` = 'parent'"

@@ -3,8 +3,9 @@
 Trains LwH with SenAvo-Pri for 3e6 env steps with the paper's settings otherwise, evaluates
 it on the 100 evaluation tasks, and prints the final success rate, the run directory with its
 trajectory plots, and the command that opens the runs in MLflow's UI. Its expected duration
-is measured once (``MEASURED_MINUTES``) and scaled to the budget asked for. It starts by saying its budget and expected duration; the
-training progress line below it gives the ETA (redrawn on a terminal, every 10 s in a pipe).
+is measured once (``MEASURED_MINUTES``) and scaled to the budget asked for. It starts by
+saying its budget and expected duration; the training progress line below it gives the ETA
+(redrawn on a terminal, every 10 s in a pipe).
 """
 
 from __future__ import annotations

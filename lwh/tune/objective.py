@@ -30,13 +30,13 @@ def objective(history: list[tuple[int, float]], last_k: int) -> float | None:
 def trial_outcome(tracking_uri: str, experiment: str, key: str, metric: str, last_k: int) -> TrialOutcome:
     """The outcome of the run of ``key`` in ``experiment``: its finished run's objective (a
     finished run settles it, whichever came after), else pruned or failed."""
-    from mlflow.tracking import MlflowClient
+    from lwh.tracking.store import open_store
 
     earlier = previous_runs(tracking_uri, experiment, key)
     finished = [r for r in earlier if r.status == "FINISHED"]
     if finished:
         run = finished[0]
-        history = MlflowClient(tracking_uri).get_metric_history(run.run_id, metric)
+        history = open_store(tracking_uri).get_metric_history(run.run_id, metric)
         value = objective([(m.step, m.value) for m in history], last_k)
         if value is None:
             return TrialOutcome("FAIL", None, run.run_id, f"its run logged no {metric}")
