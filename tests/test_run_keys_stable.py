@@ -47,7 +47,8 @@ def test_the_exports_hold_keyed_runs():
     counts = {p.stem: len(_keyed_runs(p)) for p in EXPORTS}
     # The exports as published: Table I 21, Figs. 6-8 96 + 24 + 27, Fig. 8's reward-scale 9,
     # the torch engine's learning check 2, the autograd learner's 2, PBT against the fixed
-    # schedule 24 (3 arms of 8), Table I's tuned POfD 6.
+    # schedule 24 (3 arms of 8), Table I's tuned POfD 6, Table I's LwH rows on the autograd
+    # learner 12.
     assert counts == {
         "autograd_learning": 2,
         "engine_torch_learning": 2,
@@ -59,6 +60,7 @@ def test_the_exports_hold_keyed_runs():
         "table1": 21,
         "table1_pop": 0,
         "table1_tuned": 6,
+        "table1_autograd": 12,
     }
 
 
