@@ -26,6 +26,7 @@ import pandas as pd
 from analysis.load import MISSING, Dataset, on_grid
 from analysis.paper import ALGO_ORDER, PRIOR_ORDER, algo_name, prior_name
 from lwh.identity import KEY_EXCLUDED, KEY_EXCLUDED_PREFIXES, neutral_values
+from lwh.tracking.previous import run_that_counts
 
 #: Config columns that identify a cell, with the experiment; the seed is what varies inside.
 CELL_COLUMNS = ["algo", "prior", "sigma_h", "beta", "reward", "env", "update", "budget"]
@@ -181,11 +182,15 @@ def _choose(runs: list[dict[str, Any]], finished_only: bool) -> tuple[list[str],
     """Of one cell's runs: the run ids averaged (one per seed, by seed) and the others with why."""
     statuses = ("FINISHED",) if finished_only else USED_STATUSES
     usable = [r for r in runs if r["status"] in statuses]
-    # FINISHED before RUNNING, then the newest; the first of each seed is averaged.
-    usable.sort(key=lambda r: (r["seed"], r["status"] != "FINISHED", -(r["start_time"] or 0)))
-    first: dict[Any, str] = {}
+    # Of each seed's runs, the one that counts (the newest finished, else the newest) is averaged.
+    seeds: dict[Any, list[dict[str, Any]]] = {}
     for r in usable:
-        first.setdefault(r["seed"], r["run_id"])
+        seeds.setdefault(r["seed"], []).append(r)
+    first: dict[Any, str] = {}
+    for seed in sorted(seeds):
+        counts = run_that_counts(seeds[seed], lambda r: r["status"], lambda r: r["start_time"])
+        assert counts is not None
+        first[seed] = counts["run_id"]
     used = list(first.values())
     excluded = {}
     for r in runs:

@@ -17,7 +17,8 @@ from pathlib import Path
 
 from analysis.artifacts import ARTIFACTS, DEFAULT_EXPERIMENT, Options, Output, final_evaluations, make
 from analysis.export import export, read_exports
-from analysis.load import AnalysisError, Dataset, UnknownExperimentError, default_uri, list_experiments, load
+from analysis.load import AnalysisError, Dataset, UnknownExperimentError, list_experiments, load
+from lwh.tracking.uri import resolve_tracking_uri
 
 EXAMPLES = """
 examples:
@@ -93,11 +94,17 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _uri(args: argparse.Namespace) -> str:
+    """``--tracking-uri``, else ``$MLFLOW_TRACKING_URI``, else ./mlflow.db (run.py's default
+    store), credentials refused: :func:`lwh.tracking.uri.resolve_tracking_uri`."""
+    return resolve_tracking_uri(args.tracking_uri, Path.cwd(), "--tracking-uri")
+
+
 def _where(args: argparse.Namespace) -> str:
     """The data's source, as messages name it."""
     if args.source:
         return ", ".join(str(p) for p in args.source)
-    return str(args.tracking_uri or default_uri())
+    return str(_uri(args))
 
 
 def _fail(code: int, message: str) -> int:
@@ -108,13 +115,13 @@ def _fail(code: int, message: str) -> int:
 def _read(args: argparse.Namespace, experiments: Sequence[str], metrics: Sequence[str] | None) -> Dataset:
     if args.source is not None:
         return read_exports(args.source, experiments or None)
-    return load(args.tracking_uri or default_uri(), experiments, metrics, via=args.via)
+    return load(_uri(args), experiments, metrics, via=args.via)
 
 
 def _available(args: argparse.Namespace) -> list[str]:
     if args.source is not None:
         return read_exports(args.source).experiments
-    return list_experiments(args.tracking_uri or default_uri())
+    return list_experiments(_uri(args))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -154,7 +161,7 @@ def _tuning(args: argparse.Namespace) -> int:
         found = studies_in_export(read_exports(args.source, experiments or None), args.storage)
         files = tuning(None, experiments, out, args.format, args.storage, found)
     else:
-        files = tuning(args.tracking_uri or default_uri(), experiments, out, args.format, args.storage)
+        files = tuning(_uri(args), experiments, out, args.format, args.storage)
     print("\n".join(str(f) for f in files))
     return 0
 
@@ -236,5 +243,5 @@ def _part(ds: Dataset | None, experiments: Sequence[str], args: argparse.Namespa
     if ds is None or not experiments:
         from analysis.load import empty_dataset
 
-        return empty_dataset({"tracking_uri": str(args.tracking_uri or default_uri())})
+        return empty_dataset({"tracking_uri": str(_uri(args))})
     return ds.subset(ds.runs.loc[ds.runs["experiment"].isin(experiments), "run_id"])

@@ -30,7 +30,6 @@ from lwh.tracking.runs import UnknownExperimentError as UnknownExperimentError
 from lwh.tracking.runs import list_experiments as list_experiments
 from lwh.tracking.runs import sqlite_path as sqlite_path
 from lwh.tracking.tags import CELL_TAG, GIT_COMMIT_TAG, RUN_DIR_TAG
-from lwh.tracking.uri import resolve_tracking_uri
 
 #: Config columns of every run: column -> the param it is read from. A param a run lacks
 #: (DDPGfD has no ``algo.update``) leaves "-" in a text column and NA in a numeric one.
@@ -157,12 +156,6 @@ class Dataset:
 
 
 # -- the store -----------------------------------------------------------------------------
-
-
-def default_uri() -> str:
-    """``$MLFLOW_TRACKING_URI``, else ./mlflow.db (run.py's default store); credentials in
-    the environment's URI are refused (:func:`lwh.tracking.uri.resolve_tracking_uri`)."""
-    return resolve_tracking_uri(None, Path.cwd())
 
 
 def load(

@@ -92,7 +92,7 @@ def _copy_from_sources(
 
 def _create_experiment(client: Any, uri: str, name: str) -> Any:
     """Create the preset's experiment (artifacts under ./mlruns, as run.py places them)."""
-    from lwh.tracking.mlflow_tracker import prepare_store
+    from lwh.tracking.store import prepare_store
 
     print(f"creating MLflow experiment {name!r} at {uri} (artifacts under {Path.cwd() / 'mlruns'})")
     return client.get_experiment(prepare_store(uri, name, Path.cwd() / "mlruns"))

@@ -28,6 +28,7 @@ from experiments.study_status import is_study_preset
 from lwh.identity import is_alive
 from lwh.schema import TrainSchema
 from lwh.sweep import Cell, expand, preset_grid, variant
+from lwh.tracking.previous import run_that_counts
 from lwh.tracking.runs import UnknownExperimentError, iter_runs
 from lwh.tracking.tags import (
     CELL_TAG,
@@ -123,12 +124,6 @@ def _study_preset(name: str) -> bool:
     return is_study_preset(node.get("hydra", {}).get("sweeper", {}))
 
 
-def default_uri() -> str:
-    """``$MLFLOW_TRACKING_URI``, else ./mlflow.db (run.py's default store); credentials in
-    the environment's URI are refused (:func:`lwh.tracking.uri.resolve_tracking_uri`)."""
-    return resolve_tracking_uri(None, Path.cwd())
-
-
 def read_runs(uri: str, experiment: str, sweep: str, via: str = "auto") -> list[RunRecord] | None:
     """The active runs tagged ``lwh.sweep=<sweep>`` in ``experiment``, newest first (None: no
     such experiment, or no store yet); ``via``: as :func:`lwh.tracking.runs.iter_runs`."""
@@ -217,10 +212,11 @@ def sections(preset: Preset, runs: list[RunRecord], overrides: Sequence[str], no
             for item in args:
                 if item.split("=", 1)[0] == "train.total_steps":
                     total = int(float(item.split("=", 1)[1]))
-        # A cell's run: its newest finished run, else its newest (as a sweep decides).
-        newest: dict[str, RunRecord] = {}
-        for r in sorted(by_variant.get(v, []), key=lambda r: (r.status == "FINISHED", r.start_time_ms)):
-            newest[r.tags.get(CELL_TAG, "")] = r
+        # A cell's run: the one that counts, as a sweep decides (run_that_counts).
+        of_cell: dict[str, list[RunRecord]] = {}
+        for r in by_variant.get(v, []):
+            of_cell.setdefault(r.tags.get(CELL_TAG, ""), []).append(r)
+        newest = {label: run_that_counts(rs) for label, rs in of_cell.items()}
         rows = []
         for label in labels:
             run = newest.get(label)

@@ -35,7 +35,8 @@ from hydra_plugins.lwh_population_launcher.processes import ship
 from hydra_plugins.lwh_population_launcher.sweep_jobs import plan_sweep, sweep_job
 from lwh.config import register_configs
 from lwh.runlock import LOCK_NAME, is_locked
-from lwh.tracking.mlflow_tracker import default_tracking_uri, prepare_store
+from lwh.tracking.store import prepare_store
+from lwh.tracking.uri import resolve_tracking_uri
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -143,7 +144,7 @@ def test_a_dead_worker_fails_its_own_group_and_a_dead_fork_server_fails_none(tmp
     for key in [k for k in os.environ if k.startswith("MLFLOW_")]:
         monkeypatch.delenv(key)
     monkeypatch.chdir(tmp_path)
-    prepare_store(default_tracking_uri(tmp_path), "lwh", tmp_path / "mlruns")  # as the launcher does
+    prepare_store(resolve_tracking_uri(None, tmp_path), "lwh", tmp_path / "mlruns")  # as the launcher does
     long = _one_run_group(tmp_path / "long", 0, "train.total_steps=10000000")
     short = _one_run_group(tmp_path / "short", 1)
     ended = run_in_processes([long, short], str(tmp_path), 2, [[0], [1]], "forkserver")

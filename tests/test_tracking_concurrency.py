@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
-from lwh.tracking.mlflow_tracker import MlflowTracker, prepare_store
+from lwh.tracking.mlflow_tracker import MlflowTracker
+from lwh.tracking.store import prepare_store
 
 WORKERS = 8
 KEYS = ("eval/success_rate", "train/episode_return", "loss/policy", "loss/value")

@@ -15,7 +15,8 @@ from mlflow.exceptions import MlflowException
 from mlflow.protos.databricks_pb2 import BAD_REQUEST
 from mlflow.tracking import MlflowClient
 
-from lwh.tracking.mlflow_tracker import DATASET_ATTEMPTS, MlflowTracker, prepare_store
+from lwh.tracking.mlflow_tracker import DATASET_ATTEMPTS, MlflowTracker
+from lwh.tracking.store import prepare_store
 from lwh.tracking.tags import UNRECORDED_TAG
 
 WORKERS = 8

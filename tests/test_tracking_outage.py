@@ -21,7 +21,8 @@ from running import ROOT, start_training
 
 import lwh.tracking.mlflow_tracker as mt
 import lwh.tracking.store as store
-from lwh.tracking.mlflow_tracker import MlflowTracker, TrackingUnavailableError, is_transient, prepare_store
+from lwh.tracking.mlflow_tracker import MlflowTracker
+from lwh.tracking.store import TrackingUnavailableError, is_transient, prepare_store
 
 KEYS = ("train/episode_return", "loss/policy", "eval/success_rate")
 LOGGER = "lwh.tracking.mlflow_tracker"

@@ -13,8 +13,9 @@ from mlflow.tracking import MlflowClient
 
 import lwh.tracking.mlflow_tracker as mt
 import lwh.tracking.store as store
-from lwh.tracking.mlflow_tracker import MlflowTracker, prepare_store
+from lwh.tracking.mlflow_tracker import MlflowTracker
 from lwh.tracking.spool import MetricSpool, spool_path
+from lwh.tracking.store import prepare_store
 from lwh.tracking.tags import RUN_DIR_TAG
 
 LOGGER = "lwh.tracking.mlflow_tracker"

@@ -58,18 +58,19 @@ def test_credentials_in_the_environments_uri_are_refused_naming_the_variable(mon
     assert resolve_tracking_uri("http://team:5000", tmp_path) == "http://team:5000"
 
 
-def test_the_commands_default_uris_are_the_resolvers(no_env, monkeypatch, tmp_path):
-    from analysis.load import default_uri as analysis_default
-    from experiments.status import default_uri as status_default
-    from lwh.tracking.mlflow_tracker import default_tracking_uri
+def test_the_analysis_default_is_the_resolvers(no_env, monkeypatch, tmp_path):
+    import argparse
+
+    from analysis.cli import _uri
 
     monkeypatch.chdir(tmp_path)
     expected = f"sqlite:///{tmp_path.resolve()}/mlflow.db"
-    assert analysis_default() == status_default() == default_tracking_uri(tmp_path) == expected
+    assert _uri(argparse.Namespace(tracking_uri=None)) == resolve_tracking_uri(None, tmp_path) == expected
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"http://alice:{SECRET}@team:5000")
-    for default in (analysis_default, status_default, lambda: default_tracking_uri(tmp_path)):
-        with pytest.raises(CredentialsInUriError, match="MLFLOW_TRACKING_URI"):
-            default()
+    with pytest.raises(CredentialsInUriError, match=r"^MLFLOW_TRACKING_URI"):
+        _uri(argparse.Namespace(tracking_uri=None))
+    with pytest.raises(CredentialsInUriError, match=r"^--tracking-uri"):
+        _uri(argparse.Namespace(tracking_uri=f"http://bob:{SECRET}@team:5000"))
 
 
 def test_status_and_adopt_refuse_a_uri_with_credentials_before_reading(no_env, monkeypatch, tmp_path, capsys):

@@ -48,14 +48,14 @@ def prepare_tracking_stores(cfgs: Iterable[DictConfig], launch_dir: Path) -> Non
     that open a new sqlite store at the same moment race on its schema migration (one of
     them fails). Only the ``tracking`` keys are read; a job whose config is bad fails in
     its own job."""
-    from lwh.tracking.mlflow_tracker import default_tracking_uri, prepare_store
+    from lwh.tracking.store import prepare_stores
 
-    done: set[tuple[str, str]] = set()
-    for cfg in cfgs:
-        if OmegaConf.select(cfg, "tracking.backend", default=None) != "mlflow":
-            continue
-        uri = OmegaConf.select(cfg, "tracking.tracking_uri", default=None) or default_tracking_uri(launch_dir)
-        experiment = str(OmegaConf.select(cfg, "tracking.experiment", default="lwh"))
-        if (uri, experiment) not in done:
-            prepare_store(uri, experiment, launch_dir / "mlruns")
-            done.add((uri, experiment))
+    prepare_stores(
+        (
+            (OmegaConf.select(cfg, "tracking.tracking_uri", default=None),
+             str(OmegaConf.select(cfg, "tracking.experiment", default="lwh")))
+            for cfg in cfgs
+            if OmegaConf.select(cfg, "tracking.backend", default=None) == "mlflow"
+        ),
+        launch_dir,
+    )  # fmt: skip

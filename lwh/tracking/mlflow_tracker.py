@@ -18,21 +18,15 @@ from mlflow.utils.mlflow_tags import MLFLOW_DATASET_CONTEXT
 
 from lwh.tracking.runlog import about
 from lwh.tracking.spool import MetricSpool, spool_path, spooled_steps
-
-# The store's functions, importable from here as well (the tracker's users find them here).
-from lwh.tracking.store import (  # noqa: F401
+from lwh.tracking.store import (
     _REFUSED_CODES,
-    HTTP_CLIENT_ENV,
     WRITE_ATTEMPTS,
     TrackingUnavailableError,
     _short,
     _unreachable,
-    default_tracking_uri,
     experiment_id,
-    is_server,
     is_transient,
     open_store,
-    prepare_store,
     retry_transient,
 )
 from lwh.tracking.tags import (

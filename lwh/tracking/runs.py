@@ -111,10 +111,10 @@ def sqlite_path(uri: str) -> Path | None:
 
 def client_for(uri: str) -> Any:
     """An :class:`mlflow.tracking.MlflowClient` for ``uri`` (a bare ``.db`` path as sqlite)."""
-    from mlflow.tracking import MlflowClient
+    from lwh.tracking.store import open_store
 
     path = sqlite_path(uri)
-    return MlflowClient(tracking_uri=f"sqlite:///{path}" if path is not None else uri)
+    return open_store(f"sqlite:///{path}" if path is not None else uri)
 
 
 def connect_readonly(path: Path) -> sqlite3.Connection:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 import random
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any, TypeVar
 from urllib.parse import urlsplit
@@ -97,12 +97,6 @@ def retry_transient(fn: Callable[..., T], *args: Any, attempts: int = WRITE_ATTE
     raise AssertionError("unreachable")
 
 
-def default_tracking_uri(launch_dir: Path) -> str:
-    """``$MLFLOW_TRACKING_URI`` if set, else an sqlite store ``mlflow.db`` in ``launch_dir``
-    (:func:`lwh.tracking.uri.resolve_tracking_uri` with nothing configured)."""
-    return resolve_tracking_uri(None, launch_dir)
-
-
 def is_server(tracking_uri: str) -> bool:
     """Whether the store is an MLflow tracking server (http or https)."""
     return urlsplit(tracking_uri).scheme in ("http", "https")
@@ -155,6 +149,19 @@ def prepare_store(tracking_uri: str, experiment: str, artifact_root: Path) -> st
         if is_transient(err):
             raise _unreachable(tracking_uri, "cannot create the experiment", err) from err
         raise
+
+
+def prepare_stores(targets: Iterable[tuple[str | None, str]], launch_dir: Path) -> None:
+    """:func:`prepare_store` once for each distinct (store, experiment) of ``targets``: pairs
+    of a configured tracking URI (None: the default, :func:`~lwh.tracking.uri.resolve_tracking_uri`)
+    and an experiment name, as a launcher's jobs will write them; artifacts under
+    ``launch_dir/mlruns``."""
+    done: set[tuple[str, str]] = set()
+    for configured, experiment in targets:
+        uri = resolve_tracking_uri(configured, launch_dir)
+        if (uri, experiment) not in done:
+            prepare_store(uri, experiment, launch_dir / "mlruns")
+            done.add((uri, experiment))
 
 
 def _unreachable(tracking_uri: str, what: str, err: BaseException) -> TrackingUnavailableError:

@@ -21,7 +21,7 @@ from lwh.checkpoint import CHECKPOINT_NAME, PREVIOUS_NAME, CheckpointError, find
 from lwh.config import ConfigError, ConfigSchema, flatten, validate
 from lwh.identity import check_resumable, population_key, run_key
 from lwh.train.jobs import Job, Member, Outcome
-from lwh.train.reuse import decide, tracking_uri
+from lwh.train.reuse import decide
 
 log = logging.getLogger(__name__)
 
@@ -163,7 +163,6 @@ def plan(
         raise ValueError(f"hydra.launcher.max_members={max_members} must be >= 1")
     out = Plan()
     keys: list[Hashable | None] = [None] * len(jobs)
-    stores: set[tuple[str, str]] = set()
     for i, job in enumerate(jobs):
         try:
             member = prepare(job, launch_dir)
@@ -176,16 +175,11 @@ def plan(
             out.settled[i] = member.outcome()
             continue
         out.members[i] = member
-        s = member.s
-        if (
-            prepare_stores
-            and s.tracking_backend == "mlflow"
-            and (tracking_uri(s, launch_dir), s.experiment) not in stores
-        ):
-            from lwh.tracking.mlflow_tracker import prepare_store
+    if prepare_stores:
+        from lwh.tracking.store import prepare_stores as prepare_all
 
-            prepare_store(tracking_uri(s, launch_dir), s.experiment, launch_dir / "mlruns")
-            stores.add((tracking_uri(s, launch_dir), s.experiment))
+        mlflow_runs = [m.s for m in out.members.values() if m.s.tracking_backend == "mlflow"]
+        prepare_all(((s.tracking_uri, s.experiment) for s in mlflow_runs), launch_dir)
     _align_pbt(out.members)
     for i, member in out.members.items():
         key: tuple = (population_key(member.flat), member.resume_point)

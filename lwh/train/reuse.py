@@ -32,11 +32,6 @@ class Earlier:
     result: dict[str, float] | None = None
 
 
-def tracking_uri(s: Settings, launch_dir: Path) -> str:
-    """The run's MLflow store."""
-    return resolve_tracking_uri(s.tracking_uri, launch_dir)
-
-
 def earlier_result_in(run_dir: Path) -> dict[str, float] | None:
     """A skipped run's final evaluation, from its result.json (None if it has none here)."""
     try:
@@ -49,48 +44,42 @@ def earlier_result_in(run_dir: Path) -> dict[str, float] | None:
 def decide(s: Settings, key: str, launch_dir: Path, retire: bool = True) -> Earlier:
     """Look up the earlier runs of ``key`` (newest first) and decide. ``retire``: soft-delete
     an interrupted run that left no checkpoint (it is trained anew)."""
-    from lwh.tracking.previous import previous_runs, retire_run
+    from lwh.tracking.previous import previous_runs, retire_run, run_that_counts
 
-    uri = tracking_uri(s, launch_dir)
+    uri = resolve_tracking_uri(s.tracking_uri, launch_dir)
     earlier = previous_runs(uri, s.experiment, key)
-    # A finished run of the key settles it, whatever came after it (a run restored from an
-    # export keeps its old start time; a later attempt may have been cut short).
-    finished = [prev for prev in earlier if prev.status == "FINISHED"]
-    if finished:
-        prev = finished[0]
+    prev = run_that_counts(earlier)
+    if prev is None:
+        return Earlier("train")
+    if prev.status == "FINISHED":
         result = earlier_result_in(prev.run_dir) if prev.run_dir is not None else None
         if result is None and prev.success_rate is not None:  # its directory is elsewhere
             result = {"eval/success_rate": prev.success_rate}
         return Earlier("skip", prev.run_dir, "finished before", result)
-    for prev in earlier:
-        if prev.pruned:  # its study's pruner stopped it: the study has its outcome
-            return Earlier("skip", prev.run_dir, "pruned before")
-        if prev.status == "FAILED":
-            if (prev.failure or "").startswith(PROCESS_DIED) and _resumable(prev, key):
-                # Killed from outside, not by its own error: it goes on from its checkpoint.
-                log.info("run %s (key %s): its process died; resuming it", prev.run_id, key)
-                return Earlier("resume", prev.run_dir)
-            log.info("run %s (key %s) failed before: training it anew", prev.run_id, key)
-            return Earlier("train")  # the failed run stays, for its record
-        # RUNNING or KILLED: alive elsewhere, or interrupted (kill -9 leaves RUNNING).
-        if is_alive(prev.run_dir, prev.status, prev.last_seen_s, time.time()):
-            return Earlier("skip", prev.run_dir, "running elsewhere")
-        if prev.run_dir is None or not prev.run_dir.is_dir():
-            # Its directory (and any checkpoint) is not on this machine: train anew, and leave
-            # the earlier run alone (it may live on elsewhere).
-            log.info(
-                "run %s (key %s): its directory %s is not here; training it anew",
-                prev.run_id,
-                key,
-                prev.run_dir,
-            )
-            return Earlier("train")
-        if _resumable(prev, key):
+    if prev.pruned:  # its study's pruner stopped it: the study has its outcome
+        return Earlier("skip", prev.run_dir, "pruned before")
+    if prev.status == "FAILED":
+        if (prev.failure or "").startswith(PROCESS_DIED) and _resumable(prev, key):
+            # Killed from outside, not by its own error: it goes on from its checkpoint.
+            log.info("run %s (key %s): its process died; resuming it", prev.run_id, key)
             return Earlier("resume", prev.run_dir)
-        if retire:
-            log.info("run %s (key %s) stopped before a checkpoint: training it anew", prev.run_id, key)
-            retire_run(uri, prev.run_id, "interrupted before its first checkpoint; trained anew")
+        log.info("run %s (key %s) failed before: training it anew", prev.run_id, key)
+        return Earlier("train")  # the failed run stays, for its record
+    # RUNNING or KILLED: alive elsewhere, or interrupted (kill -9 leaves RUNNING).
+    if is_alive(prev.run_dir, prev.status, prev.last_seen_s, time.time()):
+        return Earlier("skip", prev.run_dir, "running elsewhere")
+    if prev.run_dir is None or not prev.run_dir.is_dir():
+        # Its directory (and any checkpoint) is not on this machine: train anew, and leave
+        # the earlier run alone (it may live on elsewhere).
+        log.info(
+            "run %s (key %s): its directory %s is not here; training it anew", prev.run_id, key, prev.run_dir
+        )
         return Earlier("train")
+    if _resumable(prev, key):
+        return Earlier("resume", prev.run_dir)
+    if retire:
+        log.info("run %s (key %s) stopped before a checkpoint: training it anew", prev.run_id, key)
+        retire_run(uri, prev.run_id, "interrupted before its first checkpoint; trained anew")
     return Earlier("train")
 
 
@@ -117,7 +106,7 @@ def fail_abandoned_members(members: list[Member], launch_dir: Path, reason: str)
         if m.s.tracking_backend != "mlflow" or not m.key:
             continue
         try:
-            uri = tracking_uri(m.s, launch_dir)
+            uri = resolve_tracking_uri(m.s.tracking_uri, launch_dir)
             ended += len(fail_abandoned(uri, m.s.experiment, m.key, m.run_dir, reason))
         except Exception:  # the store is what failed: the others are still looked at
             log.exception("%s: could not end its abandoned run", m.name, extra=about(m.run_dir))

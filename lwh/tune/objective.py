@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from lwh.tracking.previous import previous_runs
+from lwh.tracking.previous import previous_runs, run_that_counts
 
 
 @dataclass(frozen=True)
@@ -28,23 +28,20 @@ def objective(history: list[tuple[int, float]], last_k: int) -> float | None:
 
 
 def trial_outcome(tracking_uri: str, experiment: str, key: str, metric: str, last_k: int) -> TrialOutcome:
-    """The outcome of the run of ``key`` in ``experiment``: its finished run's objective (a
-    finished run settles it, whichever came after), else pruned or failed."""
+    """The outcome of the run of ``key`` in ``experiment`` that counts
+    (:func:`~lwh.tracking.previous.run_that_counts`): a finished run's objective, else pruned
+    or failed."""
     from lwh.tracking.store import open_store
 
-    earlier = previous_runs(tracking_uri, experiment, key)
-    finished = [r for r in earlier if r.status == "FINISHED"]
-    if finished:
-        run = finished[0]
+    run = run_that_counts(previous_runs(tracking_uri, experiment, key))
+    if run is None:
+        return TrialOutcome("FAIL", None, None, "no run of its key in MLflow")
+    if run.status == "FINISHED":
         history = open_store(tracking_uri).get_metric_history(run.run_id, metric)
         value = objective([(m.step, m.value) for m in history], last_k)
         if value is None:
             return TrialOutcome("FAIL", None, run.run_id, f"its run logged no {metric}")
         return TrialOutcome("COMPLETE", value, run.run_id)
-    for run in earlier:
-        if run.pruned:
-            return TrialOutcome("PRUNED", None, run.run_id, run.pruned)
-    if earlier:
-        run = earlier[0]
-        return TrialOutcome("FAIL", None, run.run_id, run.failure or f"its run ended {run.status}")
-    return TrialOutcome("FAIL", None, None, "no run of its key in MLflow")
+    if run.pruned:
+        return TrialOutcome("PRUNED", None, run.run_id, run.pruned)
+    return TrialOutcome("FAIL", None, run.run_id, run.failure or f"its run ended {run.status}")
