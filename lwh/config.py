@@ -215,17 +215,15 @@ def _typed(cfg: DictConfig) -> ConfigSchema:
 PBT_SETTINGS = {"sigma_h": 1e-6, "beta": 0.0, "lr": 1e-8, "entropy_coef": 0.0}
 
 
-def _check_pbt(run: ConfigSchema, algo: str) -> None:
-    """``pbt.*``: a positive interval or 0, a quantile in (0, 0.5], known settings, positive
-    factors; on a runner that can copy its members (LwH, A3C, sync)."""
-    p = run.pbt
-    if p.interval == 0:
-        return
-    if p.interval < 0:
-        raise ConfigError(f"pbt.interval={p.interval} must be >= 0 (0: off)")
-    if not 0.0 < p.quantile <= 0.5:
-        raise ConfigError(f"pbt.quantile={p.quantile} must be in (0, 0.5]")
-    unknown = [k for k in p.perturb.split(",") if k.strip() and k.strip() not in PBT_SETTINGS]
+def pbt_perturbations(p: Any) -> tuple[list[str], list[float]]:
+    """``pbt.perturb`` and ``pbt.factors`` read: the settings perturbed and the factors one is
+    drawn from (:class:`lwh.schema.PbtSchema`), read here only.
+
+    Raises:
+        ConfigError: an unknown setting, or a factor that is not a positive number.
+    """
+    perturb = [k.strip() for k in p.perturb.split(",") if k.strip()]
+    unknown = [k for k in perturb if k not in PBT_SETTINGS]
     if unknown:
         raise ConfigError(
             f"pbt.perturb={p.perturb!r}: {', '.join(unknown)} cannot be perturbed; "
@@ -237,10 +235,28 @@ def _check_pbt(run: ConfigSchema, algo: str) -> None:
         raise ConfigError(f"pbt.factors={p.factors!r} must be comma-separated numbers") from None
     if not factors or any(not f > 0 for f in factors):
         raise ConfigError(f"pbt.factors={p.factors!r} must be positive numbers")
-    if algo not in ("lwh", "a3c") or getattr(run.algo, "runner", "sync") != "sync":
+    return perturb, factors
+
+
+def _check_pbt(run: ConfigSchema, config: Any) -> None:
+    """``pbt.*``: a positive interval or 0, a quantile in (0, 0.5], known settings, positive
+    factors; on an algorithm whose runner takes part (:attr:`lwh.algos.AlgoSpec.pbt`)."""
+    p = run.pbt
+    if p.interval == 0:
+        return
+    if p.interval < 0:
+        raise ConfigError(f"pbt.interval={p.interval} must be >= 0 (0: off)")
+    if not 0.0 < p.quantile <= 0.5:
+        raise ConfigError(f"pbt.quantile={p.quantile} must be in (0, 0.5]")
+    pbt_perturbations(p)
+    algo = config.name
+    if not ALGOS[algo].can_pbt(config):
+        able = [name for name, spec in ALGOS.items() if spec.pbt is not None]
+        runner = getattr(config, "runner", None)
+        which = f"algo={algo}" + (f" with algo.runner={runner}" if runner is not None else "")
         raise ConfigError(
-            f"pbt.interval={p.interval}: PBT copies members within a population: algo=lwh or a3c "
-            f"with runner=sync, not algo={algo}"
+            f"pbt.interval={p.interval}: PBT copies members within a population, which {which} "
+            f"does not; algorithms that do (sync runner): {', '.join(able)}"
         )
     if p.interval < run.eval.every:
         raise ConfigError(
@@ -301,7 +317,7 @@ def validate(cfg: DictConfig) -> Settings:
         raise ConfigError(f"algo={a.name}: {err}") from None
     except ValueError as err:
         raise ConfigError(str(err)) from None
-    _check_pbt(run, a.name)
+    _check_pbt(run, settings.algo)
     # The algorithm's own checks, and its runner's learning rule (a network that does not fit
     # the task, a loss that is not a scalar), where its factory has one.
     rule = getattr(spec.make, "check_learning_rule", None)

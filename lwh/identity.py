@@ -13,8 +13,6 @@ The one owner of
 - the **config diff** (:func:`config_diff`) that resuming (:func:`check_resumable`) and
   ``experiments adopt`` both use, where a key an older record lacks counts as its neutral
   value;
-- the **population key** (:func:`population_key`): what runs must share to train as one
-  population (:data:`MEMBER_KEYS` aside);
 - **liveness** (:func:`is_alive`): whether a process trains a run now.
 
 Pure: no MLflow, Hydra or torch here. The algorithms are imported lazily, when the neutral
@@ -37,7 +35,6 @@ __all__ = [
     "KEY_EXCLUDED",
     "KEY_EXCLUDED_PREFIXES",
     "MEMBER_FIELDS",
-    "MEMBER_KEYS",
     "NEUTRAL_METADATA",
     "OPEN_STATUSES",
     "RESUMABLE_KEYS",
@@ -51,7 +48,6 @@ __all__ = [
     "neutral",
     "neutral_fields",
     "neutral_values",
-    "population_key",
     "run_key",
 ]
 
@@ -195,19 +191,6 @@ def check_resumable(saved: Mapping[str, Any], now: Mapping[str, Any], sweep: boo
     if diff:
         shown = ", ".join(f"{d.key}: {d.before!r} -> {d.now!r}" for d in diff[:5])
         raise ConfigError(f"cannot resume: the config differs from the checkpoint's ({shown})")
-
-
-# -- populations ----------------------------------------------------------------------------------
-
-#: Config keys in which the members of one population may differ (besides where they resume).
-MEMBER_KEYS = (*MEMBER_FIELDS, "train.resume_from")
-
-
-def population_key(flat: Mapping[str, Any]) -> str:
-    """What runs must share to train as one population: their flattened config without
-    :data:`MEMBER_KEYS` and ``sweep.*`` (a stable string)."""
-    kept = {k: v for k, v in flat.items() if k not in MEMBER_KEYS and not k.startswith("sweep.")}
-    return json.dumps(kept, sort_keys=True, default=str)
 
 
 # -- liveness -------------------------------------------------------------------------------------

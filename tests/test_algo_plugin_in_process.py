@@ -12,7 +12,7 @@ import pytest
 from budget import tiny
 from hydra.core.config_store import ConfigStore
 from mlflow.tracking import MlflowClient
-from test_train import make_cfg
+from train_helpers import make_cfg
 
 from lwh.algos import ALGOS
 from lwh.config import ConfigError, register_configs, validate

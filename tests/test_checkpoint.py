@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_train import TINY, make_cfg
+from train_helpers import TINY, make_cfg
 
 from lwh.checkpoint import (
     CheckpointError,

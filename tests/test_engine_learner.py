@@ -19,6 +19,7 @@ import re
 import numpy as np
 import pytest
 import torch
+from train_helpers import TINY, make_cfg
 
 from lwh.algos.actor_critic import ActorCritic, ForwardCache
 from lwh.algos.adam import FlatAdam
@@ -174,7 +175,6 @@ def test_torch_evaluation_policy_returns_host_actions():
     ],
 )  # fmt: skip
 def test_bad_engine_settings_are_refused_before_anything_is_written(tmp_path, overrides, message):
-    from test_train import TINY, make_cfg
 
     from lwh.errors import ConfigError
     from lwh.train import train
@@ -185,7 +185,6 @@ def test_bad_engine_settings_are_refused_before_anything_is_written(tmp_path, ov
 
 
 def test_engine_torch_trains_a_run_keyed_apart_from_numpy(tmp_path):
-    from test_train import TINY, make_cfg
 
     from lwh.config import flatten, validate
     from lwh.identity import run_key
@@ -208,7 +207,6 @@ def test_engine_torch_trains_a_run_keyed_apart_from_numpy(tmp_path):
 
 
 def test_a_population_too_large_for_the_device_is_refused_before_anything_is_written(tmp_path, monkeypatch):
-    from test_train import TINY, make_cfg
 
     from lwh.algos import ALGOS
     from lwh.config import validate

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from budget import budget
 from mlflow.tracking import MlflowClient
-from test_train import make_cfg
+from train_helpers import make_cfg
 
 from lwh.config import ConfigError, validate
 from lwh.envs.gym_task import GymTask

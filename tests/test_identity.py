@@ -23,7 +23,6 @@ from lwh.config import ConfigSchema, flatten, register_configs
 from lwh.errors import ConfigError
 from lwh.identity import (
     MEMBER_FIELDS,
-    MEMBER_KEYS,
     STALE_S,
     Difference,
     check_resumable,
@@ -32,10 +31,10 @@ from lwh.identity import (
     neutral,
     neutral_fields,
     neutral_values,
-    population_key,
     run_key,
 )
 from lwh.runlock import RunLock
+from lwh.train.grouping import MEMBER_KEYS, population_key
 
 ROOT = Path(__file__).resolve().parents[1]
 #: PBT's settings (lwh/schema.py, PbtSchema), neutral where it is off.

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 from reference_lwh import flat_grad, torch_forward, torch_loss, torch_params
+from train_helpers import random_batch
 
 from lwh.algos.actor_critic import ActorCritic
 from lwh.algos.adam import FlatAdam
@@ -79,19 +80,6 @@ def test_network_heads_ranges_size_and_torch_twin():
     assert np.abs(W1).max() <= 1 / math.sqrt(22) and np.abs(W1).max() > 0.9 / math.sqrt(22)
 
 
-def _batch(rng: np.random.Generator, B: int, with_prior: bool = True, K: int = 1) -> Batch:
-    """A random batch of K members' B samples each, (K, B, ...)."""
-    f32 = np.float32
-    return Batch(
-        obs=(rng.standard_normal((K, B, 22)) * 2).astype(f32),
-        actions=rng.standard_normal((K, B, 2)).astype(f32),
-        prior_mu=(rng.random((K, B, 2)) - 0.5).astype(f32) if with_prior else None,
-        prior_var=rng.uniform(0.05, 0.5, (K, B, 2)).astype(f32) if with_prior else None,
-        advantages=rng.standard_normal((K, B)).astype(f32),
-        returns=rng.standard_normal((K, B)).astype(f32),
-    )
-
-
 def _torch_batch(b: Batch, rows: slice = slice(None), k: int = 0) -> dict:
     def t(x):
         return None if x is None else torch.from_numpy(np.ascontiguousarray(x[k][rows]))
@@ -105,7 +93,7 @@ def _torch_batch(b: Batch, rows: slice = slice(None), k: int = 0) -> dict:
 def test_loss_matches_the_released_formula_sample_by_sample():
     rng = np.random.default_rng(3)
     net = ActorCritic(22, rng=rng)
-    b = _batch(rng, 6)
+    b = random_batch(rng, 6)
     cache = net.forward_train(b.obs)
     _, info = lwh_loss_grad(cache.out, b, LwHConfig())
     policy = value = 0.0
@@ -127,7 +115,7 @@ def test_loss_matches_the_released_formula_sample_by_sample():
 def test_gradient_equals_torch_autograd(logprob, with_prior):
     rng = np.random.default_rng(4)
     net = ActorCritic(22, rng=rng)
-    b = _batch(rng, 20, with_prior)
+    b = random_batch(rng, 20, with_prior)
     cfg = LwHConfig(logprob=logprob)
     cache = net.forward_train(b.obs)
     d_out, _ = lwh_loss_grad(cache.out, b, cfg)
@@ -145,7 +133,7 @@ def test_batched_per_segment_gradients_equal_each_segment_alone():
     rng = np.random.default_rng(5)
     net = ActorCritic(22, rng=rng)
     J, T = 4, 20
-    b = _batch(rng, J * T)
+    b = random_batch(rng, J * T)
     cache = net.forward_train(b.obs)
     d_out, _ = lwh_loss_grad(cache.out, b, LwHConfig())
     grads = net.backward(cache, d_out, J)
@@ -176,7 +164,7 @@ def _torch_sequential(net: ActorCritic, b: Batch, T: int, lr: float) -> np.ndarr
 def test_sequential_update_equals_torch_autograd_and_adam():
     rng = np.random.default_rng(6)
     net = ActorCritic(22, rng=rng)
-    b = _batch(rng, 3 * 20)
+    b = random_batch(rng, 3 * 20)
     expected = _torch_sequential(net, b, 20, lr=1e-3)
     cfg = LwHConfig(lr=1e-3)
     update(net, FlatAdam(net.flat, cfg.lr), b, cfg, groups=3)
@@ -196,7 +184,7 @@ class _RecordingAdam(FlatAdam):
 def test_a3c_update_applies_gradients_taken_at_the_collecting_weights():
     rng = np.random.default_rng(7)
     net = ActorCritic(22, rng=rng)
-    b = _batch(rng, 2 * 20)
+    b = random_batch(rng, 2 * 20)
     cfg = LwHConfig(update="a3c", lr=1e-3)
     # Reference: each segment's gradient alone, at the start weights.
     expected = []
@@ -224,7 +212,7 @@ def test_a3c_update_applies_gradients_taken_at_the_collecting_weights():
 
 def test_with_one_segment_the_two_updates_are_identical():
     rng = np.random.default_rng(8)
-    b = _batch(rng, 20)
+    b = random_batch(rng, 20)
     nets = [ActorCritic(22, rng=np.random.default_rng(9)) for _ in range(2)]
     for net, kind in zip(nets, ("sequential", "a3c"), strict=True):
         cfg = LwHConfig(update=kind)
@@ -293,7 +281,7 @@ def test_a_population_update_is_each_members_update_alone(kind, clip):
     each member's gradient clipped by its own norm."""
     rng = np.random.default_rng(11)
     K, J, T = 3, 4, 20
-    b = _batch(rng, J * T, K=K)
+    b = random_batch(rng, J * T, K=K)
     cfg = LwHConfig(update=kind, lr=1e-3, max_grad_norm=clip)
     pop = ActorCritic(22, rngs=[np.random.default_rng(100 + k) for k in range(K)])
     opt = FlatAdam(pop.flat, cfg.lr, max_grad_norm=cfg.max_grad_norm, size=pop.num_params)
@@ -321,7 +309,7 @@ def test_members_with_their_own_lr_and_entropy_coef_update_as_alone(kind):
     for bit; the shared step count advances once a step."""
     rng = np.random.default_rng(12)
     K, J, T = 3, 4, 20
-    b = _batch(rng, J * T, K=K)
+    b = random_batch(rng, J * T, K=K)
     lrs, coefs = [1e-3, 1.25e-3, 8e-4], np.array([0.01, 0.0125, 0.0])
     update_kind = "sequential" if kind == "ppo" else kind
     cfg = LwHConfig(

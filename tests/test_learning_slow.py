@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 from budget import budget
-from test_train import make_cfg
+from train_helpers import make_cfg
 
 from lwh.train import train
 

@@ -96,9 +96,15 @@ def test_the_resumed_on_tag_keeps_the_newest_machines_that_fit():
 def test_a_checkpoint_from_before_the_list_takes_the_machines_from_the_runs_tag():
     from types import SimpleNamespace
 
+    from lwh.train.member_checkpoint import MemberCheckpoint
     from lwh.train.tracked import resumed_before as _resumed_before
 
+    def ckpt(state):
+        return MemberCheckpoint.from_state(
+            {"runner": {"global_steps": 0}, "next": (0, 0, 0), "config": {}, **state}, "f"
+        )
+
     tracker = SimpleNamespace(previous_tags={"host.resumed_on": "A | B"})
-    assert _resumed_before(SimpleNamespace(ckpt={"run_id": "r"}, tracker=tracker)) == ["A", "B"]
-    assert _resumed_before(SimpleNamespace(ckpt={"resumed_on": ["C"]}, tracker=tracker)) == ["C"]
-    assert _resumed_before(SimpleNamespace(ckpt={}, tracker=SimpleNamespace())) == []
+    assert _resumed_before(SimpleNamespace(ckpt=ckpt({"run_id": "r"}), tracker=tracker)) == ["A", "B"]
+    assert _resumed_before(SimpleNamespace(ckpt=ckpt({"resumed_on": ["C"]}), tracker=tracker)) == ["C"]
+    assert _resumed_before(SimpleNamespace(ckpt=ckpt({}), tracker=SimpleNamespace())) == []

@@ -9,8 +9,7 @@ import json
 import numpy as np
 import pytest
 from mlflow.tracking import MlflowClient
-from test_population import MEMBERS, _jobs
-from test_train import make_cfg
+from train_helpers import MEMBERS, make_cfg, member_jobs
 
 import lwh.train.population as population
 from lwh.algos.lwh import LwHRunner
@@ -72,7 +71,7 @@ def toy(monkeypatch):
 
 
 def test_the_worst_member_takes_the_best_members_weights_and_perturbed_settings_each_interval(tmp_path, toy):
-    outcomes = train_population(_jobs(tmp_path, *PBT, members=FOUR), tmp_path)
+    outcomes = train_population(member_jobs(tmp_path, *PBT, members=FOUR), tmp_path)
     assert [o.status for o in outcomes] == ["FINISHED"] * 4
     # Intervals at 1600 and 3200 (4800 is the end): member 0 (0.1) copies member 1 (0.9) each time.
     assert [(src, dst) for _, src, dst in toy] == [(1, 0), (1, 0)]
@@ -105,7 +104,7 @@ def test_the_worst_member_takes_the_best_members_weights_and_perturbed_settings_
 
 def test_lr_and_entropy_coef_are_copied_and_perturbed_and_the_copy_trains_with_them(tmp_path, toy):
     perturb = [*PBT, "pbt.perturb='lr,entropy_coef'", "train.total_steps=3200"]
-    outcomes = train_population(_jobs(tmp_path, *perturb, members=FOUR), tmp_path)
+    outcomes = train_population(member_jobs(tmp_path, *perturb, members=FOUR), tmp_path)
     assert [o.status for o in outcomes] == ["FINISHED"] * 4
     assert [(step, src, dst) for step, src, dst in toy] == [(1600, 1, 0)]
     (entry,) = read_checkpoint(tmp_path / "m0/checkpoints/last.pt")["pbt_lineage"]
@@ -129,11 +128,11 @@ def test_lr_and_entropy_coef_are_copied_and_perturbed_and_the_copy_trains_with_t
 @pytest.mark.parametrize("perturb", ["sigma_h,beta", "sigma_h,beta,lr,entropy_coef"])
 def test_a_resumed_pbt_population_ends_exactly_where_it_would_have(tmp_path, toy, perturb):
     pbt = [*PBT, f"pbt.perturb='{perturb}'"]
-    whole = train_population(_jobs(tmp_path, *pbt, "tracking=none", members=FOUR, prefix="w"), tmp_path)
+    whole = train_population(member_jobs(tmp_path, *pbt, "tracking=none", members=FOUR, prefix="w"), tmp_path)
     assert [o.status for o in whole] == ["FINISHED"] * 4
-    part = _jobs(tmp_path, *pbt, "tracking=none", "train.total_steps=2400", members=FOUR, prefix="p")
+    part = member_jobs(tmp_path, *pbt, "tracking=none", "train.total_steps=2400", members=FOUR, prefix="p")
     assert [o.status for o in train_population(part, tmp_path)] == ["FINISHED"] * 4
-    again = _jobs(tmp_path, *pbt, "tracking=none", members=FOUR, prefix="p")
+    again = member_jobs(tmp_path, *pbt, "tracking=none", members=FOUR, prefix="p")
     assert [o.status for o in train_population(again, tmp_path)] == ["FINISHED"] * 4
     for s, _, _ in FOUR:
         a = read_checkpoint(tmp_path / f"w{s}/checkpoints/last.pt")
@@ -154,7 +153,11 @@ def test_a_resumed_pbt_population_ends_exactly_where_it_would_have(tmp_path, toy
             "gamma cannot be perturbed; choose from sigma_h, beta, lr, entropy_coef",
         ),
         (["pbt=truncation", "pbt.factors='0.8,-1'"], "must be positive numbers"),
-        (["pbt=truncation", "algo=ddpgfd"], "algo=lwh or a3c with runner=sync, not algo=ddpgfd"),
+        (
+            ["pbt=truncation", "algo=ddpgfd"],
+            "which algo=ddpgfd does not; algorithms that do \\(sync runner\\): lwh, a3c$",
+        ),
+        (["pbt=truncation", "algo.runner=async"], "which algo=lwh with algo.runner=async does not"),
         (["pbt=truncation", "eval.every=2000000"], "shorter than eval.every=2000000"),
     ],
 )

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mlflow.tracking import MlflowClient
-from test_train import TINY, make_cfg
+from train_helpers import MEMBERS, TINY, assert_equal_to_runs_alone, make_cfg, member_jobs
 
 from lwh.algos import ALGOS, RunContext
 from lwh.algos.lwh import LwHRunner
@@ -18,9 +18,6 @@ from lwh.checkpoint import read_checkpoint
 from lwh.envs import make_params
 from lwh.priors import NaiveLegs
 from lwh.train import Job, train, train_population
-
-#: Three members that differ in everything a member may differ in.
-MEMBERS = [(0, 0.4, 5e-5), (1, 0.3, 1e-4), (2, 0.5, 0.0)]
 
 
 def _ctxs(prior: str, num_envs: int) -> list[RunContext]:
@@ -52,29 +49,6 @@ def test_each_member_follows_its_run_alone_over_100_updates(algo, prior, num_env
         )
 
 
-def _jobs(tmp_path: Path, *extra: str, members=MEMBERS, prefix: str = "m") -> list[Job]:
-    return [
-        Job(
-            make_cfg(*TINY, f"seed={s}", f"sigma_h={h}", f"beta={b}", *extra),
-            tmp_path / f"{prefix}{s}",
-            [f"seed={s}"],
-        )
-        for s, h, b in members
-    ]
-
-
-def assert_equal_to_runs_alone(tmp_path: Path, members: list[tuple]) -> None:
-    """Each of ``members`` (seed, sigma_h, beta), trained in ``tmp_path/m<seed>``, ends with
-    the weights of the same run trained alone (in ``tmp_path/alone<seed>``)."""
-    for s, h, b in members:
-        train(
-            make_cfg(*TINY, f"seed={s}", f"sigma_h={h}", f"beta={b}", "tracking=none"), tmp_path / f"alone{s}"
-        )
-        pop = read_checkpoint(tmp_path / f"m{s}/checkpoints/last.pt")["runner"]["net"]["flat"]
-        alone = read_checkpoint(tmp_path / f"alone{s}/checkpoints/last.pt")["runner"]["net"]["flat"]
-        np.testing.assert_array_equal(pop, alone)
-
-
 def _client(tmp_path: Path) -> MlflowClient:
     return MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
 
@@ -93,7 +67,7 @@ def test_a_non_finite_member_ends_failed_and_the_others_go_on(tmp_path, monkeypa
         return d_out, info
 
     monkeypatch.setattr(lwh_module, "lwh_loss_grad", poisoned)
-    outcomes = train_population(_jobs(tmp_path), tmp_path)
+    outcomes = train_population(member_jobs(tmp_path), tmp_path)
     assert [o.status for o in outcomes] == ["FINISHED", "FAILED", "FINISHED"]
     assert "lwh-senavo-s1" in str(outcomes[1].error) and "non-finite loss" in str(outcomes[1].error)
     assert not (tmp_path / "m1" / "result.json").exists() and (tmp_path / "m2" / "result.json").exists()
@@ -110,13 +84,15 @@ def test_a_non_finite_member_ends_failed_and_the_others_go_on(tmp_path, monkeypa
 def test_a_population_resumes_as_a_whole_and_a_member_alone(tmp_path):
     two = MEMBERS[:2]
     whole = train_population(
-        _jobs(tmp_path, "tracking=none", "prior=naive", members=two, prefix="w"), tmp_path
+        member_jobs(tmp_path, "tracking=none", "prior=naive", members=two, prefix="w"), tmp_path
     )
     assert [o.status for o in whole] == ["FINISHED", "FINISHED"]
-    part = _jobs(tmp_path, "tracking=none", "prior=naive", "train.total_steps=1600", members=two, prefix="p")
+    part = member_jobs(
+        tmp_path, "tracking=none", "prior=naive", "train.total_steps=1600", members=two, prefix="p"
+    )
     assert [o.status for o in train_population(part, tmp_path)] == ["FINISHED", "FINISHED"]
     # Continue the population in place (a re-queued multirun), with the original budget.
-    again = _jobs(tmp_path, "tracking=none", "prior=naive", members=two, prefix="p")
+    again = member_jobs(tmp_path, "tracking=none", "prior=naive", members=two, prefix="p")
     assert [o.status for o in train_population(again, tmp_path)] == ["FINISHED", "FINISHED"]
     for s, _, _ in two:
         a = read_checkpoint(tmp_path / f"w{s}/checkpoints/last.pt")["runner"]
@@ -144,7 +120,7 @@ def test_members_leave_the_runs_and_files_a_run_alone_leaves(tmp_path):
     pop_dir, solo_dir = tmp_path / "pop", tmp_path / "solo"
     pop_dir.mkdir()
     solo_dir.mkdir()
-    outcomes = train_population(_jobs(pop_dir, members=MEMBERS[:2]), pop_dir)
+    outcomes = train_population(member_jobs(pop_dir, members=MEMBERS[:2]), pop_dir)
     assert [o.status for o in outcomes] == ["FINISHED", "FINISHED"]
     s, h, b = MEMBERS[1]
     train(make_cfg(*TINY, f"seed={s}", f"sigma_h={h}", f"beta={b}"), solo_dir / "m1", solo_dir, [f"seed={s}"])
@@ -198,7 +174,7 @@ def test_runs_that_cannot_share_form_separate_populations(tmp_path, monkeypatch)
 
     monkeypatch.setattr(LwHRunner, "__init__", spy)
     jobs = [
-        *_jobs(tmp_path, "tracking=none", members=MEMBERS[:2]),
+        *member_jobs(tmp_path, "tracking=none", members=MEMBERS[:2]),
         Job(make_cfg(*TINY, "algo=a3c", "tracking=none"), tmp_path / "a3c"),
         Job(make_cfg(*TINY, "tracking=none", "train.num_envs=4"), tmp_path / "j4"),
         Job(make_cfg(*TINY, "tracking=none", "eval.episodes=0"), tmp_path / "bad"),
@@ -253,12 +229,12 @@ def test_members_that_resume_at_different_steps_train_as_separate_populations(tm
         original(self, cfg, ctxs)
 
     two = MEMBERS[:2]
-    train_population(_jobs(tmp_path, "tracking=none", "train.total_steps=1600", members=two), tmp_path)
+    train_population(member_jobs(tmp_path, "tracking=none", "train.total_steps=1600", members=two), tmp_path)
     s, h, b = two[0]  # member 0 alone goes on to 3200
     train(make_cfg(*TINY, f"seed={s}", f"sigma_h={h}", f"beta={b}", "tracking=none"), tmp_path / f"m{s}")
     monkeypatch.setattr(LwHRunner, "__init__", spy)
     outcomes = train_population(
-        _jobs(tmp_path, "tracking=none", "train.total_steps=4800", members=two), tmp_path
+        member_jobs(tmp_path, "tracking=none", "train.total_steps=4800", members=two), tmp_path
     )
     assert [o.status for o in outcomes] == ["FINISHED", "FINISHED"] and sizes == [1, 1]
     steps = [

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 from reference_lwh import LOG_2PI, flat_grad, torch_forward, torch_params
-from test_learner import _batch
+from train_helpers import random_batch
 
 from lwh.algos import ALGOS
 from lwh.algos.actor_critic import ActorCritic
@@ -43,7 +43,7 @@ def _torch_ppo_loss(layers, b, old, clip, entropy_coef=0.01, value_coef=0.5):
 def test_clipped_surrogate_gradient_equals_torch_autograd():
     rng = np.random.default_rng(11)
     net = ActorCritic(22, rng=rng)
-    b = _batch(rng, 40, with_prior=False)
+    b = random_batch(rng, 40, with_prior=False)
     cfg = LwHConfig(policy_loss="ppo", ppo_clip=0.2)
     cache = net.forward_train(b.obs)
     # pi_old off the current policy so that ratios fall on both sides of the clip range.
@@ -62,7 +62,7 @@ def test_clipped_surrogate_gradient_equals_torch_autograd():
 def test_at_pi_old_the_surrogate_gradient_is_the_policy_gradient():
     rng = np.random.default_rng(12)
     net = ActorCritic(22, rng=rng)
-    b = _batch(rng, 30, with_prior=True)
+    b = random_batch(rng, 30, with_prior=True)
     cfg = LwHConfig(policy_loss="ppo")
     cache = net.forward_train(b.obs)
     at_old = b._replace(old_logp=log_prob(cache.out, b, cfg))
@@ -74,7 +74,7 @@ def test_at_pi_old_the_surrogate_gradient_is_the_policy_gradient():
 
 def test_one_epoch_one_minibatch_without_normalisation_is_the_policy_gradient_step():
     rng = np.random.default_rng(13)
-    b = _batch(rng, 64, with_prior=False, K=2)
+    b = random_batch(rng, 64, with_prior=False, K=2)
 
     def fresh() -> tuple[ActorCritic, FlatAdam]:
         net = ActorCritic(22, rngs=[np.random.default_rng(1), np.random.default_rng(2)])
@@ -97,7 +97,7 @@ def test_one_epoch_one_minibatch_without_normalisation_is_the_policy_gradient_st
 
 def test_epochs_and_minibatches_give_that_many_steps_and_the_clip_binds():
     rng = np.random.default_rng(14)
-    b = _batch(rng, 64, with_prior=False)
+    b = random_batch(rng, 64, with_prior=False)
     net = ActorCritic(22, rng=np.random.default_rng(3))
     opt = FlatAdam(net.flat, 3e-3, True, 0.0, size=net.num_params)
     info = ppo_update(net, opt, b, LwHConfig(policy_loss="ppo", ppo_epochs=5), 4, [np.random.default_rng(0)])
@@ -158,7 +158,7 @@ def test_ppo_refuses_what_it_cannot_run(changes, message):
 def test_a_far_off_ratio_gives_a_zero_not_a_nan_gradient():
     rng = np.random.default_rng(15)
     net = ActorCritic(22, rng=rng)
-    b = _batch(rng, 8, with_prior=False)
+    b = random_batch(rng, 8, with_prior=False)
     b = b._replace(advantages=np.abs(b.advantages) + 0.1)  # A > 0: a huge ratio is clipped
     cfg = LwHConfig(policy_loss="ppo", entropy_coef=0.0, value_coef=0.0)
     cache = net.forward_train(b.obs)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from budget import tiny
 from mlflow.tracking import MlflowClient
-from test_train import make_cfg
+from train_helpers import make_cfg
 
 from lwh.algos.lwh import LwHRunner
 from lwh.checkpoint import read_checkpoint

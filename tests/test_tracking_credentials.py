@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 from budget import TINY
-from test_train import make_cfg
+from train_helpers import make_cfg
 
 from lwh.config import ConfigError, validate
 from lwh.tracking.mlflow_tracker import MlflowTracker

@@ -11,23 +11,12 @@ import numpy as np
 import pytest
 import torch
 from budget import tiny
-from hydra import compose, initialize_config_dir
 from mlflow.tracking import MlflowClient
+from train_helpers import CONF, TINY, make_cfg
 
 from lwh.checkpoint import read_checkpoint
-from lwh.config import ConfigError, register_configs, validate
+from lwh.config import ConfigError, validate
 from lwh.train import train
-
-CONF = str(Path(__file__).resolve().parents[1] / "conf")
-#: This module's budget (test_checkpoint, test_population and test_gym_task train at it too).
-TINY = tiny(steps=3200, checkpoint_every=1600, eval_every=1600, episodes=4, trajectories=2, max_steps=60)
-
-register_configs()
-
-
-def make_cfg(*overrides: str):
-    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        return compose("config", overrides=list(overrides))
 
 
 @pytest.mark.parametrize(

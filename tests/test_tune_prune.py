@@ -7,7 +7,7 @@ import json
 
 import optuna
 from mlflow.tracking import MlflowClient
-from test_population import MEMBERS, _jobs, assert_equal_to_runs_alone
+from train_helpers import MEMBERS, assert_equal_to_runs_alone, member_jobs
 
 import lwh.tune.prune as prune
 from lwh.tracking.tags import Progress
@@ -33,7 +33,7 @@ def test_a_pruned_member_leaves_and_its_siblings_equal_their_runs_alone(tmp_path
     jobs = [
         job
         for k, s in enumerate(MEMBERS)
-        for job in _jobs(
+        for job in member_jobs(
             tmp_path, "sweep.study=s", f"sweep.trial={numbers[k]}", f"sweep.storage='{storage}'",
             f"sweep.pruner='{pruner}'", members=[s],
         )

@@ -134,7 +134,9 @@ def plan_groups(
     group, in job order; then, while there are fewer groups than ``processes``, the
     largest group is halved, except a group of jobs in ``whole`` (PBT populations).
     """
-    from lwh.train.plan import fill, form_groups
+    from lwh.train.grouping import form_groups
+
+    from .packing import fill
 
     if processes < 1:
         raise ValueError(f"hydra.launcher.processes={processes} must be >= 1")
@@ -147,7 +149,9 @@ def plan_jobs(
     """Groups (as :func:`plan_groups` makes them, without halving) packed into jobs of
     ``per_job`` groups, a job's cores; a job left with fewer groups than cores halves its
     largest to fill them."""
-    from lwh.train.plan import form_groups, pack
+    from lwh.train.grouping import form_groups
+
+    from .packing import pack
 
     if per_job < 1:  # before the groups are formed: the error names the setting
         raise ValueError(f"hydra.launcher.submitit.cpus_per_task={per_job} must be >= 1")

@@ -21,7 +21,14 @@ from lwh.runs.context import RunContext  # what a plugin's factory takes, one pe
 # LwH and A3C compute on numpy or torch (the sync runner, lwh_config.check says what else).
 ON_ANY = ("numpy", "torch")
 register_algo(
-    "lwh", lwh.LwHConfig(), lwh_factory.make_runner, lwh_config.check, lwh.shareable, ON_ANY, lwh.member_bytes
+    "lwh",
+    lwh.LwHConfig(),
+    lwh_factory.make_runner,
+    lwh_config.check,
+    lwh.shareable,
+    ON_ANY,
+    lwh.member_bytes,
+    lwh.supports_pbt,
 )
 # A3C: the same learner with no prior (pi_b = pi_theta).
 register_algo(
@@ -32,6 +39,7 @@ register_algo(
     lwh.shareable,
     ON_ANY,
     lwh.member_bytes,
+    lwh.supports_pbt,
 )
 register_algo("pofd", pofd.POfDConfig(), pofd.make_runner, pofd.check, lwh.shareable)
 register_algo("ddpgfd", ddpgfd.DDPGfDConfig(), ddpgfd.make_runner, ddpgfd.check)

@@ -389,3 +389,9 @@ def member_bytes(cfg: LwHConfig, ctx: RunContext) -> int:
 def shareable(cfg: LwHConfig) -> bool:
     """Whether runs of this config can train as one population (the sync runner)."""
     return cfg.runner == "sync"
+
+
+def supports_pbt(cfg: LwHConfig) -> bool:
+    """Whether runs of this config take part in PBT: the sync runner copies a member's
+    weights, Adam moments and per-member settings (σ_h, β, lr, entropy coefficient)."""
+    return cfg.runner == "sync"

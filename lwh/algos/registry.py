@@ -242,6 +242,9 @@ class AlgoSpec:
         member_bytes: ``member_bytes(config, ctx)``, the device memory one member needs on
             a non-numpy engine (a population that would not fit is refused before it
             trains); optional.
+        pbt: ``pbt(config)``: whether its runner, with this config, takes part in
+            population-based training (``lwh.train.pbt``: it copies one member's weights,
+            optimizer state and per-member settings into another); None: it does not.
     """
 
     name: str
@@ -251,6 +254,7 @@ class AlgoSpec:
     shareable: Callable[[Any], bool] | None = None
     engines: tuple[str, ...] = ("numpy",)
     member_bytes: Callable[[Any, RunContext], int] | None = None
+    pbt: Callable[[Any], bool] | None = None
 
     @property
     def config_class(self) -> type:
@@ -260,6 +264,10 @@ class AlgoSpec:
     def can_share(self, config: Any) -> bool:
         """Whether runs of ``config`` may be grouped into populations."""
         return True if self.shareable is None else bool(self.shareable(config))
+
+    def can_pbt(self, config: Any) -> bool:
+        """Whether runs of ``config`` can take part in population-based training."""
+        return self.pbt is not None and bool(self.pbt(config))
 
 
 #: The algorithms by ``algo.name``.
@@ -274,9 +282,11 @@ def register_algo(
     shareable: Callable[[Any], bool] | None = None,
     engines: tuple[str, ...] = ("numpy",),
     member_bytes: Callable[[Any, RunContext], int] | None = None,
+    pbt: Callable[[Any], bool] | None = None,
 ) -> AlgoSpec:
     """Register an algorithm; its config dataclass becomes its schema. ``engines``: the
-    engines its runner computes with (``engine=`` others is refused before anything runs).
+    engines its runner computes with (``engine=`` others is refused before anything runs);
+    ``pbt``: whether a config of it supports ``pbt.*`` (:attr:`AlgoSpec.pbt`).
 
     ``lwh.config.register_configs()`` stores ``defaults`` in Hydra's ConfigStore as
     ``algo/<name>_schema`` (register before it runs), which ``conf/algo/<name>.yaml`` lists
@@ -288,7 +298,7 @@ def register_algo(
         raise TypeError(f"defaults of {name!r} must be a dataclass instance, got {defaults!r}")
     if getattr(defaults, "name", name) != name:
         raise ValueError(f"defaults of {name!r} carry name={defaults.name!r}")
-    spec = AlgoSpec(name, defaults, make, check, shareable, tuple(engines), member_bytes)
+    spec = AlgoSpec(name, defaults, make, check, shareable, tuple(engines), member_bytes, pbt)
     ALGOS[name] = spec
     return spec
 

@@ -211,3 +211,8 @@ def split_overrides(text: str) -> list[str]:
     if cur:
         out.append("".join(cur))
     return out
+
+
+# -- population-based training (lwh.train.pbt) ---------------------------------------------------
+#: A member's lineage: JSON, the newest entries that fit 5000 characters.
+LINEAGE_TAG = "pbt.lineage"

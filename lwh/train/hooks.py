@@ -12,12 +12,13 @@ from typing import Any
 
 import numpy as np
 
-from lwh.checkpoint import CHECKPOINT_NAME, save_checkpoint
+from lwh.checkpoint import CHECKPOINT_NAME
 from lwh.engine.memory import peak_bytes
 from lwh.evaluation import eval_metrics, evaluate_run_policies
 from lwh.tracking.runlog import about
 from lwh.train.jobs import Member
-from lwh.train.loop import Hook, LoopState
+from lwh.train.loop import Hook, LoopState, check_hook_order
+from lwh.train.member_checkpoint import MemberCheckpoint, write_member_checkpoint
 from lwh.train.pbt import Exploit
 from lwh.train.tracked import heartbeat
 
@@ -31,6 +32,8 @@ ArtifactWriter = Callable[[Member, Any], None]
 class Evaluate(Hook):
     """Every ``eval.every`` env steps (from step 0), before the iteration: each member's
     learned policy on the fixed evaluation tasks (``eval/*`` metrics)."""
+
+    writes = {"before_iteration": frozenset({"evaluated", "evaluated_at", "last_eval"})}
 
     def before_iteration(self, st: LoopState) -> None:
         st.evaluated = None
@@ -56,6 +59,9 @@ class DropFailed(Hook):
     """A member whose update went non-finite ends FAILED and leaves the population; the
     others go on exactly as before."""
 
+    writes = {"after_iteration": frozenset({"members", "out", "evaluated"})}
+    needs = {"after_iteration": frozenset({"out"})}
+
     def after_iteration(self, st: LoopState) -> None:
         bad = [k for k, x in enumerate(st.out) if not all(math.isfinite(v) for v in x.values())]
         if not bad:
@@ -80,6 +86,8 @@ def remove_members(st: LoopState, ks: list[int]) -> None:
     st.runner.remove(ks)
     if st.out:
         st.out = [x for k, x in enumerate(st.out) if k not in ks]
+    if st.evaluated is not None:  # what the hooks after this one read of this evaluation
+        st.evaluated = [x for k, x in enumerate(st.evaluated) if k not in ks]
     st.members = [m for k, m in enumerate(st.members) if k not in ks]
     st.progress.runs = len(st.members)
 
@@ -95,6 +103,9 @@ class Prune(Hook):
     it to their trials (``lwh.tune.prune``); a member its pruner stops ends KILLED, with the
     tag ``lwh.pruned`` saying when and on what, and leaves the population; the others go on
     exactly as before."""
+
+    writes = {"before_iteration": frozenset({"members", "out", "evaluated"})}
+    needs = {"before_iteration": frozenset({"evaluated", "evaluated_at"})}
 
     def __init__(self) -> None:
         self.reporters: dict[int, Any] = {}  # by id(member)
@@ -137,6 +148,9 @@ class LogMetrics(Hook):
     """Every ``train.log_every`` env steps: the mean of each member's update metrics since the
     last log (``loss/*``), the runner's interval metrics (``train/*``) and ``train/fps``."""
 
+    writes = {"after_iteration": frozenset({"logged"})}
+    needs = {"after_iteration": frozenset({"out", "members"})}
+
     def on_start(self, st: LoopState) -> None:
         self.t_window, self.steps_window = time.perf_counter(), st.steps
 
@@ -163,6 +177,8 @@ class Heartbeat(Hook):
     the one since this process took the run on, evaluations included (what an ETA needs; a
     window's rate swings with evaluations and start-up)."""
 
+    needs = {"after_iteration": frozenset({"logged", "members"})}
+
     def after_iteration(self, st: LoopState) -> None:
         if st.logged:
             since_start = (st.steps - st.steps_start) / max(time.perf_counter() - st.t_start, 1e-9)
@@ -172,25 +188,25 @@ class Heartbeat(Hook):
 
 def save_member(m: Member, st: LoopState, k: int, due: tuple, finished: bool = False) -> None:
     """Member k's checkpoint, in its own run directory, as a run alone writes it."""
-    state = {
-        "runner": st.runner.state_dict(k),
-        "next": due,
-        "pending_losses": [] if finished else m.losses,
-        "config": m.flat,
-        "run_id": m.tracker.run_id,
-        "best_success": m.best_success,
-        "resumed_on": m.resumed_on,
-    }
-    if m.lineage:
-        state["pbt_lineage"] = m.lineage
-    if finished:
-        state["finished"] = True
-    save_checkpoint(state, m.run_dir / "checkpoints")
+    ckpt = MemberCheckpoint(
+        runner=st.runner.state_dict(k),
+        next=due,
+        config=m.flat,
+        run_id=m.tracker.run_id,
+        pending_losses=[] if finished else m.losses,
+        best_success=m.best_success,
+        resumed_on=m.resumed_on,
+        pbt_lineage=m.lineage,
+        finished=finished,
+    )
+    write_member_checkpoint(ckpt, m.run_dir)
 
 
 class Checkpoint(Hook):
     """Every ``train.checkpoint_every`` env steps: each member's tracker flushed and its
     checkpoint written (with where the schedules resume)."""
+
+    needs = {"after_iteration": frozenset({"members"})}
 
     def after_iteration(self, st: LoopState) -> None:
         if st.steps < st.due["checkpoint"]:
@@ -275,10 +291,11 @@ class Finish(Hook):
 
 
 def standard_hooks(artifacts: ArtifactWriter | None = None) -> list[Hook]:
-    """The hooks of every run, in the order they run: evaluation and a study's pruning
-    (before an iteration); then non-finite members dropped, metrics, heartbeat, checkpoint and progress (after
-    it); at the end the progress line closed and the run finished."""
-    return [
+    """The hooks of every run, in the order they run: evaluation, a study's pruning and PBT's
+    exploit step (before an iteration); then non-finite members dropped, metrics, heartbeat,
+    checkpoint and progress (after it); at the end the progress line closed and the run
+    finished. The order is checked against their data flow (:func:`check_hook_order`)."""
+    hooks = [
         Evaluate(),
         Prune(),
         Exploit(),
@@ -289,3 +306,5 @@ def standard_hooks(artifacts: ArtifactWriter | None = None) -> list[Hook]:
         Progress(),
         Finish(artifacts),
     ]
+    check_hook_order(hooks)
+    return hooks

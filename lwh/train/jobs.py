@@ -13,6 +13,7 @@ from omegaconf import DictConfig
 
 from lwh.config import Settings
 from lwh.runlock import RunLock
+from lwh.train.member_checkpoint import MemberCheckpoint
 
 
 @dataclass
@@ -48,7 +49,7 @@ class Member:
     s: Settings
     flat: dict[str, Any]
     run_dir: Path
-    ckpt: dict[str, Any] | None
+    ckpt: MemberCheckpoint | None
     name: str = ""
     key: str = ""  # the run key (lwh.identity.run_key)
     skipped: str = ""  # see Outcome.skipped
@@ -70,9 +71,7 @@ class Member:
     @property
     def resume_point(self) -> tuple:
         """Where it resumes (members of a population resume together)."""
-        if self.ckpt is None:
-            return ()
-        return (int(self.ckpt["runner"]["global_steps"]), tuple(self.ckpt["next"]))
+        return () if self.ckpt is None else self.ckpt.resume_point
 
     def outcome(self) -> Outcome:
         """How it ended, as a launcher reports it."""

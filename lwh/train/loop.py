@@ -10,7 +10,9 @@ the hooks, in the manner of SB3's callbacks. The hooks of a run are made by
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 from lwh.algos import Runner
 from lwh.config import Settings
@@ -57,8 +59,27 @@ class LoopState:
         return self.due["log"], self.due["eval"], self.due["checkpoint"]
 
 
+#: The phases a hook is called in, in the order the loop calls them.
+PHASES = ("on_start", "before_iteration", "after_iteration", "on_end")
+#: What the loop itself writes before a phase's hooks run: each iteration's metrics.
+LOOP_WRITES: Mapping[str, frozenset[str]] = {"after_iteration": frozenset({"out"})}
+
+
+class HookOrderError(ValueError):
+    """A hook comes before one that writes what it needs (:func:`check_hook_order`)."""
+
+
 class Hook:
-    """Called by :func:`train_loop`; every method is optional."""
+    """Called by :func:`train_loop`; every method is optional.
+
+    A hook declares its data flow through :class:`LoopState`, by phase (a key of
+    :data:`PHASES`): ``writes``, the fields it changes there, and ``needs``, the fields whose
+    value in that phase, as every hook that writes them leaves it, it reads. The order of a
+    run's hooks is checked against these before training (:func:`check_hook_order`).
+    """
+
+    writes: ClassVar[Mapping[str, frozenset[str]]] = {}
+    needs: ClassVar[Mapping[str, frozenset[str]]] = {}
 
     def on_start(self, st: LoopState) -> None:
         """Before the first iteration."""
@@ -73,8 +94,38 @@ class Hook:
         """After the last iteration, when the budget is spent or no member is left."""
 
 
+def check_hook_order(hooks: Sequence[Hook]) -> None:
+    """Refuse an order that breaks a data dependency: for every field a hook needs in a
+    phase, some other hook (or the loop, :data:`LOOP_WRITES`) writes it in that phase, and
+    every other hook that does comes before it.
+
+    Raises:
+        HookOrderError: naming the hook, the field and the phase, and the hook to move.
+    """
+    names = [type(h).__name__ for h in hooks]
+    for phase in PHASES:
+        for i, hook in enumerate(hooks):
+            for name in sorted(hook.needs.get(phase, ())):
+                writers = [j for j, h in enumerate(hooks) if j != i and name in h.writes.get(phase, ())]
+                if not writers and name not in LOOP_WRITES.get(phase, ()):
+                    raise HookOrderError(
+                        f"{names[i]} needs LoopState.{name} in {phase}, which no hook of "
+                        f"[{', '.join(names)}] writes there"
+                    )
+                late = [names[j] for j in writers if j > i]
+                if late:
+                    raise HookOrderError(
+                        f"{names[i]} needs LoopState.{name} in {phase} as {', '.join(late)} "
+                        f"leave{'s' if len(late) == 1 else ''} it, but comes before "
+                        f"{'it' if len(late) == 1 else 'them'}: put {names[i]} after "
+                        f"{late[-1]} (order: {', '.join(names)})"
+                    )
+
+
 def train_loop(st: LoopState, hooks: list[Hook]) -> None:
-    """Train until every member has ``st.s.total_steps`` env steps or none is left."""
+    """Train until every member has ``st.s.total_steps`` env steps or none is left (the
+    hooks' order checked first: :func:`check_hook_order`)."""
+    check_hook_order(hooks)
     for hook in hooks:
         hook.on_start(st)
     while st.members and st.steps < st.s.total_steps:

@@ -20,14 +20,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from lwh.config import PBT_SETTINGS
+from lwh.config import PBT_SETTINGS, pbt_perturbations
 from lwh.tracking.runlog import about
+from lwh.tracking.tags import LINEAGE_TAG
 from lwh.train.loop import Hook, LoopState
 
 log = logging.getLogger(__name__)
-
-#: The tag that holds a member's lineage (JSON, the newest entries that fit 5000 characters).
-LINEAGE_TAG = "pbt.lineage"
 
 
 def truncation(values: Sequence[float], quantile: float, rng: np.random.Generator) -> list[tuple[int, int]]:
@@ -59,14 +57,15 @@ def _lineage_tag(lineage: list[dict]) -> str:
 class Exploit(Hook):
     """The PBT step (see the module's docstring); nothing when ``pbt.interval`` is 0."""
 
+    needs = {"before_iteration": frozenset({"evaluated", "evaluated_at", "members"})}
+
     def on_start(self, st: LoopState) -> None:
         p = st.s.pbt
         self.interval = int(p.interval)
         if not self.interval:
             return
         self.quantile, self.metric, self.seed = float(p.quantile), str(p.metric), int(p.seed)
-        self.perturb = [k.strip() for k in p.perturb.split(",") if k.strip()]
-        self.factors = [float(f) for f in p.factors.split(",")]
+        self.perturb, self.factors = pbt_perturbations(p)
         # The intervals acted on before (a resume): those of the evaluations made, the last
         # one eval.every before the one due (a checkpoint at an evaluation's step is written
         # before that evaluation, and so before its PBT step).

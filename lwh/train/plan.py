@@ -9,18 +9,19 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from collections.abc import Callable, Hashable, Sequence
+from collections.abc import Hashable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from omegaconf import OmegaConf
 
-from lwh.algos import ALGOS
-from lwh.checkpoint import CHECKPOINT_NAME, PREVIOUS_NAME, CheckpointError, find_checkpoint, load_checkpoint
+from lwh.checkpoint import CHECKPOINT_NAME, CheckpointError, find_checkpoint
 from lwh.config import ConfigError, ConfigSchema, flatten, validate
-from lwh.identity import check_resumable, population_key, run_key
+from lwh.identity import check_resumable, run_key
+from lwh.train.grouping import align_pbt, form_groups, member_key
 from lwh.train.jobs import Job, Member, Outcome
+from lwh.train.member_checkpoint import MemberCheckpoint, read_member_checkpoint, run_checkpoint
 from lwh.train.reuse import decide
 
 log = logging.getLogger(__name__)
@@ -40,7 +41,7 @@ def prepare(job: Job, launch_dir: Path) -> Member:
     flat = flatten(cfg)
     key = run_key(flat)
     name = f"{s.algo_name}-{s.prior}-s{s.seed}" + (f"-t{s.sweep_trial}" if s.sweep_study else "")
-    ckpt_state: dict[str, Any] | None = None
+    ckpt: MemberCheckpoint | None = None
     resuming = False  # a sweep's job resuming its interrupted run
     if job.reuse and s.sweep_reuse and s.tracking_backend == "mlflow" and s.resume_from is None:
         earlier = decide(s, key, launch_dir)
@@ -65,19 +66,17 @@ def prepare(job: Job, launch_dir: Path) -> Member:
         run_dir = ckpt_path.parent.parent  # keep writing into the original run's directory
     else:
         # A re-queued job restarts in place.
-        ckpt_path = run_dir / "checkpoints" / CHECKPOINT_NAME
-        if not ckpt_path.is_file() and (run_dir / "checkpoints" / PREVIOUS_NAME).is_file():
-            ckpt_path = run_dir / "checkpoints" / PREVIOUS_NAME
+        ckpt_path = run_checkpoint(run_dir) or run_dir / "checkpoints" / CHECKPOINT_NAME
     if ckpt_path.is_file():
         try:
-            ckpt_state, ckpt_path = load_checkpoint(ckpt_path)
+            ckpt, ckpt_path = read_member_checkpoint(ckpt_path)
         except CheckpointError as err:
             raise ConfigError(str(err)) from None
-        check_resumable(ckpt_state["config"], flat, sweep=resuming)
-    if ckpt_state is not None and ckpt_state.get("finished") and not resuming:
+        check_resumable(ckpt.config, flat, sweep=resuming)
+    if ckpt is not None and ckpt.finished and not resuming:
         # (A sweep resuming a run that was killed after its final checkpoint but before its
         # MLflow run was closed repeats the final evaluation and closes it.)
-        done = ckpt_state["runner"]["global_steps"]
+        done = ckpt.global_steps
         if done >= s.total_steps:
             raise ConfigError(
                 f"the run in {run_dir} already finished at {done} steps; "
@@ -88,10 +87,10 @@ def prepare(job: Job, launch_dir: Path) -> Member:
         s,
         flat,
         run_dir,
-        ckpt_state,
+        ckpt,
         name=name,
         key=key,
-        ckpt_path=ckpt_path if ckpt_state is not None else None,
+        ckpt_path=ckpt_path if ckpt is not None else None,
     )
 
 
@@ -110,48 +109,11 @@ class Plan:
         return [[self.members[i] for i in group] for group in self.populations]
 
 
-def _align_pbt(members: dict[int, Member]) -> None:
-    """A PBT population must resume together. A kill while its members' checkpoints were
-    being written leaves some a checkpoint interval ahead of the others: those resume from
-    their previous checkpoint, at the others' step, where it is there (else the population
-    resumes in parts, with a WARNING)."""
-    by_key: dict[str, list[Member]] = {}
-    for m in members.values():
-        if m.ckpt is not None and m.s.pbt.interval:
-            by_key.setdefault(population_key(m.flat), []).append(m)
-    for group in by_key.values():
-        steps = {m.resume_point[0] for m in group}
-        if len(steps) < 2:
-            continue
-        target = min(steps)
-        for m in group:
-            if m.resume_point[0] == target:
-                continue
-            previous = m.run_dir / "checkpoints" / PREVIOUS_NAME
-            try:
-                state, path = load_checkpoint(previous)
-            except (FileNotFoundError, CheckpointError):
-                state = None
-            if state is not None and int(state["runner"]["global_steps"]) == target:
-                log.info(
-                    "%s: resumes from its previous checkpoint, at step %d, with its PBT population",
-                    m.name,
-                    target,
-                )
-                m.ckpt, m.ckpt_path = state, path
-            else:
-                log.warning(
-                    "%s: its checkpoint is at step %d, its PBT population's at %d, and it has no "
-                    "checkpoint at %d: the population resumes in parts",
-                    m.name, m.resume_point[0], target, target,
-                )  # fmt: skip
-
-
 def plan(
     jobs: list[Job], launch_dir: Path, max_members: int | None = None, prepare_stores: bool = False
 ) -> Plan:
     """Prepare every job once and form populations: the runs that differ only in
-    ``seed``, ``sigma_h`` and ``beta`` (:data:`lwh.identity.MEMBER_KEYS`) and resume at the
+    ``seed``, ``sigma_h`` and ``beta`` (:data:`lwh.train.grouping.MEMBER_KEYS`) and resume at the
     same step, at most ``max_members`` each (None: no limit); a run whose algorithm does not
     share trains alone. ``prepare_stores``: create the MLflow store and experiment of each run
     that trains now, once, before the processes that train them open it (a launcher's).
@@ -180,50 +142,12 @@ def plan(
 
         mlflow_runs = [m.s for m in out.members.values() if m.s.tracking_backend == "mlflow"]
         prepare_all(((s.tracking_uri, s.experiment) for s in mlflow_runs), launch_dir)
-    _align_pbt(out.members)
+    align_pbt(out.members)
     for i, member in out.members.items():
-        key: tuple = (population_key(member.flat), member.resume_point)
-        if not ALGOS[member.s.algo_name].can_share(member.s.algo):
-            key += (i,)
-        keys[i] = key
+        keys[i] = member_key(member, i)
     groups = form_groups(keys, max_members or max(len(jobs), 1))
     out.populations = [g for g in groups if keys[g[0]] is not None]
     return out
-
-
-def form_groups(keys: Sequence[Hashable | None], max_members: int) -> list[list[int]]:
-    """Indices grouped by key (None: alone), at most ``max_members`` a group, each group in
-    index order and the groups in order of their first index.
-
-    Raises:
-        ValueError: ``max_members`` below 1.
-    """
-    if max_members < 1:
-        raise ValueError(f"hydra.launcher.max_members={max_members} must be >= 1")
-    by_key: dict[Hashable, list[int]] = {}
-    groups: list[list[int]] = []
-    for i, key in enumerate(keys):
-        if key is None:
-            groups.append([i])
-        else:
-            by_key.setdefault(key, []).append(i)
-    for group in by_key.values():
-        groups += [group[j : j + max_members] for j in range(0, len(group), max_members)]
-    return sorted(groups, key=lambda g: g[0])
-
-
-def pack(
-    groups: list[list[Any]], per_slot: int, whole: Callable[[list[Any]], bool] | None = None
-) -> list[list[list[Any]]]:
-    """Groups packed ``per_slot`` at a time (a job of that many cores), each pack filled
-    (:func:`fill`) to its ``per_slot`` groups where it has fewer.
-
-    Raises:
-        ValueError: ``per_slot`` below 1.
-    """
-    if per_slot < 1:
-        raise ValueError(f"hydra.launcher.submitit.cpus_per_task={per_slot} must be >= 1")
-    return [fill(groups[j : j + per_slot], per_slot, whole) for j in range(0, len(groups), per_slot)]
 
 
 def is_training_config(cfg: Any) -> bool:
@@ -250,7 +174,7 @@ def reload_checkpoint(member: Member, resume_point: tuple) -> None:
     if member.ckpt is not None or member.ckpt_path is None:
         return
     try:
-        member.ckpt, _ = load_checkpoint(member.ckpt_path)
+        member.ckpt, _ = read_member_checkpoint(member.ckpt_path)
     except CheckpointError as err:
         raise ConfigError(str(err)) from None
     if member.resume_point != resume_point:
@@ -260,24 +184,3 @@ def reload_checkpoint(member: Member, resume_point: tuple) -> None:
             f"the checkpoint {member.ckpt_path} moved on since the sweep was planned (step {planned} -> "
             f"{found}): another process trained the run meanwhile; launch the sweep again"
         )
-
-
-def fill(
-    groups: list[list[Any]], slots: int, whole: Callable[[list[Any]], bool] | None = None
-) -> list[list[Any]]:
-    """Halve the largest group while there are fewer groups than ``slots`` (each slot a
-    process or a core); the groups come back in the order of their first items. Of groups
-    equally large, one not halved yet goes first (halves queue behind the others): one
-    group of 5 over 4 slots is ``[2], [1], [1], [1]``. A group ``whole`` says must stay
-    whole (a population that trains by PBT) is never halved."""
-    # Positions (group, index) stand in for the items, which need not compare.
-    queue = [[(n, k) for k in range(len(group))] for n, group in enumerate(groups)]
-    kept = {n for n, group in enumerate(groups) if whole is not None and whole(group)}
-    while len(queue) < slots:
-        largest = max((q for q in queue if q[0][0] not in kept), key=len, default=[])
-        if len(largest) < 2:
-            break
-        half = (len(largest) + 1) // 2
-        queue.remove(largest)
-        queue += [largest[:half], largest[half:]]
-    return [[groups[n][k] for n, k in part] for part in sorted(queue, key=lambda part: part[0])]

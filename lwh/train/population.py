@@ -4,7 +4,6 @@ whatever way it ends (finished, a member non-finite, an error, Ctrl-C or SIGTERM
 from __future__ import annotations
 
 import logging
-import math
 import signal
 import time
 from pathlib import Path
@@ -132,7 +131,7 @@ def _track(members: list[Member], launch_dir: Path) -> None:
             RUN_DIR_TAG: str(m.run_dir.resolve()),
             POPULATION_TAG: f"{k + 1}/{len(members)}",
         }
-        resume_id = m.ckpt.get("run_id") if m.ckpt else None
+        resume_id = m.ckpt.run_id if m.ckpt is not None else None
         m.tracker = TimedTracker(make_tracker(m.s, launch_dir, m.name, member_tags, resume_id))
         if resume_id is not None:  # its first machine stays in host.machine
             resumed = {key: v for key, v in member_tags.items() if key.startswith(LWH_TAG_PREFIX)}
@@ -146,12 +145,15 @@ def _begin(members: list[Member], runner: Runner, label: str | None) -> LoopStat
     s = members[0].s
     due = {"log": 0, "eval": 0, "checkpoint": s.checkpoint_every}
     if members[0].ckpt is not None:
-        runner.load_state_dict([m.ckpt["runner"] for m in members])
-        due["log"], due["eval"], due["checkpoint"] = members[0].ckpt["next"]
-        for m in members:
-            m.losses = m.ckpt["pending_losses"]
-            m.best_success = float(m.ckpt.get("best_success", -math.inf))
-            m.lineage = list(m.ckpt.get("pbt_lineage", []))
+        ckpts = [m.ckpt for m in members]
+        assert all(c is not None for c in ckpts), "a population resumes together"
+        runner.load_state_dict([c.runner for c in ckpts])  # type: ignore[union-attr]
+        due["log"], due["eval"], due["checkpoint"] = members[0].ckpt.next
+        for m, c in zip(members, ckpts, strict=True):
+            assert c is not None
+            m.losses = list(c.pending_losses)
+            m.best_success = c.best_success
+            m.lineage = list(c.pbt_lineage)
             m.start_steps = runner.global_steps
         log.info(
             "resumed %d run(s) from step %d",

@@ -9,7 +9,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from lwh.checkpoint import CheckpointError, find_checkpoint, load_checkpoint
+from lwh.checkpoint import CheckpointError
 from lwh.config import Settings
 from lwh.identity import is_alive
 from lwh.tracking.previous import PreviousRun
@@ -17,6 +17,7 @@ from lwh.tracking.runlog import about
 from lwh.tracking.tags import PROCESS_DIED
 from lwh.tracking.uri import resolve_tracking_uri
 from lwh.train.jobs import Member
+from lwh.train.member_checkpoint import read_member_checkpoint, run_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -87,12 +88,16 @@ def _resumable(prev: PreviousRun, key: str) -> bool:
     """Whether the earlier run's directory is here with a checkpoint of that run."""
     if prev.run_dir is None or not prev.run_dir.is_dir():
         return False
+    path = run_checkpoint(prev.run_dir)
+    if path is None:
+        log.info("run %s (key %s) has no checkpoint in %s", prev.run_id, key, prev.run_dir)
+        return False
     try:
-        state, _ = load_checkpoint(find_checkpoint(prev.run_dir))
-    except (FileNotFoundError, CheckpointError) as err:
+        ckpt, _ = read_member_checkpoint(path)
+    except CheckpointError as err:
         log.info("run %s (key %s) has no usable checkpoint (%s)", prev.run_id, key, err)
         return False
-    return state.get("run_id") == prev.run_id
+    return ckpt.run_id == prev.run_id
 
 
 def fail_abandoned_members(members: list[Member], launch_dir: Path, reason: str) -> int:

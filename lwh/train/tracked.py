@@ -109,8 +109,8 @@ def resumed_before(m: Member) -> list[str]:
     """The machines a resumed run was resumed on before: its checkpoint's list, else (a
     checkpoint from before the list) its ``host.resumed_on`` tag."""
     assert m.ckpt is not None
-    if "resumed_on" in m.ckpt:
-        return list(m.ckpt["resumed_on"])
+    if m.ckpt.resumed_on is not None:
+        return list(m.ckpt.resumed_on)
     return machines_in(getattr(m.tracker, "previous_tags", {}).get(RESUMED_ON_TAG, ""))
 
 

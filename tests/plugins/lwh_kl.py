@@ -54,4 +54,6 @@ def check(cfg: KLConfig, ctx) -> None:
         raise ValueError(f"algo.kl_coef={cfg.kl_coef!r} must be >= 0")
 
 
-register_algo("lwh_kl", KLConfig(), KLRunner, check, lwh.shareable, member_bytes=lwh.member_bytes)
+register_algo(
+    "lwh_kl", KLConfig(), KLRunner, check, lwh.shareable, member_bytes=lwh.member_bytes, pbt=lwh.supports_pbt
+)
