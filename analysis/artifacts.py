@@ -13,7 +13,7 @@ from typing import Any
 import matplotlib.pyplot as plt
 import pandas as pd
 
-from analysis import figures, paper, plots, provenance, tables
+from analysis import figures, paper, plots, provenance, render, tables
 from analysis.cells import Cell, make_cells, select
 from analysis.load import AnalysisError, Dataset
 
@@ -121,8 +121,8 @@ def _curve_figure(name: str, ds: Dataset, cells: list[Cell], out: Path, options:
     view = _curve_view(table)
     md = f"# {TITLES[name]}: the curves in numbers\n\n{CURVE_INTRO}\n\n"
     if name == "fig6":
-        md += f"As the paper's grid:\n\n{tables.markdown(tables.grid_view(table))}\n\nPer curve:\n\n"
-    md += f"{tables.markdown(view)}\n"
+        md += f"As the paper's grid:\n\n{render.markdown(tables.grid_view(table))}\n\nPer curve:\n\n"
+    md += f"{render.markdown(view)}\n"
     md += f"\nProvenance: {caption}\n"
     files += [out / f"{name}_cells.md", out / f"{name}_cells.csv"]
     files[-2].write_text(md)
@@ -132,7 +132,7 @@ def _curve_figure(name: str, ds: Dataset, cells: list[Cell], out: Path, options:
         + view.to_html(index=False, na_rep="", float_format="{:.3f}".format)
         + "</details>"
     )
-    return Output(name, files, rec, frag, tables.markdown(view))
+    return Output(name, files, rec, frag, render.markdown(view))
 
 
 CURVE_INTRO = (
@@ -276,15 +276,15 @@ def table1(ds: Dataset, out: Path, options: Options) -> Output:
         "POfD's maximum during training), the mean over seeds with its 95% percentile bootstrap interval "
         "in brackets. 'partial': runs still training, as far as they got."
     )
-    md = [f"# {TITLES['table1']}", "", intro, "", tables.markdown(layout), "", "## Per cell", ""]
-    md += [tables.markdown(cell_view), ""]
+    md = [f"# {TITLES['table1']}", "", intro, "", render.markdown(layout), "", "## Per cell", ""]
+    md += [render.markdown(cell_view), ""]
     if len(better):
         md += ["## Probability of improvement (final success, over seed pairs)", ""]
-        md += [tables.markdown(better), ""]
+        md += [render.markdown(better), ""]
     md += ["## Runs not averaged, missing seeds, runs still training", ""]
     md += notes or ["none"]
     md += ["", f"Provenance: {caption}", ""]
-    tex = tables.latex(layout, f"{TITLES['table1']}. {intro} {caption}", "tab:table1")
+    tex = render.latex(layout, f"{TITLES['table1']}. {intro} {caption}", "tab:table1")
     files = _write_table(out, "table1", "\n".join(md), tex, t)
     frag = (
         layout.to_html(index=False, na_rep="")
@@ -301,7 +301,7 @@ def table1(ds: Dataset, out: Path, options: Options) -> Output:
         + f"<p class='caption'>{html.escape(caption)}</p>"
     )
     return Output(
-        "table1", files, rec, frag, tables.markdown(layout) + ("\n" + "\n".join(notes) if notes else "")
+        "table1", files, rec, frag, render.markdown(layout) + ("\n" + "\n".join(notes) if notes else "")
     )
 
 
@@ -319,16 +319,16 @@ def table2(ds: Dataset, out: Path, options: Options) -> Output:
         f"a setting existed ran at, and counts at, its neutral value); "
         f"{len(flagged)} differ{'s' if len(flagged) == 1 else ''}."
     )
-    md = f"# {TITLES['table2']}\n\n{intro}\n\n{tables.markdown(t)}\n\nProvenance: {caption}\n"
+    md = f"# {TITLES['table2']}\n\n{intro}\n\n{render.markdown(t)}\n\nProvenance: {caption}\n"
     view = t.drop(columns=["runs"])
-    tex = tables.latex(view, f"{TITLES['table2']}. {intro} {caption}", "tab:table2")
+    tex = render.latex(view, f"{TITLES['table2']}. {intro} {caption}", "tab:table2")
     files = _write_table(out, "table2", md, tex, t)
     frag = (
         f"<p>{html.escape(intro)}</p>"
         + t.to_html(index=False)
         + f"<p class='caption'>{html.escape(caption)}</p>"
     )
-    return Output("table2", files, rec, frag, tables.markdown(t))
+    return Output("table2", files, rec, frag, render.markdown(t))
 
 
 ARTIFACTS: dict[str, Callable[[Dataset, Path, Options], Output]] = {

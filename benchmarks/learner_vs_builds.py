@@ -12,8 +12,9 @@ checkouts of other commits, run with ``PYTHONPATH=PATH``) and this checkout with
 learners (``algo.learner=handwritten`` and ``algo.learner=autograd``, compiled) run the
 same row one after another, in an order that rotates from row to row; the ratios are to the
 first tree. The autograd learner's graphs come from inductor's cache, which a probe fills
-first: for each row, one process compiles that row's graphs into an empty cache (cold) and
-a second loads them (warm); each prints the first iteration's time less a later one's.
+first: for each row, one process compiles that row's graphs (an evaluation's, then the
+training's) into an empty cache (cold) and a second loads them (warm); each prints the first
+iteration's time less a later one's (the training graphs' compile time).
 ``--compile-only`` prints those times and stops.
 """
 
@@ -88,6 +89,9 @@ k, update = int(sys.argv[1]), sys.argv[2]
 ctxs = [RunContext(make_params("paper"), "sparse", "senavo", 0.4, False, NaiveLegs(), 5e-5, 16, s)
         for s in range(k)]
 run = LwHRunner(LwHConfig(update=update, learner="autograd"), ctxs)
+# The evaluation's graph (100 tasks on 64 envs a member), into the cache as the training's.
+from lwh.evaluation import evaluate_policies
+evaluate_policies([run.eval_policy(i) for i in range(k)], make_params("paper"), 100)
 times = []
 for _ in range(4):
     t = time.perf_counter()

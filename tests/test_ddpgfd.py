@@ -11,7 +11,8 @@ import torch
 from torch import nn
 
 from lwh.algos import ALGOS, RunContext
-from lwh.algos.ddpgfd import DDPGfDConfig, DDPGfDRunner, Nets, ddpgfd_update
+from lwh.algos.ddpgfd import DDPGfDRunner, Nets, ddpgfd_update
+from lwh.algos.ddpgfd_config import DDPGfDConfig
 from lwh.algos.replay import PrioritizedReplay, Sample
 from lwh.envs import make_params
 from lwh.priors import NaiveLegs

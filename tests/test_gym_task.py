@@ -119,7 +119,8 @@ def test_a_resumed_ddpgfd_run_on_a_gym_task_cuts_its_n_step_returns_at_the_resta
     import dataclasses
 
     from lwh.algos import RunContext
-    from lwh.algos.ddpgfd import DDPGfDConfig, DDPGfDRunner
+    from lwh.algos.ddpgfd import DDPGfDRunner
+    from lwh.algos.ddpgfd_config import DDPGfDConfig
     from lwh.priors import NaiveLegs
 
     monkeypatch.setenv("LWH_DEMO_CACHE", str(tmp_path / "demos"))

@@ -16,7 +16,7 @@ from hydra import compose, initialize_config_dir
 
 from lwh import identity
 from lwh.algos import ALGOS, AlgoSpec, RunContext
-from lwh.algos.ddpgfd import DDPGfDConfig
+from lwh.algos.ddpgfd_config import DDPGfDConfig
 from lwh.algos.lwh import LwHConfig
 from lwh.algos.pofd import POfDConfig
 from lwh.config import ConfigSchema, flatten, register_configs

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 import torch
 
-from lwh.algos.ddpgfd import DDPGfDConfig, Nets, ddpgfd_update
+from lwh.algos.ddpgfd import Nets, ddpgfd_update
+from lwh.algos.ddpgfd_config import DDPGfDConfig
 from lwh.algos.pofd import Discriminator, POfDConfig
 from lwh.algos.replay import Sample
 

@@ -25,7 +25,7 @@ from lwh.tracking.mlflow_tracker import MlflowTracker
 from lwh.tracking.store import TrackingUnavailableError, is_transient, prepare_store
 
 KEYS = ("train/episode_return", "loss/policy", "eval/success_rate")
-LOGGER = "lwh.tracking.mlflow_tracker"
+LOGGER = "lwh.tracking"
 
 
 def _value(key: int, step: int) -> float:
@@ -170,10 +170,10 @@ def test_a_timeout_is_not_retried_in_place_a_refused_connection_is(monkeypatch):
 
     timeout = MlflowException("API request to http://h failed with timeout exception")
     timeout.__cause__ = requests.exceptions.ReadTimeout()
-    for err, expected in ((timeout, 1), (ConnectionRefusedError(), mt.WRITE_ATTEMPTS)):
+    for err, expected in ((timeout, 1), (ConnectionRefusedError(), store.WRITE_ATTEMPTS)):
         calls.clear()
         with pytest.raises(type(err)):
-            mt.retry_transient(write, err)
+            store.retry_transient(write, err)
         assert len(calls) == expected
 
 
@@ -205,9 +205,9 @@ def test_sqlite_busy_is_retried_in_place_and_a_long_outage_drops_the_oldest(
     flaky = _Flaky(tracker.client)
     tracker.client = flaky
 
-    flaky.failing = mt.WRITE_ATTEMPTS - 1  # busy, then free: written, no outage
+    flaky.failing = store.WRITE_ATTEMPTS - 1  # busy, then free: written, no outage
     tracker.log_metrics({"a": 1.0}, 0)
-    assert flaky.calls == mt.WRITE_ATTEMPTS and not _messages(caplog, "unreachable since")
+    assert flaky.calls == store.WRITE_ATTEMPTS and not _messages(caplog, "unreachable since")
 
     flaky.failing = 10**9  # an outage: 40 steps of one key, 30 kept
     for step in range(1, 41):

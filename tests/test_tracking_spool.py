@@ -12,13 +12,14 @@ from mlflow.protos.databricks_pb2 import TEMPORARILY_UNAVAILABLE
 from mlflow.tracking import MlflowClient
 
 import lwh.tracking.mlflow_tracker as mt
+import lwh.tracking.outage as outage
 import lwh.tracking.store as store
 from lwh.tracking.mlflow_tracker import MlflowTracker
 from lwh.tracking.spool import MetricSpool, spool_path
 from lwh.tracking.store import prepare_store
 from lwh.tracking.tags import RUN_DIR_TAG
 
-LOGGER = "lwh.tracking.mlflow_tracker"
+LOGGER = "lwh.tracking"
 
 
 class _Down:
@@ -102,7 +103,7 @@ def test_points_written_before_the_kill_are_not_written_again_from_the_spool(uri
     for step in range(10):
         first.log_metrics({"a": step}, step)
     client.down = False
-    mt._STORES[uri].retry_at = 0.0
+    outage.STORES[uri].retry_at = 0.0
     first.log_metrics({"a": 10}, 10)  # the store answers: 0-10 written; killed before the spool went
     spool = spool_path(run_dir, first.run_id)
     spool.parent.mkdir(exist_ok=True)

@@ -52,6 +52,7 @@ def test_every_tag_keeps_its_string():
         "BEST_TRIAL_TAG": "optuna.best_trial",
         "BEST_PARAMS_TAG": "optuna.best_params",
         "TRIAL_COUNTS_TAG": "optuna.trials",
+        "LINEAGE_TAG": "pbt.lineage",
     }
 
 

@@ -5,7 +5,7 @@ population of runs, or ``solo(make_one)`` around a single-run factory), its
 ``conf/algo/<name>.yaml`` (defaults: ``<name>_schema``), and register it below.
 """
 
-from lwh.algos import ddpgfd, lwh, lwh_config, lwh_factory, pofd
+from lwh.algos import ddpgfd, ddpgfd_config, lwh, lwh_config, lwh_factory, pofd
 from lwh.algos.registry import (
     ALGOS,
     AlgoSpec,
@@ -42,9 +42,9 @@ register_algo(
     lwh.supports_pbt,
 )
 register_algo("pofd", pofd.POfDConfig(), pofd.make_runner, pofd.check, lwh.shareable)
-register_algo("ddpgfd", ddpgfd.DDPGfDConfig(), ddpgfd.make_runner, ddpgfd.check)
+register_algo("ddpgfd", ddpgfd_config.DDPGfDConfig(), ddpgfd.make_runner, ddpgfd_config.check)
 # DDPG (Lillicrap et al. 2016): DDPGfD without demonstrations, 1-step loss, no L2, uniform replay.
-register_algo("ddpg", ddpgfd.plain_ddpg(), ddpgfd.make_runner, ddpgfd.check)
+register_algo("ddpg", ddpgfd_config.plain_ddpg(), ddpgfd.make_runner, ddpgfd_config.check)
 
 __all__ = [
     "ALGOS",
