@@ -25,7 +25,7 @@ from lwh.tracking.mlflow_tracker import MlflowTracker
 from lwh.tracking.store import TrackingUnavailableError, is_transient, prepare_store
 
 KEYS = ("train/episode_return", "loss/policy", "eval/success_rate")
-LOGGER = "lwh.tracking"
+LOGGER = "lwh.tracking"  # the tracker and its outage writer (lwh.tracking.outage) log under it
 
 
 def _value(key: int, step: int) -> float:
@@ -125,7 +125,7 @@ def test_close_retries_then_names_what_it_could_not_write(server, tmp_path, capl
     t0 = time.monotonic()
     tracker.close()  # returns: the other runs of a population still close
     assert time.monotonic() - t0 < 30
-    errors = [r for r in caplog.records if r.levelno == logging.ERROR and r.name == LOGGER]
+    errors = [r for r in caplog.records if r.levelno == logging.ERROR and r.name.startswith(LOGGER)]
     assert len(errors) == 1
     assert f"{50 * len(KEYS)} metric points" in errors[0].getMessage()
     assert "were not written" in errors[0].getMessage()

@@ -19,7 +19,7 @@ from lwh.tracking.spool import MetricSpool, spool_path
 from lwh.tracking.store import prepare_store
 from lwh.tracking.tags import RUN_DIR_TAG
 
-LOGGER = "lwh.tracking"
+LOGGER = "lwh.tracking"  # the tracker and its outage writer (lwh.tracking.outage) log under it
 
 
 class _Down:
