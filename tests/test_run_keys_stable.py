@@ -48,7 +48,7 @@ def test_the_exports_hold_keyed_runs():
     # The exports as published: Table I 21, Figs. 6-8 96 + 24 + 27, Fig. 8's reward-scale 9,
     # the torch engine's learning check 2, the autograd learner's 2, PBT against the fixed
     # schedule 24 (3 arms of 8), Table I's tuned POfD 6, Table I's LwH rows on the autograd
-    # learner 12.
+    # learner 12 and its A3C rows 6.
     assert counts == {
         "autograd_learning": 2,
         "engine_torch_learning": 2,
@@ -61,6 +61,7 @@ def test_the_exports_hold_keyed_runs():
         "table1_pop": 0,
         "table1_tuned": 6,
         "table1_autograd": 12,
+        "table1_autograd_a3c": 6,
     }
 
 
