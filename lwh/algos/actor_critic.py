@@ -23,7 +23,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from lwh.engine import NUMPY, Engine, namespace, to_numpy
-from lwh.engine.ops import copy_where, matmul_into, reshape_view, shares_memory, sum_into
+from lwh.engine.ops import backward_ops, reshape_view, shares_memory
 
 #: Fig. 2 (released code): the trunk's widths.
 HIDDEN = (256, 256, 128, 128)
@@ -147,6 +147,7 @@ class ActorCritic:
             if not shares_memory(self.flat, flat):
                 raise ValueError("flat must be contiguous (it is used in place)")
         self.xp = namespace(self.flat)
+        self._ops = backward_ops(self.flat)
         self.members = self.flat.shape[0]
         self.params = self.flat[:, : self.num_params]
         self.slices = layer_slices(self.sizes)
@@ -227,7 +228,7 @@ class ActorCritic:
             raise ValueError(f"{groups} groups do not divide a batch of {B}")
         if self.members != K:
             raise ValueError(f"d_out has {K} members, the network {self.members}")
-        G, rows, xp, slope = groups, B // groups, self.xp, self._slope
+        G, rows, xp, slope, op = groups, B // groups, self.xp, self._slope, self._ops
         grads, views = self._buffers(groups)
         d = xp.astype(d_out, xp.float32, copy=False)
         for i in range(len(self.layers) - 1, -1, -1):
@@ -235,16 +236,16 @@ class ActorCritic:
             n_in, n_out = W.shape[1:]
             gw, gb = views[i]
             z = cache.inputs[i]
-            dg = xp.permute_dims(xp.reshape(d, (K, G, rows, n_out)), (1, 0, 2, 3))  # (G, K, R, out)
-            matmul_into(xp.permute_dims(xp.reshape(z, (K, G, rows, n_in)), (1, 0, 3, 2)), dg, gw)
-            sum_into(dg, 2, gb)
+            dg = op.permute(d.reshape(K, G, rows, n_out), 1, 0, 2, 3)  # (G, K, R, out)
+            op.matmul_into(op.permute(z.reshape(K, G, rows, n_in), 1, 0, 3, 2), dg, gw)
+            op.sum_into(dg, 2, gb)
             if i > 0:
                 # d @ W.T computed as (W @ d.T).T: the faster BLAS layout at small batches.
-                dz = xp.permute_dims(xp.matmul(W, xp.permute_dims(d, (0, 2, 1))), (0, 2, 1))
+                dz = op.permute(op.matmul(W, op.permute(d, 0, 2, 1)), 0, 2, 1)
                 # LeakyReLU': 1 where the pre-activation was positive, 0.1 elsewhere
                 # (a masked copy is several times cheaper than np.where on these sizes).
                 d = dz * slope
-                copy_where(d, dz, cache.positive[i - 1])
+                op.copy_where(d, dz, cache.positive[i - 1])
         return grads
 
     # ------------------------------------------------------------------ state

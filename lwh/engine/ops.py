@@ -5,11 +5,53 @@ takes the equivalent tensor methods."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from lwh.engine import is_numpy
+
+
+@dataclass(frozen=True)
+class BackwardOps:
+    """The operations a hand-written backward pass calls per layer, chosen once for an array
+    type (:func:`backward_ops`): numpy's own functions and methods, or torch's, without the
+    per-call type check and the namespace's Python wrappers (about 1 µs a call each, some
+    50 calls a backward pass)."""
+
+    #: ``permute(x, *axes)``: the axes reordered (a view).
+    permute: Callable[..., Any]
+    #: ``matmul_into(a, b, out)``, ``sum_into(x, axis, out)``, ``copy_where(dst, src, mask)``.
+    matmul_into: Callable[[Any, Any, Any], None]
+    sum_into: Callable[[Any, int, Any], None]
+    copy_where: Callable[[Any, Any, Any], None]
+    matmul: Callable[[Any, Any], Any]
+
+
+def _np_matmul_into(a: Any, b: Any, out: Any) -> None:
+    np.matmul(a, b, out=out)
+
+
+def _np_sum_into(x: Any, axis: int, out: Any) -> None:
+    np.sum(x, axis=axis, out=out)
+
+
+def _np_copy_where(dst: Any, src: Any, mask: Any) -> None:
+    np.copyto(dst, src, where=mask)
+
+
+_NUMPY_OPS = BackwardOps(np.ndarray.transpose, _np_matmul_into, _np_sum_into, _np_copy_where, np.matmul)
+
+
+def backward_ops(x: Any) -> BackwardOps:
+    """The :class:`BackwardOps` of ``x``'s array type (numpy or torch)."""
+    if is_numpy(x):
+        return _NUMPY_OPS
+    import torch
+
+    return BackwardOps(torch.Tensor.permute, matmul_into, sum_into, copy_where, torch.matmul)
 
 
 def matmul_into(a: Any, b: Any, out: Any) -> None:
