@@ -20,27 +20,19 @@ from lwh.runs.context import RunContext  # what a plugin's factory takes, one pe
 
 # LwH and A3C compute on numpy or torch (the sync runner, lwh_config.check says what else).
 ON_ANY = ("numpy", "torch")
-register_algo(
-    "lwh",
-    lwh.LwHConfig(),
-    lwh_factory.make_runner,
-    lwh_config.check,
-    lwh.shareable,
-    ON_ANY,
-    lwh.member_bytes,
-    lwh.supports_pbt,
-)
 # A3C: the same learner with no prior (pi_b = pi_theta).
-register_algo(
-    "a3c",
-    lwh.LwHConfig(name="a3c", use_prior=False),
-    lwh_factory.make_runner,
-    lwh_config.check,
-    lwh.shareable,
-    ON_ANY,
-    lwh.member_bytes,
-    lwh.supports_pbt,
-)
+for _defaults in (lwh.LwHConfig(), lwh.LwHConfig(name="a3c", use_prior=False)):
+    register_algo(
+        _defaults.name,
+        _defaults,
+        lwh_factory.make_runner,
+        lwh_config.check,
+        lwh.shareable,
+        ON_ANY,
+        lwh.member_bytes,
+        lwh.supports_pbt,
+    )
+del _defaults
 register_algo("pofd", pofd.POfDConfig(), pofd.make_runner, pofd.check, lwh.shareable)
 register_algo("ddpgfd", ddpgfd_config.DDPGfDConfig(), ddpgfd.make_runner, ddpgfd_config.check)
 # DDPG (Lillicrap et al. 2016): DDPGfD without demonstrations, 1-step loss, no L2, uniform replay.
